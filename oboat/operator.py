@@ -1,0 +1,174 @@
+"""The operator API: declarations and the base class (see docs/operators.md).
+
+An operator declares its inputs, outputs, parameters and timers; a *binding*
+(the Zenoh runtime in :mod:`oboat.runtime`, or the in-process
+:class:`oboat.testing.Harness`) connects it to the world. Nothing here talks
+to Zenoh.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Optional
+
+import msgspec
+
+
+@dataclass(frozen=True)
+class Input:
+    """An input: key (relative to ``oboat/<boat>/`` unless absolute) and message type."""
+
+    key: str
+    type: Any
+
+
+@dataclass(frozen=True)
+class Output:
+    """An output: key and message type. ``history`` > 0 keeps that many
+    samples in an advanced publisher's cache for late joiners and recovery."""
+
+    key: str
+    type: Any
+    history: int = 0
+
+
+class NoParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Parameters of an operator that takes none."""
+
+
+def timer(period_s: float) -> Callable:
+    """Mark a method as a timer firing every ``period_s`` of mission time."""
+    if not period_s > 0:
+        raise ValueError(f"timer period must be > 0 s, got {period_s}")
+
+    def mark(fn):
+        fn._oboat_period_s = float(period_s)
+        return fn
+
+    return mark
+
+
+class Binding:
+    """What a running operator needs from its host; implemented by the runtime and the harness."""
+
+    def now(self) -> float:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def sleep(self, dt_s: float) -> bool:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def publish(self, output: str, msg: Any) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def save_state(self, state: Any) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def background(self, fn: Callable[[], None], name: str) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    @property
+    def stopping(self) -> bool:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class Operator:
+    """Base class of every operator.
+
+    Subclasses set ``Params``, ``inputs``, ``outputs`` (and optionally
+    ``State``), and define ``on_<input>`` callbacks and ``@timer`` methods.
+    """
+
+    Params: ClassVar[type] = NoParams
+    State: ClassVar[Optional[type]] = None
+    inputs: ClassVar[dict[str, Input]] = {}
+    outputs: ClassVar[dict[str, Output]] = {}
+
+    def __init__(self, *, name: str, boat: str, host: str, params: Any, seed: int,
+                 binding: Binding):
+        self.name = name
+        self.boat = boat
+        self.host = host
+        self.params = params
+        self.seed = seed
+        self.lock = threading.RLock()
+        self.dropped: dict[str, int] = {}
+        self.log = logging.getLogger(f"oboat.{name}")
+        self._binding = binding
+
+    # ------------------------------------------------------------ declarations
+    @classmethod
+    def timers(cls) -> dict[str, float]:
+        """Timer method names -> period (s of mission time)."""
+        out = {}
+        for attr in dir(cls):
+            fn = getattr(cls, attr, None)
+            period = getattr(fn, "_oboat_period_s", None)
+            if period is not None:
+                out[attr] = period
+        return out
+
+    @classmethod
+    def check_declarations(cls) -> None:
+        """Raise TypeError when a declared input has no ``on_<name>`` callback."""
+        for name in cls.inputs:
+            if not callable(getattr(cls, f"on_{name}", None)):
+                raise TypeError(f"{cls.__name__}: input {name!r} has no on_{name} method")
+        if not (isinstance(cls.Params, type) and issubclass(cls.Params, msgspec.Struct)):
+            raise TypeError(f"{cls.__name__}: Params must be a msgspec Struct")
+
+    @classmethod
+    def decode_params(cls, raw: Optional[dict]) -> Any:
+        """Decode the dataflow's ``with:`` mapping into ``Params`` (raises on bad fields)."""
+        return msgspec.convert(raw or {}, cls.Params)
+
+    # -------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Called once before any input or timer."""
+
+    def stop(self) -> None:
+        """Called once at shutdown, after the last callback."""
+
+    def snapshot(self) -> Any:
+        """Return the state to hand over (an instance of ``State``)."""
+        return None
+
+    def restore(self, state: Any) -> None:
+        """Take over from a snapshot made by another instance."""
+
+    # --------------------------------------------------------------- services
+    def now(self) -> float:
+        """Mission time, seconds."""
+        return self._binding.now()
+
+    def sleep(self, dt_s: float) -> bool:
+        """Sleep ``dt_s`` of mission time; False when the operator is stopping."""
+        return self._binding.sleep(dt_s)
+
+    def publish(self, output: str, msg: Any) -> None:
+        """Publish ``msg`` on the declared output ``output`` (thread-safe)."""
+        self._binding.publish(output, msg)
+
+    def save_state(self) -> None:
+        """Publish a snapshot of the current state for standby instances."""
+        if self.State is not None:
+            self._binding.save_state(self.snapshot())
+
+    def background(self, fn: Callable[[], None], name: str = "") -> None:
+        """Run ``fn`` in its own thread; it should return when ``self.stopping``."""
+        self._binding.background(fn, name or fn.__name__)
+
+    @property
+    def stopping(self) -> bool:
+        return self._binding.stopping
+
+
+def find_operator(module: Any) -> type[Operator]:
+    """The ``OPERATOR`` class of an operator module."""
+    cls = getattr(module, "OPERATOR", None)
+    if not (isinstance(cls, type) and issubclass(cls, Operator)):
+        raise TypeError(
+            f"module {module.__name__} has no OPERATOR = <Operator subclass>"
+        )
+    return cls

@@ -1,0 +1,233 @@
+"""The ``oboat`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Optional
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def _flow(path: str):
+    from . import dataflow as df
+
+    try:
+        return df.load(path)
+    except df.DataflowError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
+
+
+def cmd_check(args) -> int:
+    from . import dataflow as df
+
+    flow = _flow(args.dataflow)
+    print(f"{args.dataflow}: ok — mission {flow.mission.name!r}, seed {flow.mission.seed}, clock {flow.clock}")
+    for name, host in flow.hosts.items():
+        role = f"boat {host.boat}" if host.boat else "shore"
+        net = []
+        if host.listen:
+            net.append("router on " + ", ".join(host.listen))
+        if host.connect:
+            net.append("connects to " + ", ".join(host.connect))
+        print(f"  host {name} ({role}): {'; '.join(net)}")
+        for op, h in df.placement(flow, [name]):
+            spec = flow.operators[op]
+            where = spec.hosts
+            role_txt = "" if len(where) == 1 else (
+                " [active]" if where[0] == name else f" [standby for {where[0]}]")
+            print(f"    {op:<12} {spec.run} (boat {flow.boat_of(op)}){role_txt}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from . import launcher
+    from .worker import setup_logging
+
+    setup_logging()
+    flow = _flow(args.dataflow)
+    until = None
+    if flow.mission.end_when_done and not args.no_end:
+        from .mission_watch import MissionWatch
+
+        watch = MissionWatch(flow, args.host)
+        until = watch.done
+    else:
+        watch = None
+    try:
+        code = launcher.run(flow, args.host, until=until,
+                            timeout_s=args.timeout if args.timeout is not None else flow.mission.timeout_s)
+    finally:
+        if watch is not None:
+            watch.close()
+    if watch is not None:
+        watch.print_summary()
+    return code
+
+
+def _session(args):
+    from .session import open_client
+
+    return open_client(args.connect or [DEFAULT_CONNECT])
+
+
+def cmd_echo(args) -> int:
+    from . import codec
+
+    s = _session(args)
+    n = {"count": 0}
+    done = threading.Event()
+
+    def cb(sample):
+        key = str(sample.key_expr)
+        try:
+            msg = codec.decode(sample.payload.to_bytes())
+            text = json.dumps(_jsonable(msg))
+        except Exception as exc:  # show, never crash, on a bad payload
+            text = f"<undecodable {len(sample.payload.to_bytes())} bytes: {exc}>"
+        print(f"{key} {text}", flush=True)
+        n["count"] += 1
+        if args.count and n["count"] >= args.count:
+            done.set()
+
+    sub = s.declare_subscriber(args.key, cb)
+    try:
+        done.wait(args.timeout) if args.timeout else done.wait()
+    except KeyboardInterrupt:
+        pass
+    sub.undeclare()
+    s.close()
+    return 0
+
+
+def _jsonable(msg):
+    import msgspec
+
+    return msgspec.to_builtins(msg, enc_hook=lambda b: b.hex() if isinstance(b, bytes) else str(b))
+
+
+def cmd_hz(args) -> int:
+    s = _session(args)
+    stamps: dict[str, deque] = {}
+    lock = threading.Lock()
+
+    def cb(sample):
+        with lock:
+            stamps.setdefault(str(sample.key_expr), deque(maxlen=1000)).append(time.monotonic())
+
+    sub = s.declare_subscriber(args.key, cb)
+    t_end = time.monotonic() + args.duration if args.duration else None
+    try:
+        while t_end is None or time.monotonic() < t_end:
+            time.sleep(args.window)
+            now = time.monotonic()
+            with lock:
+                for key, d in sorted(stamps.items()):
+                    recent = [t for t in d if now - t <= args.window]
+                    rate = len(recent) / args.window
+                    print(f"{key}: {rate:.1f} Hz (wall) over {args.window:.1f} s", flush=True)
+    except KeyboardInterrupt:
+        pass
+    sub.undeclare()
+    s.close()
+    return 0
+
+
+def cmd_ls(args) -> int:
+    from . import keys
+
+    s = _session(args)
+    rows = []
+    for reply in s.liveliness().get("oboat/*/op/*/*", timeout=args.timeout):
+        if reply.ok is not None:
+            rows.append(keys.parse_op_token(str(reply.ok.key_expr)))
+    for boat, op, host in sorted(rows):
+        role = ""
+        for r in s.get(keys.op_service(boat, op, host, "stats"), timeout=args.timeout):
+            if r.ok is not None:
+                role = json.loads(r.ok.payload.to_string()).get("role", "")
+        print(f"{boat:<8} {op:<14} {host:<10} {role}")
+    if not rows:
+        print("no live operators")
+    s.close()
+    return 0
+
+
+def cmd_migrate(args) -> int:
+    from . import codec, keys
+    from .messages import MissionCommand
+
+    s = _session(args)
+    boats = [args.boat] if args.boat else sorted({
+        keys.parse_op_token(str(r.ok.key_expr))[0]
+        for r in s.liveliness().get(f"oboat/*/op/{args.operator}/*", timeout=2.0) if r.ok is not None})
+    if not boats:
+        print(f"error: no live instance of {args.operator!r}", file=sys.stderr)
+        s.close()
+        return 1
+    for boat in boats:
+        cmd = MissionCommand(boat=boat, t=time.time(), action="migrate",
+                             operator=args.operator, to_host=args.to, sender="cli")
+        s.put(keys.cmd(boat, "mission"), codec.encode(cmd))
+        print(f"asked {args.operator} of boat {boat} to move to {args.to}")
+    time.sleep(0.2)  # let the put leave before the session closes
+    s.close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="oboat", description="Oboat: survey boat dataflow")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("run", help="run a dataflow (all hosts, or --host NAME)")
+    p.add_argument("dataflow", nargs="?", default="dataflow.yaml")
+    p.add_argument("--host", action="append", help="run only this host's part (repeatable)")
+    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, s")
+    p.add_argument("--no-end", action="store_true", help="keep running when the mission is done")
+    p.set_defaults(fn=cmd_run)
+
+    p = sub.add_parser("check", help="validate a dataflow and print what runs where")
+    p.add_argument("dataflow", nargs="?", default="dataflow.yaml")
+    p.set_defaults(fn=cmd_check)
+
+    for name, fn, hlp in (("echo", cmd_echo, "print decoded messages on a key"),
+                          ("hz", cmd_hz, "message rate on a key")):
+        p = sub.add_parser(name, help=hlp)
+        p.add_argument("key")
+        p.add_argument("--connect", action="append")
+        if name == "echo":
+            p.add_argument("--count", type=int, default=0)
+            p.add_argument("--timeout", type=float, default=0)
+        else:
+            p.add_argument("--window", type=float, default=1.0)
+            p.add_argument("--duration", type=float, default=0)
+        p.set_defaults(fn=fn)
+
+    p = sub.add_parser("ls", help="live operators (from liveliness)")
+    p.add_argument("--connect", action="append")
+    p.add_argument("--timeout", type=float, default=1.0)
+    p.set_defaults(fn=cmd_ls)
+
+    p = sub.add_parser("migrate", help="move an operator to another host")
+    p.add_argument("operator")
+    p.add_argument("--to", required=True)
+    p.add_argument("--boat")
+    p.add_argument("--connect", action="append")
+    p.set_defaults(fn=cmd_migrate)
+    return ap
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.fn(args) or 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

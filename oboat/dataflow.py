@@ -1,0 +1,290 @@
+"""The dataflow file: schema (msgspec Structs), loading and validation.
+
+A dataflow declares the mission, the hosts (who runs a router, who connects
+where) and the operators (which module, on which host or hosts, with which
+parameters). See docs/dataflow.md for the reference.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import re
+from pathlib import Path
+from typing import Any, Literal, Optional, Union
+
+import msgspec
+import yaml
+
+from . import keys
+
+
+class DataflowError(ValueError):
+    """A dataflow file that cannot run; the message names the field."""
+
+
+class TlsSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """TLS material of a host (PEM files, relative to the dataflow file)."""
+
+    ca: str
+    cert: str
+    key: str
+
+
+class AuthSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """User/password of a host's Zenoh session (see docs/security.md)."""
+
+    user: str
+    password: str
+
+
+class HostSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A machine: the shore laptop or a boat's computer.
+
+    ``listen`` makes the host run an embedded router; ``connect`` lists the
+    routers it joins. ``boat`` marks a boat host and gives its id.
+    """
+
+    boat: Optional[str] = None
+    listen: list[str] = []
+    connect: list[str] = []
+    multicast: bool = False
+    tls: Optional[TlsSpec] = None
+    auth: Optional[AuthSpec] = None
+    #: Router-side access rules and users for a listening host (docs/security.md).
+    users: dict[str, str] = {}
+    shore_users: list[str] = []
+
+    @property
+    def role(self) -> str:
+        return "boat" if self.boat else "shore"
+
+
+class OperatorSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """An operator: module to run, placement, parameters."""
+
+    run: str
+    on: Union[str, list[str]]
+    with_: dict[str, Any] = msgspec.field(default_factory=dict, name="with")
+    boat: Optional[str] = None
+    max_restarts: int = 5
+
+    @property
+    def hosts(self) -> list[str]:
+        return [self.on] if isinstance(self.on, str) else list(self.on)
+
+
+class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    name: str
+    seed: int = 0
+    #: "sim": every operator follows the simulator's clock; "utc": the wall clock.
+    #: Default: "sim" when an operator runs a module of operators.sim.
+    clock: Optional[Literal["sim", "utc"]] = None
+    #: End `oboat run` when every boat's mission reports done.
+    end_when_done: bool = True
+    #: Wall-clock limit for `oboat run` (s); 0 = none.
+    timeout_s: float = 0.0
+
+
+class Dataflow(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    mission: MissionSpec
+    hosts: dict[str, HostSpec]
+    operators: dict[str, OperatorSpec]
+    #: The file it was read from (set by load; not part of the file).
+    source: str = ""
+
+    @property
+    def clock(self) -> str:
+        if self.mission.clock:
+            return self.mission.clock
+        sim = any(op.run.startswith("operators.sim") for op in self.operators.values())
+        return "sim" if sim else "utc"
+
+    def boat_of(self, op_name: str) -> str:
+        """The boat an operator serves: explicit, else its hosts', else the only boat."""
+        op = self.operators[op_name]
+        if op.boat:
+            return op.boat
+        boats = {self.hosts[h].boat for h in op.hosts if self.hosts[h].boat}
+        if len(boats) == 1:
+            return boats.pop()
+        all_boats = sorted({h.boat for h in self.hosts.values() if h.boat})
+        if len(all_boats) == 1:
+            return all_boats[0]
+        return keys.FLEET
+
+    def boats(self) -> list[str]:
+        return sorted({h.boat for h in self.hosts.values() if h.boat})
+
+
+_ENDPOINT = re.compile(
+    r"^(tcp|udp|tls|quic|ws|unixsock-stream)/"
+    r"(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):(\d{1,5})$"
+)
+
+
+def check_endpoint(value: str, where: str) -> None:
+    m = _ENDPOINT.match(value) if isinstance(value, str) else None
+    if not m or int(m.group(3)) > 65535:
+        raise DataflowError(
+            f"{where}: bad endpoint {value!r}: expected PROTO/HOST:PORT with PROTO one of "
+            "tcp, udp, tls, quic, ws (e.g. 'tcp/127.0.0.1:7447')"
+        )
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML silently keeps the last of duplicate keys; a dataflow must not."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise DataflowError(
+                    f"duplicate key {key!r} at line {key_node.start_mark.line + 1}: "
+                    "every host and operator id must be unique"
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+# YAML 1.1 reads `on`, `off`, `yes`, `no` as booleans, which would turn the
+# `on:` placement key into True; a dataflow takes only true/false as booleans.
+_UniqueKeyLoader.yaml_implicit_resolvers = {
+    k: [(tag, rx) for tag, rx in v if tag != "tag:yaml.org,2002:bool"]
+    for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_UniqueKeyLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
+
+
+def parse(text: str, source: str = "<string>", check_modules: bool = True) -> Dataflow:
+    """Parse and validate dataflow YAML text; raise DataflowError on the first problem."""
+    try:
+        raw = yaml.load(text, Loader=_UniqueKeyLoader)
+    except DataflowError as exc:
+        raise DataflowError(f"{source}: {exc}") from None
+    except yaml.YAMLError as exc:
+        raise DataflowError(f"{source}: not valid YAML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise DataflowError(f"{source}: expected a mapping with mission, hosts, operators")
+    try:
+        flow = msgspec.convert(raw, Dataflow)
+    except msgspec.ValidationError as exc:
+        raise DataflowError(f"{source}: {_explain(exc)}") from None
+    flow = msgspec.structs.replace(flow, source=source)
+    validate(flow, check_modules=check_modules)
+    return flow
+
+
+def load(path: Union[str, Path], check_modules: bool = True) -> Dataflow:
+    """Read and validate a dataflow file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise DataflowError(f"{path}: cannot read: {exc.strerror}") from None
+    return parse(text, str(p), check_modules=check_modules)
+
+
+def _explain(exc: msgspec.ValidationError) -> str:
+    # msgspec says "... - at `$.operators.gps.on`"; make the path read like the file.
+    msg = str(exc)
+    return re.sub(r"`\$\.?([^`]*)`", lambda m: f"`{m.group(1) or 'top level'}`", msg)
+
+
+def validate(flow: Dataflow, check_modules: bool = True) -> None:
+    """Cross-field checks that the schema alone cannot express."""
+    src = flow.source or "<dataflow>"
+    if not flow.hosts:
+        raise DataflowError(f"{src}: hosts: at least one host is needed")
+    if not flow.operators:
+        raise DataflowError(f"{src}: operators: at least one operator is needed")
+    boats_seen: dict[str, str] = {}
+    for name, host in flow.hosts.items():
+        where = f"{src}: hosts.{name}"
+        _check(lambda: keys.check_id(name, "host name"), where)
+        if host.boat is not None:
+            _check(lambda: keys.check_id(host.boat, "boat id"), f"{where}.boat")
+            if host.boat == keys.FLEET:
+                raise DataflowError(f"{where}.boat: 'fleet' is reserved for fleet-wide keys")
+            if host.boat in boats_seen:
+                raise DataflowError(
+                    f"{where}.boat: boat {host.boat!r} is already the boat of host "
+                    f"{boats_seen[host.boat]!r}"
+                )
+            boats_seen[host.boat] = name
+        for i, ep in enumerate(host.listen):
+            check_endpoint(ep, f"{where}.listen[{i}]")
+        for i, ep in enumerate(host.connect):
+            check_endpoint(ep, f"{where}.connect[{i}]")
+        if not host.listen and not host.connect:
+            raise DataflowError(
+                f"{where}: neither listen nor connect: a host must run a router or join one"
+            )
+        for u in host.shore_users:
+            if u not in host.users:
+                raise DataflowError(f"{where}.shore_users: {u!r} is not in users")
+    for name, op in flow.operators.items():
+        where = f"{src}: operators.{name}"
+        _check(lambda: keys.check_id(name, "operator id"), where)
+        hosts = op.hosts
+        if not hosts:
+            raise DataflowError(f"{where}.on: empty placement: name at least one host")
+        if len(set(hosts)) != len(hosts):
+            raise DataflowError(f"{where}.on: a host is listed twice in {hosts}")
+        for h in hosts:
+            if h not in flow.hosts:
+                raise DataflowError(
+                    f"{where}.on: host {h!r} is not declared under hosts "
+                    f"(declared: {', '.join(flow.hosts)})"
+                )
+        if op.boat is not None:
+            _check(lambda: keys.check_boat(op.boat), f"{where}.boat")
+        if op.max_restarts < 0:
+            raise DataflowError(f"{where}.max_restarts: must be >= 0")
+        if check_modules:
+            cls = _operator_class(op.run, f"{where}.run")
+            try:
+                cls.decode_params(op.with_)
+            except (msgspec.ValidationError, ValueError, TypeError) as exc:
+                raise DataflowError(f"{where}.with: {_explain(exc) if isinstance(exc, msgspec.ValidationError) else exc}") from None
+
+
+def _check(fn, where: str) -> None:
+    try:
+        fn()
+    except ValueError as exc:
+        raise DataflowError(f"{where}: {exc}") from None
+
+
+def _operator_class(module_name: str, where: str):
+    from .operator import find_operator
+
+    if not re.match(r"^[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*$", module_name):
+        raise DataflowError(f"{where}: {module_name!r} is not a Python module path")
+    try:
+        spec = importlib.util.find_spec(module_name)
+    except ModuleNotFoundError:
+        spec = None
+    if spec is None:
+        raise DataflowError(f"{where}: no module named {module_name!r}")
+    try:
+        module = importlib.import_module(module_name)
+        return find_operator(module)
+    except TypeError as exc:
+        raise DataflowError(f"{where}: {exc}") from None
+
+
+def operator_class(flow: Dataflow, name: str):
+    """Import and return the Operator class of operator ``name``."""
+    return _operator_class(flow.operators[name].run, f"operators.{name}.run")
+
+
+def placement(flow: Dataflow, hosts: Optional[list[str]] = None) -> list[tuple[str, str]]:
+    """(operator, host) pairs to start for the given hosts (all when None)."""
+    wanted = list(flow.hosts) if hosts is None else hosts
+    for h in wanted:
+        if h not in flow.hosts:
+            raise DataflowError(f"--host {h!r}: not declared (declared: {', '.join(flow.hosts)})")
+    return [(name, h) for name, op in flow.operators.items() for h in op.hosts if h in wanted]

@@ -1,0 +1,238 @@
+"""``oboat run``: embedded routers, operator processes, supervision, shutdown.
+
+Each operator instance is its own OS process (``python -m oboat.worker``),
+started with ``subprocess`` (fork + exec: nothing runs between them, so no
+Zenoh state is forked). The launcher forwards their logs with a prefix,
+restarts a crashed one with exponential back-off up to its limit, and on
+Ctrl-C/SIGTERM stops them all (SIGTERM, then SIGKILL after a grace period).
+Workers also ask the kernel to SIGTERM them if the launcher dies.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+from . import dataflow as df
+from .worker import EXIT_CONFIG
+
+log = logging.getLogger("oboat.launcher")
+
+#: Back-off before restart k (s): BACKOFF_S * 2**k, capped.
+BACKOFF_S = 0.5
+BACKOFF_MAX_S = 8.0
+#: A process that ran this long resets its restart count.
+STABLE_S = 30.0
+#: SIGTERM grace before SIGKILL at shutdown.
+STOP_GRACE_S = 1.5
+
+
+@dataclass
+class Child:
+    operator: str
+    host: str
+    argv: list[str]
+    max_restarts: int
+    proc: Optional[subprocess.Popen] = None
+    restarts: int = 0
+    started_at: float = 0.0
+    next_start: float = 0.0
+    gave_up: bool = False
+    threads: list = field(default_factory=list)
+
+    @property
+    def label(self) -> str:
+        return f"{self.operator}@{self.host}"
+
+
+class Launcher:
+    """Run a dataflow's operators for some hosts of it.
+
+    Parameters
+    ----------
+    flow : Dataflow
+    hosts : list of str, optional
+        The hosts to run (all when None).
+    out : callable
+        Where forwarded log lines go (``print`` by default).
+    """
+
+    def __init__(self, flow: df.Dataflow, hosts: Optional[list[str]] = None,
+                 out: Callable[[str], None] = print, env: Optional[dict] = None):
+        self.flow = flow
+        self.hosts = list(flow.hosts) if hosts is None else list(hosts)
+        self.pairs = df.placement(flow, self.hosts)
+        self.out = out
+        self.env = dict(os.environ if env is None else env)
+        self.routers: dict[str, object] = {}
+        #: Where operators of a listening host connect (its router's bound endpoints).
+        self.endpoints: dict[str, list[str]] = {}
+        self.children: list[Child] = []
+        self._stop = threading.Event()
+        self._out_lock = threading.Lock()
+        self.events: list[str] = []
+
+    # ----------------------------------------------------------------- start
+    def start(self) -> "Launcher":
+        from .session import loopback_endpoint, router_config, router_locators
+        import zenoh
+
+        connect_override = self.endpoints
+        for h in self.hosts:
+            host = self.flow.hosts[h]
+            if host.listen:
+                session = zenoh.open(router_config(self.flow, h))
+                self.routers[h] = session
+                locs = router_locators(session)
+                connect_override[h] = [loopback_endpoint(e) for e in locs] or None
+                self._say(f"router {h} listening on {', '.join(locs)}")
+        # A host that joins a router running here (declared on port 0, say)
+        # connects to where that router is actually bound.
+        bound = {}
+        for h in self.routers:
+            for declared in self.flow.hosts[h].listen:
+                bound[loopback_endpoint(declared)] = self.endpoints[h]
+        for h in self.hosts:
+            host = self.flow.hosts[h]
+            if not host.listen and any(loopback_endpoint(e) in bound for e in host.connect):
+                self.endpoints[h] = [ep for e in host.connect
+                                     for ep in bound.get(loopback_endpoint(e), [e])]
+        src = str(Path(self.flow.source).resolve())
+        for op, h in self.pairs:
+            argv = [sys.executable, "-m", "oboat.worker", src, op, h]
+            for ep in connect_override.get(h) or []:
+                argv += ["--connect", ep]
+            self.children.append(Child(op, h, argv, self.flow.operators[op].max_restarts))
+        for c in self.children:
+            self._spawn(c)
+        self._monitor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+        self._monitor.start()
+        return self
+
+    def _spawn(self, c: Child) -> None:
+        env = dict(self.env)
+        env["PYTHONUNBUFFERED"] = "1"
+        c.proc = subprocess.Popen(
+            c.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=env, text=True, bufsize=1, start_new_session=False,
+        )
+        c.started_at = time.monotonic()
+        th = threading.Thread(target=self._forward, args=(c, c.proc), daemon=True)
+        th.start()
+        c.threads.append(th)
+
+    def _forward(self, c: Child, proc: subprocess.Popen) -> None:
+        for line in proc.stdout:
+            self._say(f"{c.label:<22}| {line.rstrip()}")
+
+    def _say(self, line: str) -> None:
+        with self._out_lock:
+            self.out(line)
+
+    def _event(self, text: str) -> None:
+        self.events.append(text)
+        self._say(f"{'launcher':<22}| {text}")
+
+    # ------------------------------------------------------------- supervise
+    def _supervise(self) -> None:
+        while not self._stop.wait(0.1):
+            now = time.monotonic()
+            for c in self.children:
+                if c.gave_up or c.proc is None:
+                    if c.proc is None and not c.gave_up and now >= c.next_start:
+                        self._spawn(c)
+                    continue
+                code = c.proc.poll()
+                if code is None:
+                    if now - c.started_at > STABLE_S:
+                        c.restarts = 0
+                    continue
+                if self._stop.is_set():
+                    return
+                if code == EXIT_CONFIG:
+                    c.gave_up = True
+                    self._event(f"{c.label} cannot start (bad configuration): not restarted")
+                    continue
+                if code == 0:
+                    c.gave_up = True
+                    self._event(f"{c.label} exited")
+                    continue
+                if c.restarts >= c.max_restarts:
+                    c.gave_up = True
+                    self._event(f"{c.label} died (exit code {code}); gave up after {c.restarts} restarts")
+                    continue
+                delay = min(BACKOFF_S * 2 ** c.restarts, BACKOFF_MAX_S)
+                c.restarts += 1
+                self._event(f"{c.label} died (exit code {code}); restart {c.restarts}/"
+                            f"{c.max_restarts} in {delay:.1f} s")
+                c.proc = None
+                c.next_start = now + delay
+
+    def pids(self) -> list[int]:
+        return [c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None]
+
+    # ------------------------------------------------------------------ stop
+    def stop(self) -> None:
+        """Stop every operator process (SIGTERM, then SIGKILL) and the routers."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        procs = [c.proc for c in self.children if c.proc is not None]
+        for p in procs:
+            if p.poll() is None:
+                try:
+                    p.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + STOP_GRACE_S
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for c in self.children:
+            for th in c.threads:
+                th.join(timeout=0.2)
+        for session in self.routers.values():
+            session.close()
+        self.routers.clear()
+
+
+def run(flow: df.Dataflow, hosts: Optional[list[str]] = None,
+        until: Optional[Callable[["Launcher"], bool]] = None, timeout_s: float = 0.0) -> int:
+    """Run until Ctrl-C/SIGTERM, ``until(launcher)`` is true, or the timeout; return an exit code."""
+    stop = threading.Event()
+    reason = {"code": 0}
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    launcher = Launcher(flow, hosts)
+    try:
+        launcher.start()
+        t0 = time.monotonic()
+        while not stop.wait(0.2):
+            if until is not None and until(launcher):
+                break
+            if timeout_s and time.monotonic() - t0 > timeout_s:
+                launcher._event(f"timeout after {timeout_s:.0f} s")
+                reason["code"] = 2
+                break
+            if launcher.children and all(c.gave_up for c in launcher.children):
+                launcher._event("every operator has ended")
+                break
+    finally:
+        launcher.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return reason["code"]

@@ -1,0 +1,127 @@
+"""Zenoh sessions and routers: configuration from the dataflow's hosts.
+
+This module and :mod:`oboat.runtime` are where Oboat talks to Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import zenoh
+
+from .dataflow import Dataflow, HostSpec
+
+
+def _set(conf: zenoh.Config, key: str, value) -> None:
+    conf.insert_json5(key, json.dumps(value))
+
+
+def base_config(multicast: bool = False) -> zenoh.Config:
+    conf = zenoh.Config()
+    _set(conf, "scouting/multicast/enabled", bool(multicast))
+    return conf
+
+
+def _tls(conf: zenoh.Config, host: HostSpec, base_dir: Path, server: bool) -> None:
+    if host.tls is None:
+        return
+    ca = str((base_dir / host.tls.ca).resolve())
+    cert = str((base_dir / host.tls.cert).resolve())
+    key = str((base_dir / host.tls.key).resolve())
+    _set(conf, "transport/link/tls/root_ca_certificate", ca)
+    _set(conf, "transport/link/tls/listen_certificate", cert)
+    _set(conf, "transport/link/tls/listen_private_key", key)
+    _set(conf, "transport/link/tls/connect_certificate", cert)
+    _set(conf, "transport/link/tls/connect_private_key", key)
+    _set(conf, "transport/link/tls/enable_mtls", True)
+    # Hosts are addressed by IP on a boat's radio link; certificates name the host.
+    _set(conf, "transport/link/tls/verify_name_on_connect", False)
+
+
+def router_config(flow: Dataflow, host_name: str, listen: Optional[list[str]] = None) -> zenoh.Config:
+    """The embedded router of a listening host (joins the routers in ``connect``)."""
+    host = flow.hosts[host_name]
+    conf = base_config(host.multicast)
+    _set(conf, "mode", "router")
+    _set(conf, "listen/endpoints", list(listen if listen is not None else host.listen))
+    if host.connect:
+        _set(conf, "connect/endpoints", list(host.connect))
+    _set(conf, "adminspace/enabled", True)
+    # Keep trying the other routers forever: a boat's radio link comes and goes.
+    _set(conf, "connect/timeout_ms", -1)
+    _set(conf, "connect/exit_on_failure", False)
+    base_dir = Path(flow.source).parent if flow.source else Path(".")
+    _tls(conf, host, base_dir, server=True)
+    if host.users:
+        from .security import apply_router_security
+
+        apply_router_security(conf, host)
+    return conf
+
+
+def client_config(flow: Dataflow, host_name: str, connect: Optional[list[str]] = None) -> zenoh.Config:
+    """An operator's session on ``host_name``: a client of its host's router.
+
+    An operator on a listening host connects to that router (so boat-side
+    operators keep talking to each other when the boat's uplink drops);
+    otherwise to the routers the host connects to.
+    """
+    host = flow.hosts[host_name]
+    conf = base_config(host.multicast)
+    _set(conf, "mode", "client")
+    eps = connect if connect is not None else local_endpoints(host)
+    _set(conf, "connect/endpoints", eps)
+    _set(conf, "connect/timeout_ms", -1)
+    base_dir = Path(flow.source).parent if flow.source else Path(".")
+    if host.tls is not None and any(e.startswith("tls/") for e in eps):
+        _tls(conf, host, base_dir, server=False)
+    if host.auth is not None:
+        _set(conf, "transport/auth/usrpwd/user", host.auth.user)
+        _set(conf, "transport/auth/usrpwd/password", host.auth.password)
+    return conf
+
+
+def local_endpoints(host: HostSpec) -> list[str]:
+    """Where an operator on ``host`` connects: its own router if it has one."""
+    if host.listen:
+        return [loopback_endpoint(e) for e in host.listen]
+    return list(host.connect)
+
+
+def loopback_endpoint(endpoint: str) -> str:
+    proto, _, addr = endpoint.partition("/")
+    h, _, port = addr.rpartition(":")
+    if h in ("0.0.0.0", "[::]"):
+        h = "127.0.0.1"
+    return f"{proto}/{h}:{port}"
+
+
+def router_locators(session: zenoh.Session) -> list[str]:
+    """The endpoints a router is actually bound to (port 0 resolved), from its admin space."""
+    zid = str(session.zid())
+    for reply in session.get(f"@/{zid}/router", timeout=2.0):
+        if reply.ok is not None:
+            return list(json.loads(reply.ok.payload.to_string()).get("locators", []))
+    raise RuntimeError("router admin space did not answer")
+
+
+def open_router(listen: list[str], connect: Optional[list[str]] = None,
+                multicast: bool = False, conf: Optional[zenoh.Config] = None) -> zenoh.Session:
+    """Open a router session in this process (``tcp/127.0.0.1:0`` picks a free port)."""
+    if conf is None:
+        conf = base_config(multicast)
+        _set(conf, "mode", "router")
+        _set(conf, "listen/endpoints", list(listen))
+        if connect:
+            _set(conf, "connect/endpoints", list(connect))
+        _set(conf, "adminspace/enabled", True)
+    return zenoh.open(conf)
+
+
+def open_client(connect: list[str], multicast: bool = False) -> zenoh.Session:
+    conf = base_config(multicast)
+    _set(conf, "mode", "client")
+    _set(conf, "connect/endpoints", list(connect))
+    return zenoh.open(conf)

@@ -1,0 +1,1 @@
+from tests.runtime.ops import Relay as OPERATOR  # noqa: F401

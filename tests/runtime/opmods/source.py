@@ -1,0 +1,1 @@
+from tests.runtime.ops import Source as OPERATOR  # noqa: F401

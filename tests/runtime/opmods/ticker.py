@@ -1,0 +1,1 @@
+from tests.runtime.ops import Ticker as OPERATOR  # noqa: F401

@@ -1,0 +1,71 @@
+"""Small operators the runtime tests run as real processes."""
+
+import os
+
+import msgspec
+
+from oboat.messages import Ping
+from oboat.operator import Input, Operator, Output, timer
+
+
+class SourceParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    rate_hz: float = 50.0
+    crash_after: int = 0  # exit the process (code 3) after this many messages; 0 = never
+
+    def __post_init__(self):
+        if self.rate_hz <= 0:
+            raise ValueError("rate_hz must be > 0")
+
+
+class Source(Operator):
+    """Publishes Ping on test/ping at rate_hz."""
+
+    Params = SourceParams
+    outputs = {"ping": Output("test/ping", Ping)}
+
+    def start(self):
+        self.seq = 0
+        self.background(self.loop)
+
+    def loop(self):
+        while self.sleep(1.0 / self.params.rate_hz):
+            self.seq += 1
+            self.publish("ping", Ping(boat=self.boat, t=self.now(), seq=self.seq, sent_ns=0))
+            if self.params.crash_after and self.seq >= self.params.crash_after:
+                os._exit(3)
+
+
+class Relay(Operator):
+    """Echoes test/ping to test/pong (same seq)."""
+
+    inputs = {"ping": Input("test/ping", Ping)}
+    outputs = {"pong": Output("test/pong", Ping)}
+
+    def on_ping(self, msg: Ping):
+        self.publish("pong", msg)
+
+
+class Ticker(Operator):
+    """Publishes a Ping every 0.1 s of mission time from a timer; keeps a counter as state."""
+
+    State = Ping
+    outputs = {"tick": Output("test/tick", Ping)}
+
+    def start(self):
+        if not hasattr(self, "seq"):
+            self.seq = 0
+
+    def restore(self, state: Ping):
+        self.seq = state.seq
+
+    def snapshot(self):
+        return Ping(boat=self.boat, t=self.now(), seq=self.seq, sent_ns=0)
+
+    @timer(0.1)
+    def tick(self):
+        self.seq += 1
+        self.publish("tick", Ping(boat=self.boat, t=self.now(), seq=self.seq, sent_ns=0, data=self.host.encode()))
+        self.save_state()
+
+
+OPERATOR = Relay

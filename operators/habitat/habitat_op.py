@@ -1,0 +1,119 @@
+"""Habitat operator: labels from sonar, the logistic habitat model, validation and maps.
+
+Inputs:
+    gps     sensor/gps      GpsFix
+    water   sensor/water    WaterSample
+    sonar   sensor/sonar    Depth | FishEvent | EchoPing
+    mission state/mission   MissionStatus
+    rois    plan/rois       RoiSet
+Outputs:
+    model   habitat/model   HabitatModel     (stage-1 fit v1, refined fit v2)
+    sites   habitat/sites   SitePredictions  (stage 1: every sample; stage 2: held-out ROI samples)
+    metrics habitat/metrics Metrics          (cv_grouped, cv_random, heldout_rois, final)
+    map     habitat/map     ProbabilityMap   (one per ROI; the message carries roi_id)
+    fish    habitat/fish    FishEvent        (detected from echogram pings, when enabled)
+Parameters: HabitatParams (features, c, class_weight, label_tolerance_s/_m,
+    clock_offset_s or "estimate", grid_cell_m, n_draws, detect_from_pings +
+    detect, cv_folds, block_m, min_train, save_every, marks_csv: a CSV of
+    manual marks loaded at start; marks may also arrive as
+    FishEvent(source="manual") on sensor/sonar)
+State: operators.habitat.mission.State (raw buffers and models), saved every
+    ``save_every`` water samples and on each stage change.
+
+The logic lives in :class:`operators.habitat.mission.HabitatMission`.
+"""
+
+from __future__ import annotations
+
+from typing import Union
+
+from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Metrics,
+                            MissionStatus, ProbabilityMap, RoiSet, SitePredictions,
+                            WaterSample)
+from oboat.operator import Input, Operator, Output
+
+from .labels import read_marks_csv
+from .mission import HabitatMission, HabitatParams, State
+
+
+class Habitat(Operator):
+    Params = HabitatParams
+    State = State
+    inputs = {
+        "gps": Input("sensor/gps", GpsFix),
+        "water": Input("sensor/water", WaterSample),
+        "sonar": Input("sensor/sonar", Union[Depth, FishEvent, EchoPing]),
+        "mission": Input("state/mission", MissionStatus),
+        "rois": Input("plan/rois", RoiSet),
+    }
+    outputs = {
+        "model": Output("habitat/model", HabitatModel, history=2),
+        "sites": Output("habitat/sites", SitePredictions, history=2),
+        "metrics": Output("habitat/metrics", Metrics, history=8),
+        "map": Output("habitat/map", ProbabilityMap, history=16),
+        "fish": Output("habitat/fish", FishEvent),
+    }
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        # Built here, not in start(), so that restore() may come first.
+        self.mission = HabitatMission(self.params, self.boat, seed=self.seed, log=self.log)
+        self._since_save = 0
+
+    def start(self):
+        if self.params.marks_csv and not self.mission.events_loaded:
+            try:
+                marks, errors = read_marks_csv(self.params.marks_csv, boat=self.boat,
+                                               time_shift_s=self.params.marks_time_shift_s)
+            except OSError as exc:
+                self.log.error("cannot read marks_csv: %s", exc)
+                return
+            for line in errors:
+                self.log.warning("marks_csv %s", line)
+            for ev in marks:
+                self.mission.add_sonar(ev)
+            self.mission.events_loaded = True
+            self.log.info("loaded %d manual marks (%d bad rows)", len(marks), len(errors))
+
+    def _emit(self, pairs):
+        for output, msg in pairs:
+            self.publish(output, msg)
+
+    def on_gps(self, msg: GpsFix):
+        self.mission.add_fix(msg)
+
+    def on_water(self, msg: WaterSample):
+        self.mission.add_water(msg)
+        self._since_save += 1
+        if self._since_save >= self.params.save_every:
+            self._save()
+
+    def on_sonar(self, msg):
+        for ev in self.mission.add_sonar(msg):
+            self.publish("fish", ev)
+
+    def on_mission(self, msg: MissionStatus):
+        changed = msg.stage != self.mission.stage
+        self._emit(self.mission.on_status(msg, self.now()))
+        if changed or msg.state in ("survey_done", "done"):
+            self._save()
+
+    def on_rois(self, msg: RoiSet):
+        self._emit(self.mission.set_rois(msg, self.now()))
+        self._save()
+
+    def _save(self):
+        self._since_save = 0
+        self.save_state()
+
+    def snapshot(self) -> State:
+        return self.mission.snapshot()
+
+    def restore(self, state: State) -> None:
+        self.mission.restore(state)
+
+    def stop(self):
+        self._save()
+
+
+OPERATOR = Habitat

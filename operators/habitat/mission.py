@@ -1,0 +1,461 @@
+"""The habitat operator's logic, without the runtime: buffers, stages, outputs.
+
+:class:`HabitatMission` takes the messages the operator receives and returns
+the messages to publish as ``(output, message)`` pairs. It keeps raw
+samples only (fixes, water samples, fish events, sounder temperatures) and
+derives positions and labels when a model is fitted, so a water sample that
+arrives before the GPS fix after it still gets an interpolated position.
+
+Stages (from ``MissionStatus``):
+
+- a water sample belongs to the stage in force when it arrived;
+- ``stage == 1, state == "survey_done"``: fit on stage-1 samples, publish the
+  model (version 1), the stage-1 site predictions and grouped/random CV;
+- ``stage >= 3`` once a RoiSet is known (either order): score the stage-1
+  model on stage-2 samples inside the ROIs ("heldout_rois"), refit on all
+  samples (version + 1), publish it, one ProbabilityMap per ROI and the
+  refined model's grouped CV ("final").
+
+Clocks: a fish event from the sonar is on the sonar clock (``offset_s`` is
+sonar minus reference); a ``source == "manual"`` event is on the reference
+clock. ``clock_offset_s = "estimate"`` estimates the offset by
+cross-correlating the sounder's water temperature (Depth.water_temp_c)
+with the probe's (WaterSample.temp_c); with too little data or a weak
+correlation it falls back to 0 and says so in the log and in the metrics
+(``clock_offset_s``, ``clock_offset_r``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, Literal, Optional, Union
+
+import msgspec
+import numpy as np
+
+from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Metrics,
+                            MissionStatus, ProbabilityMap, RoiSet, SitePredictions,
+                            WaterSample)
+from operators.geodesy import LocalFrame
+
+from .detect import DetectParams, FishDetector
+from .labels import Track, estimate_offset_signals, label_samples
+from .model import DEFAULT_FEATURES, HabitatClassifier
+from .surface import fit_probability_map, inside_circle
+from .validate import compare_cv, cross_validate, evaluate_heldout, spatial_blocks
+
+#: The WaterSample fields buffered (the model may use any of them).
+WATER_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")
+#: Event clock column values.
+SONAR_CLOCK, REFERENCE_CLOCK = 0.0, 1.0
+
+
+class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Parameters of the habitat operator (seconds, metres)."""
+
+    features: tuple[str, ...] = DEFAULT_FEATURES
+    c: float = 1.0
+    class_weight: Literal["balanced", "none"] = "balanced"
+    label_tolerance_s: float = 5.0
+    label_tolerance_m: Optional[float] = None
+    clock_offset_s: Union[float, Literal["estimate"]] = 0.0
+    offset_max_s: float = 30.0
+    grid_cell_m: float = 5.0
+    map_margin_m: float = 0.0
+    n_draws: int = 64
+    detect_from_pings: bool = False
+    detect: DetectParams = msgspec.field(default_factory=DetectParams)
+    cv_folds: int = 5
+    block_m: float = 50.0
+    min_train: int = 20
+    save_every: int = 50
+    marks_csv: str = ""
+    marks_time_shift_s: float = 0.0
+
+    def __post_init__(self):
+        if not self.features:
+            raise ValueError("features must name at least one WaterSample field")
+        bad = [f for f in self.features if f not in WATER_FIELDS]
+        if bad:
+            raise ValueError(f"unknown features {bad}; choose from {list(WATER_FIELDS)}")
+        if len(set(self.features)) != len(self.features):
+            raise ValueError(f"features repeat a name: {list(self.features)}")
+        if not self.c > 0:
+            raise ValueError(f"c must be > 0, got {self.c}")
+        if not self.label_tolerance_s >= 0:
+            raise ValueError(f"label_tolerance_s must be >= 0, got {self.label_tolerance_s}")
+        if self.label_tolerance_m is not None and not self.label_tolerance_m >= 0:
+            raise ValueError(f"label_tolerance_m must be >= 0, got {self.label_tolerance_m}")
+        if isinstance(self.clock_offset_s, float) and not math.isfinite(self.clock_offset_s):
+            raise ValueError("clock_offset_s must be finite or 'estimate'")
+        for name in ("offset_max_s", "grid_cell_m", "block_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.map_margin_m < 0:
+            raise ValueError(f"map_margin_m must be >= 0, got {self.map_margin_m}")
+        if self.cv_folds < 2:
+            raise ValueError(f"cv_folds must be >= 2, got {self.cv_folds}")
+        if self.min_train < 2 or self.save_every < 1 or self.n_draws < 0:
+            raise ValueError("min_train >= 2, save_every >= 1 and n_draws >= 0 required")
+
+
+class State(msgspec.Struct, frozen=True):
+    """Everything a standby needs to take over: raw buffers (float64 bytes) and models.
+
+    ``gps`` rows: t, lat, lon; ``water``: t, stage, WATER_FIELDS (NaN = none);
+    ``events``: t, depth, strength, clock (0 sonar, 1 reference);
+    ``sonar_temp``: t, temp_c (sonar clock).
+    """
+
+    features: list[str]
+    stage: int = 0
+    gps: bytes = b""
+    water: bytes = b""
+    events: bytes = b""
+    sonar_temp: bytes = b""
+    rois: Optional[RoiSet] = None
+    model1: Optional[HabitatModel] = None
+    model: Optional[HabitatModel] = None
+    stage1_done: bool = False
+    final_done: bool = False
+    dropped: dict[str, int] = {}
+    events_loaded: bool = False
+
+
+_WIDTH = {"gps": 3, "water": 2 + len(WATER_FIELDS), "events": 4, "sonar_temp": 2}
+
+
+def _pack(rows: list, width: int) -> bytes:
+    return np.asarray(rows, dtype="<f8").reshape(-1, width).tobytes()
+
+
+def _unpack(data: bytes, width: int) -> list:
+    a = np.frombuffer(data, dtype="<f8")
+    if a.size % width:
+        raise ValueError(f"snapshot buffer of {a.size} values is not a multiple of {width}")
+    return [tuple(r) for r in a.reshape(-1, width).tolist()]
+
+
+def _f(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
+class HabitatMission:
+    """Pure habitat logic.
+
+    Parameters
+    ----------
+    params : HabitatParams
+    boat : str
+    seed : int
+        For CV shuffling and Monte Carlo draws.
+    log : logging.Logger, optional
+    """
+
+    def __init__(self, params: HabitatParams, boat: str, seed: int = 0,
+                 log: Optional[logging.Logger] = None):
+        self.params = params
+        self.boat = boat
+        self.seed = seed
+        self.log = log or logging.getLogger("oboat.habitat")
+        self.stage = 0
+        self.gps: list[tuple] = []
+        self.water: list[tuple] = []
+        self.events: list[tuple] = []
+        self.sonar_temp: list[tuple] = []
+        self.rois: Optional[RoiSet] = None
+        self.model1: Optional[HabitatModel] = None
+        self.model: Optional[HabitatModel] = None
+        self.stage1_done = False
+        self.final_done = False
+        #: Manual marks from ``marks_csv`` are in ``events`` (not loaded twice).
+        self.events_loaded = False
+        #: Inputs dropped or not usable, by reason.
+        self.dropped: dict[str, int] = {}
+        self.detector = FishDetector(params.detect)
+        #: The offset used in the last labelling and its correlation (NaN if given).
+        self.offset_s = 0.0
+        self.offset_r = float("nan")
+
+    # ------------------------------------------------------------------ inputs
+    def _drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+
+    def add_fix(self, msg: GpsFix) -> None:
+        """Buffer a fix; fixes without a position or with bad numbers are dropped."""
+        if msg.fix_quality <= 0 or msg.mode == 1:
+            return self._drop("gps_no_fix")
+        if not (math.isfinite(msg.t) and -90 < msg.lat_deg < 90 and -180 <= msg.lon_deg <= 180):
+            return self._drop("gps_bad")
+        self.gps.append((msg.t, msg.lat_deg, msg.lon_deg))
+
+    def add_water(self, msg: WaterSample) -> None:
+        """Buffer a water sample, tagged with the current stage."""
+        if not math.isfinite(msg.t):
+            return self._drop("water_bad_time")
+        vals = tuple(_f(getattr(msg, f)) for f in WATER_FIELDS)
+        if all(math.isnan(v) for v in vals):
+            return self._drop("water_empty")
+        self.water.append((msg.t, float(self.stage)) + vals)
+
+    def add_sonar(self, msg: Union[Depth, FishEvent, EchoPing]) -> list[FishEvent]:
+        """Buffer a sonar message; returns fish events detected from a ping."""
+        if not math.isfinite(msg.t):
+            self._drop("sonar_bad_time")
+            return []
+        if isinstance(msg, FishEvent):
+            clock = REFERENCE_CLOCK if msg.source == "manual" else SONAR_CLOCK
+            self.events.append((msg.t, _f(msg.depth_m), _f(msg.strength_db), clock))
+            return []
+        if isinstance(msg, Depth):
+            if msg.water_temp_c is not None and math.isfinite(msg.water_temp_c):
+                self.sonar_temp.append((msg.t, float(msg.water_temp_c)))
+            return []
+        if isinstance(msg, EchoPing):
+            if not self.params.detect_from_pings:
+                return []
+            before = self.detector.rejected
+            found = self.detector.process(msg.t, msg.amplitude_db, msg.bin_m)
+            if self.detector.rejected > before:
+                self._drop("ping_bad")
+            out = []
+            for d in found:
+                self.events.append((d.t_s, d.depth_m, d.strength_db, SONAR_CLOCK))
+                out.append(FishEvent(boat=self.boat, t=d.t_s, depth_m=d.depth_m,
+                                     strength_db=d.strength_db, source="echogram"))
+            return out
+        self._drop("sonar_unknown")
+        return []
+
+    def set_rois(self, msg: RoiSet, now_s: float) -> list[tuple[str, Any]]:
+        """Remember the ROIs; runs the final evaluation if the mission is past stage 2."""
+        self.rois = msg
+        if self.stage >= 3 and not self.final_done:
+            return self._final(now_s)
+        return []
+
+    def on_status(self, msg: MissionStatus, now_s: float) -> list[tuple[str, Any]]:
+        """Follow the mission's stage; fit and publish at stage ends."""
+        self.stage = int(msg.stage)
+        out: list[tuple[str, Any]] = []
+        if msg.stage == 1 and msg.state == "survey_done" and not self.stage1_done:
+            out += self._stage1(now_s)
+        if msg.stage >= 3 and self.rois is not None and not self.final_done:
+            out += self._final(now_s)
+        return out
+
+    # ---------------------------------------------------------------- datasets
+    def frame(self) -> Optional[LocalFrame]:
+        """The local frame at the first fix (None before any fix)."""
+        if not self.gps:
+            return None
+        return LocalFrame(self.gps[0][1], self.gps[0][2])
+
+    def dataset(self) -> dict[str, np.ndarray]:
+        """Every water sample with position, label, stage and features.
+
+        Keys: ``t, stage, east, north, lat, lon, label, X`` (X is (n, f) of
+        ``params.features``); rows without a position are left out (counted).
+        """
+        frame = self.frame()
+        W = np.asarray(self.water, float).reshape(-1, _WIDTH["water"])
+        if frame is None or W.shape[0] == 0:
+            empty = np.zeros(0)
+            return dict(t=empty, stage=empty, east=empty, north=empty, lat=empty, lon=empty,
+                        label=np.zeros(0, np.int8), X=np.zeros((0, len(self.params.features))))
+        G = np.asarray(self.gps, float)
+        ge, gn = frame.to_local(G[:, 1], G[:, 2])
+        track = Track(G[:, 0], ge, gn)
+        t = W[:, 0]
+        e, n = track.position_at(t)
+        ok = np.isfinite(e)
+        if (~ok).sum():
+            self.dropped["water_no_position"] = int((~ok).sum())
+        W, t, e, n = W[ok], t[ok], e[ok], n[ok]
+        lat, lon = frame.to_geodetic(e, n)
+        label = self._labels(t, W, track)
+        cols = [2 + WATER_FIELDS.index(f) for f in self.params.features]
+        return dict(t=t, stage=W[:, 1], east=e, north=n, lat=lat, lon=lon, label=label,
+                    X=W[:, cols])
+
+    def _labels(self, t, W, track: Track) -> np.ndarray:
+        E = np.asarray(self.events, float).reshape(-1, _WIDTH["events"])
+        self.offset_s, self.offset_r = self._offset(W)
+        # Reference-clock events are moved onto the sonar clock so one offset applies.
+        ev_t = np.where(E[:, 3] == REFERENCE_CLOCK, E[:, 0] + self.offset_s, E[:, 0])
+        return label_samples(t, ev_t, self.params.label_tolerance_s, offset_s=self.offset_s,
+                             track=track, tolerance_m=self.params.label_tolerance_m)
+
+    def _offset(self, W) -> tuple[float, float]:
+        if self.params.clock_offset_s != "estimate":
+            return float(self.params.clock_offset_s), float("nan")
+        temp = W[:, 2 + WATER_FIELDS.index("temp_c")]
+        ok = np.isfinite(temp)
+        S = np.asarray(self.sonar_temp, float).reshape(-1, 2)
+        if ok.sum() < 10 or S.shape[0] < 10:
+            self.log.warning("clock offset: too few temperature pairs (%d probe, %d sonar); "
+                             "using 0 s", int(ok.sum()), S.shape[0])
+            return 0.0, float("nan")
+        try:
+            off, r = estimate_offset_signals(W[ok, 0], temp[ok], S[:, 0], S[:, 1],
+                                             max_offset_s=self.params.offset_max_s,
+                                             step_s=0.1)
+        except ValueError as exc:
+            self.log.warning("clock offset: %s; using 0 s", exc)
+            return 0.0, float("nan")
+        if r < 0.5:
+            self.log.warning("clock offset: weak correlation %.2f; using 0 s", r)
+            return 0.0, r
+        self.log.info("clock offset: sonar - reference = %.2f s (r = %.3f)", off, r)
+        return off, r
+
+    def _complete(self, ds, sel) -> np.ndarray:
+        return sel & ~np.isnan(ds["X"]).any(axis=1)
+
+    def _fit(self, X, y, what: str) -> Optional[HabitatClassifier]:
+        if len(y) < self.params.min_train or np.unique(y).size < 2:
+            self.log.warning("cannot fit on %s: %d samples, %d with fish", what, len(y),
+                             int(np.sum(y)))
+            self._drop("fit_skipped")
+            return None
+        cw = None if self.params.class_weight == "none" else "balanced"
+        return HabitatClassifier(feature_names=list(self.params.features), C=self.params.c,
+                                 class_weight=cw).fit(X, y)
+
+    def _metrics(self, name: str, now_s: float, result, extra=None) -> Metrics:
+        values, cm = result
+        values = dict(values)
+        values.update(extra or {})
+        return Metrics(boat=self.boat, t=now_s, name=name, values=values, confusion=cm)
+
+    # ------------------------------------------------------------------ stages
+    def _stage1(self, now_s: float) -> list[tuple[str, Any]]:
+        ds = self.dataset()
+        sel = self._complete(ds, ds["stage"] == 1)
+        X, y = ds["X"][sel], ds["label"][sel]
+        model = self._fit(X, y, "stage 1")
+        if model is None:
+            return []
+        self.stage1_done = True
+        self.model1 = self.model = model.to_message(
+            boat=self.boat, t=now_s, version=1,
+            trained_on=f"stage 1: {len(y)} samples, {int(y.sum())} with fish")
+        sites = SitePredictions(
+            boat=self.boat, t=now_s, model_version=1, stage=1,
+            lat_deg=ds["lat"][sel].tolist(), lon_deg=ds["lon"][sel].tolist(),
+            p_fish=model.p_fish(X).tolist(), observed=[int(v) for v in y])
+        groups = spatial_blocks(ds["east"][sel], ds["north"][sel], self.params.block_m)
+        cv = compare_cv(X, y, groups, n_splits=self.params.cv_folds, seed=self.seed,
+                        estimator=model)
+        extra = {"clock_offset_s": self.offset_s, "clock_offset_r": self.offset_r,
+                 "block_m": self.params.block_m}
+        return [("model", self.model), ("sites", sites),
+                ("metrics", self._metrics("cv_grouped", now_s, cv["cv_grouped"], extra)),
+                ("metrics", self._metrics("cv_random", now_s, cv["cv_random"], extra))]
+
+    def _roi_of(self, ds, frame: LocalFrame) -> np.ndarray:
+        """ROI id of each sample (nearest containing centre), -1 outside every ROI."""
+        rid = np.full(len(ds["t"]), -1, np.int64)
+        best = np.full(len(ds["t"]), np.inf)
+        for roi in self.rois.rois:
+            ce, cn = frame.to_local(roi.lat_deg, roi.lon_deg)
+            d = np.hypot(ds["east"] - ce, ds["north"] - cn)
+            take = (d <= roi.radius_m) & (d < best)
+            rid[take] = roi.roi_id
+            best[take] = d[take]
+        return rid
+
+    def _final(self, now_s: float) -> list[tuple[str, Any]]:
+        out: list[tuple[str, Any]] = []
+        if self.model1 is None:
+            out += self._stage1(now_s)
+            if self.model1 is None:
+                return out
+        ds = self.dataset()
+        frame = self.frame()
+        rid = self._roi_of(ds, frame)
+        complete = self._complete(ds, np.ones(len(rid), bool))
+        held = complete & (ds["stage"] == 2) & (rid >= 0)
+        m1 = HabitatClassifier.from_message(self.model1)
+        if held.any():
+            res = evaluate_heldout(m1, ds["X"][held], ds["label"][held], rid[held])
+            out.append(("metrics", self._metrics("heldout_rois", now_s, res,
+                                                 {"model_version": float(self.model1.version)})))
+            out.append(("sites", SitePredictions(
+                boat=self.boat, t=now_s, model_version=self.model1.version, stage=2,
+                lat_deg=ds["lat"][held].tolist(), lon_deg=ds["lon"][held].tolist(),
+                p_fish=m1.p_fish(ds["X"][held]).tolist(),
+                observed=[int(v) for v in ds["label"][held]])))
+        else:
+            self.log.warning("no stage-2 samples inside the ROIs: nothing held out to score")
+        train = complete & (ds["stage"] >= 1)
+        X, y = ds["X"][train], ds["label"][train]
+        refined = self._fit(X, y, "all stages")
+        self.final_done = True
+        if refined is None:
+            return out
+        version = self.model1.version + 1
+        self.model = refined.to_message(
+            boat=self.boat, t=now_s, version=version,
+            trained_on=f"stages 1-2: {len(y)} samples, {int(y.sum())} with fish, "
+                       f"ROIs {[r.roi_id for r in self.rois.rois]}")
+        out.append(("model", self.model))
+        # Groups: each ROI is one group; the rest are spatial blocks (ids after the ROIs').
+        blocks = spatial_blocks(ds["east"][train], ds["north"][train], self.params.block_m)
+        r = rid[train]
+        groups = np.where(r >= 0, r, blocks + (int(rid.max()) + 1 if rid.size else 0))
+        res = cross_validate(X, y, groups=groups, n_splits=self.params.cv_folds,
+                             seed=self.seed, estimator=refined)
+        out.append(("metrics", self._metrics("final", now_s, res, {
+            "model_version": float(version), "n_train": float(len(y)),
+            "n_positive": float(y.sum())})))
+        for roi in self.rois.rois:
+            pm = self._map(refined, frame, roi, ds, complete, now_s)
+            if pm is not None:
+                out.append(("map", pm))
+        return out
+
+    def _map(self, model, frame, roi, ds, complete, now_s) -> Optional[ProbabilityMap]:
+        ce, cn = frame.to_local(roi.lat_deg, roi.lon_deg)
+        # Samples a little beyond the circle still inform its edge.
+        near = complete & inside_circle(ds["east"], ds["north"], float(ce), float(cn),
+                                        1.5 * roi.radius_m + self.params.map_margin_m)
+        try:
+            return fit_probability_map(
+                model, frame, roi, ds["east"][near], ds["north"][near], ds["X"][near],
+                cell_m=self.params.grid_cell_m, boat=self.boat, t=now_s,
+                n_draws=self.params.n_draws, seed=self.seed + roi.roi_id,
+                margin_m=self.params.map_margin_m)
+        except ValueError as exc:
+            self.log.warning("no map for ROI %d: %s", roi.roi_id, exc)
+            self._drop("map_skipped")
+            return None
+
+    # -------------------------------------------------------------- migration
+    def n_samples(self) -> int:
+        return len(self.water)
+
+    def snapshot(self) -> State:
+        return State(features=list(self.params.features), stage=self.stage,
+                     gps=_pack(self.gps, 3), water=_pack(self.water, _WIDTH["water"]),
+                     events=_pack(self.events, 4), sonar_temp=_pack(self.sonar_temp, 2),
+                     rois=self.rois, model1=self.model1, model=self.model,
+                     stage1_done=self.stage1_done, final_done=self.final_done,
+                     dropped=dict(self.dropped), events_loaded=self.events_loaded)
+
+    def restore(self, state: State) -> None:
+        if list(state.features) != list(self.params.features):
+            # Buffers hold every field, so only the fitted models depend on features.
+            self.log.warning("snapshot was made with features %s, now %s",
+                             state.features, list(self.params.features))
+        self.stage = state.stage
+        self.gps = _unpack(state.gps, 3)
+        self.water = _unpack(state.water, _WIDTH["water"])
+        self.events = _unpack(state.events, 4)
+        self.sonar_temp = _unpack(state.sonar_temp, 2)
+        self.rois = state.rois
+        self.model1, self.model = state.model1, state.model
+        self.stage1_done, self.final_done = state.stage1_done, state.final_done
+        self.dropped = dict(state.dropped)
+        self.events_loaded = state.events_loaded

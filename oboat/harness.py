@@ -77,12 +77,22 @@ class Harness(Binding):
             self.op.start()
         return self
 
-    def feed(self, input_name: str, msg: Any) -> None:
-        """Deliver ``msg`` to ``on_<input_name>`` as the runtime would."""
+    def feed(self, input_name: str, msg: Any, key: Optional[str] = None) -> None:
+        """Deliver ``msg`` to ``on_<input_name>`` as the runtime would.
+
+        ``key`` is the sample's key for a ``with_key`` input (default: the
+        input's key resolved for the operator's boat).
+        """
         if input_name not in self.cls.inputs:
             raise KeyError(f"{self.cls.__name__} has no input {input_name!r}")
+        inp = self.cls.inputs[input_name]
         with self.op.lock:
-            getattr(self.op, f"on_{input_name}")(msg)
+            if inp.with_key:
+                from .keys import resolve
+
+                getattr(self.op, f"on_{input_name}")(msg, key or resolve(self.op.boat, inp.key))
+            else:
+                getattr(self.op, f"on_{input_name}")(msg)
 
     def advance(self, dt_s: float, step_s: Optional[float] = None) -> None:
         """Advance mission time by ``dt_s``, firing due timers in time order."""

@@ -18,10 +18,15 @@ import msgspec
 
 @dataclass(frozen=True)
 class Input:
-    """An input: key (relative to ``oboat/<boat>/`` unless absolute) and message type."""
+    """An input: key (relative to ``oboat/<boat>/`` unless absolute) and message type.
+
+    ``with_key=True`` passes the sample's key too: ``on_<name>(msg, key)``
+    (for wildcard inputs such as the recorder's).
+    """
 
     key: str
     type: Any
+    with_key: bool = False
 
 
 @dataclass(frozen=True)

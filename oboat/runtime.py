@@ -121,7 +121,7 @@ class Node(Binding):
 
         for iname, inp in self.cls.inputs.items():
             key = keys.resolve(self.boat, inp.key)
-            self._declared.append(s.declare_subscriber(key, self._input_callback(iname, inp.type)))
+            self._declared.append(s.declare_subscriber(key, self._input_callback(iname, inp)))
 
         if isinstance(self.clock, SimClock):
             self._declared.append(s.declare_subscriber("oboat/*/sim/clock", self._on_clock))
@@ -163,9 +163,10 @@ class Node(Binding):
         return self
 
     # -------------------------------------------------------------- callbacks
-    def _input_callback(self, iname: str, typ: Any) -> Callable:
-        dec = codec.decoder(typ)
+    def _input_callback(self, iname: str, inp: Any) -> Callable:
+        dec = codec.decoder(inp.type)
         handler_name = f"on_{iname}"
+        with_key = inp.with_key
 
         def callback(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
@@ -183,7 +184,10 @@ class Node(Binding):
                 if self._op is not op:
                     return
                 try:
-                    getattr(op, handler_name)(msg)
+                    if with_key:
+                        getattr(op, handler_name)(msg, key)
+                    else:
+                        getattr(op, handler_name)(msg)
                 except Exception:
                     self.errors[handler_name] += 1
                     log.exception("%s: error in %s on %s", self.name, handler_name, key)

@@ -53,7 +53,7 @@ class SonarParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     transducer_depth_m: float = 0.1
     p_detect: float = 0.9
     ts_fish_db: float = -42.0
-    max_range_m: float = 20.0
+    max_range_m: float = 15.0
     bin_m: float = 0.1
     noise_floor_db: float = -85.0
     noise_sd_db: float = 2.0

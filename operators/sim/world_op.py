@@ -1,0 +1,342 @@
+"""World operator: runs the simulated lake and boats, and is the mission clock.
+
+Inputs:
+    ``oboat/*/cmd/thrusters`` (ThrusterCommand): thrust per thruster for a
+    boat of this world (other boats' commands are ignored).
+    ``sim/inject`` (Event): ``kind="fail_thruster"``, ``text="<index>"`` makes
+    a thruster of ``msg.boat`` fail now.
+Outputs:
+    ``sim/clock`` (ClockTick, ~20 Hz wall): the mission clock every operator follows.
+    ``sim/truth`` (TruePose, every ``truth_period_s`` of mission time, one per boat;
+    ``msg.boat`` says which): ground truth for tests and viz, never for the pilot.
+Parameters: WorldOpParams (world, speedup, boats, device ports, rates).
+
+Emulated devices (``operators.sim.devices`` behind ``serial_server``), one
+set per boat on 127.0.0.1 (port 0 = ephemeral, -1 = off; boat ``k`` of a
+fleet adds ``100 k`` to fixed ports): GPS RMC/VTG/GGA, heading HDT/ROT,
+sonar DBT/DPT/MTW/$POFSH/$POECH, EZO pH/DO/EC/RTD, Modbus turbidity and the
+motor controller ($POTHR in, $POESC/$POBAT out). The bound URLs are in
+``self.device_urls`` and logged at start.
+
+Time: the world advances its own sim time by stepping physics in a
+``background`` loop paced against the wall clock: ``physics_dt_s`` of sim
+time every ``physics_dt_s / speedup`` s of wall time. This loop is the one
+place in Oboat that reads the wall clock (``time.monotonic``), because it
+*is* the clock source: the runtime derives everyone's mission clock from its
+``ClockTick``s. With ``paced: false`` nothing runs by itself and a test
+drives the world with :meth:`World.run_for`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Callable, Optional
+
+import msgspec
+
+from oboat import messages as m
+from oboat.operator import Input, Operator, Output
+
+from . import devices
+from .serial_server import SerialServer
+from .world import World, WorldParams
+
+#: Fixed ports of boat 0's devices (boat k adds 100 k); the drivers' defaults.
+DEFAULT_PORTS = {"gps": 5601, "heading": 5602, "sonar": 5603, "motor": 5604,
+                 "ph": 5610, "do": 5611, "ec": 5612, "rtd": 5613, "turbidity": 5614}
+
+
+class DevicePorts(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """TCP ports of the emulated devices (0 = ephemeral, -1 = not served)."""
+
+    gps: int = DEFAULT_PORTS["gps"]
+    heading: int = DEFAULT_PORTS["heading"]
+    sonar: int = DEFAULT_PORTS["sonar"]
+    motor: int = DEFAULT_PORTS["motor"]
+    ph: int = DEFAULT_PORTS["ph"]
+    do: int = DEFAULT_PORTS["do"]
+    ec: int = DEFAULT_PORTS["ec"]
+    rtd: int = DEFAULT_PORTS["rtd"]
+    turbidity: int = DEFAULT_PORTS["turbidity"]
+
+    def __post_init__(self):
+        for k in DEFAULT_PORTS:
+            p = getattr(self, k)
+            if not -1 <= p <= 65535:
+                raise ValueError(f"devices.{k}: port must be -1 (off), 0 (ephemeral) or 1..65535")
+
+
+class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Parameters of the world operator.
+
+    Parameters
+    ----------
+    world : WorldParams
+        The lake, physics, disturbances, failures (see ``world.py``).
+    lake : str
+        Shortcut for ``world.lake`` ("" = keep ``world``'s).
+    speedup : float
+        Mission time runs this many times faster than wall time.
+    boats : list of str
+        Boats of this world ([] = the operator's own boat).
+    devices : DevicePorts
+    paced : bool
+        False: no background loop (tests drive ``run_for``).
+    gps_period_s, heading_period_s, sonar_period_s, probe_period_s, truth_period_s : float
+        Mission-time periods of the GPS epochs (5 Hz), heading (10 Hz), sonar
+        pings, EZO continuous readings (1 s) and ground truth.
+    echogram : bool
+        Send a $POECH echogram with every sonar ping.
+    tick_period_wall_s : float
+        Wall period of ClockTick messages.
+    """
+
+    world: WorldParams = WorldParams()
+    lake: str = ""
+    speedup: float = 30.0
+    boats: list[str] = []
+    devices: DevicePorts = DevicePorts()
+    paced: bool = True
+    gps_period_s: float = 0.2
+    heading_period_s: float = 0.1
+    sonar_period_s: float = 0.2
+    probe_period_s: float = 1.0
+    truth_period_s: float = 0.5
+    echogram: bool = True
+    tick_period_wall_s: float = 0.05
+
+    def __post_init__(self):
+        if not (0 < self.speedup <= 1000 and math.isfinite(self.speedup)):
+            raise ValueError(f"speedup must be in (0, 1000], got {self.speedup}")
+        for k in ("gps_period_s", "heading_period_s", "sonar_period_s", "probe_period_s",
+                  "truth_period_s", "tick_period_wall_s"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
+        if len(set(self.boats)) != len(self.boats):
+            raise ValueError(f"boats must be distinct, got {self.boats}")
+
+
+class _BoatDevices:
+    """The emulators and servers of one boat."""
+
+    def __init__(self):
+        self.gps = devices.NmeaGpsEmulator()
+        self.heading = devices.HeadingEmulator()
+        self.sonar: Optional[devices.SonarEmulator] = None
+        self.ezo: dict[str, devices.EzoEmulator] = {}
+        self.servers: dict[str, SerialServer] = {}
+
+
+class WorldOp(Operator):
+    Params = WorldOpParams
+    inputs = {"thrusters": Input("oboat/*/cmd/thrusters", m.ThrusterCommand),
+              "inject": Input("sim/inject", m.Event)}
+    outputs = {"clock": Output("sim/clock", m.ClockTick),
+               "truth": Output("sim/truth", m.TruePose)}
+
+    def start(self) -> None:
+        p = self.params
+        wp = msgspec.structs.replace(p.world, lake=p.lake) if p.lake else p.world
+        self.boats = list(p.boats) or [self.boat]
+        self.world = World(wp, self.seed, self.boats)
+        self.lag_events = 0
+        self._wake = threading.Event()
+        self._due: dict[tuple[str, str], float] = {}
+        self.devices: dict[str, _BoatDevices] = {}
+        self.device_urls: dict[str, dict[str, str]] = {}
+        try:
+            for k, boat in enumerate(self.boats):
+                self._serve_boat(boat, k)
+        except OSError:
+            self._close_servers()
+            raise
+        t = self.world.truth
+        self.log.info("world: lake %s (%.0f m^2, seed %d), %d schools, hotspots %d, boats %s",
+                      self.world.lake.name, self.world.lake.area_m2, self.seed,
+                      len(self.world.schools), len(t.hotspots_en), ", ".join(self.boats))
+        for boat, urls in self.device_urls.items():
+            self.log.info("world: devices of %s: %s", boat,
+                          ", ".join(f"{k}={u}" for k, u in urls.items()))
+        self._publish_tick()
+        if p.paced:
+            self.background(self._pace_loop, "world-pacing")
+
+    # ------------------------------------------------------------- devices
+    def _serve_boat(self, boat: str, k: int) -> None:
+        world, ports = self.world, self.params.devices
+        dev = _BoatDevices()
+        self.devices[boat] = dev
+        urls: dict[str, str] = {}
+
+        def serve(name: str, handler: Optional[Callable[[bytes], bytes]]) -> None:
+            port = getattr(ports, name)
+            if port < 0:
+                return
+            srv = SerialServer(handler, port=port + 100 * k if port > 0 else 0).start()
+            dev.servers[name] = srv
+            urls[name] = srv.url
+
+        def locked(fn):
+            def call(*a):
+                with self.lock:
+                    return fn(*a)
+            return call
+
+        serve("gps", None)
+        serve("heading", None)
+        dev.sonar = devices.SonarEmulator(offset_m=world.params.sonar.transducer_depth_m)
+        serve("sonar", None)
+        reading = locked(lambda key: world.water_reading(boat)[key])
+        for kind, key in (("ph", "ph"), ("do", "do_mgl"), ("ec", "ec_us_cm"), ("rtd", "temp_c")):
+            dev.ezo[kind] = devices.EzoEmulator(kind, lambda key=key: reading(key))
+            serve(kind, locked(dev.ezo[kind].handle))
+        turb = devices.ModbusTurbidityEmulator(lambda: reading("turbidity_ntu"),
+                                               lambda: reading("temp_c"))
+        serve("turbidity", locked(turb.handle))
+
+        def read_esc():
+            rpm, amps = world.esc(boat)
+            volts = world.battery(boat)[0]
+            return [(float(r), float(a), volts) for r, a in zip(rpm, amps)]
+
+        motor = devices.MotorControllerEmulator(
+            len(world.params.hull.thrusters), lambda thrust: world.command(boat, thrust),
+            read_esc, lambda: world.battery(boat))
+        serve("motor", locked(motor.handle))
+        self.device_urls[boat] = urls
+
+    def _emit_devices(self) -> None:
+        """Push every stream whose mission-time period has come (caller holds the lock)."""
+        p, world, t = self.params, self.world, self.world.t_s
+        for boat, dev in self.devices.items():
+            if self._due_now(boat, "gps", p.gps_period_s) and "gps" in dev.servers:
+                fix = world.gnss_fix(boat)
+                if fix is None:
+                    data = dev.gps.sentences(t, None, None, None, None, 0, None, world.utc_s)
+                else:
+                    data = dev.gps.sentences(t, fix.lat_deg, fix.lon_deg, fix.speed_mps,
+                                             fix.course_deg, 1, fix.hdop, fix.utc_s)
+                dev.servers["gps"].write(data)
+            if self._due_now(boat, "heading", p.heading_period_s) and "heading" in dev.servers:
+                pose = world.pose(boat)
+                dev.servers["heading"].write(dev.heading.sentences(pose.heading_deg, pose.rate_dps))
+            if self._due_now(boat, "sonar", p.sonar_period_s) and "sonar" in dev.servers:
+                fish = [(d.depth_m, d.strength_db) for d in world.fish(boat)]
+                ping = ((world.params.sonar.bin_m, [float(a) for a in world.echogram(boat)])
+                        if p.echogram else None)
+                data = dev.sonar.sentences(world.depth_below_transducer_m(boat),
+                                           world.water(boat)["temp_c"], world.utc_s, fish, ping)
+                dev.servers["sonar"].write(data)
+            if self._due_now(boat, "probes", p.probe_period_s):
+                for kind, ezo in dev.ezo.items():
+                    if kind in dev.servers:
+                        line = ezo.continuous()
+                        if line:
+                            dev.servers[kind].write(line)
+            if self._due_now(boat, "truth", p.truth_period_s):
+                self.publish("truth", self._true_pose(boat))
+
+    def _due_now(self, boat: str, stream: str, period_s: float) -> bool:
+        t = self.world.t_s
+        due = self._due.get((boat, stream), 0.0)
+        if t + 1e-9 < due:
+            return False
+        nxt = due + period_s
+        if nxt <= t:  # after a stall, skip the missed epochs rather than burst
+            nxt = t - (t % period_s) + period_s
+        self._due[(boat, stream)] = nxt
+        return True
+
+    def _true_pose(self, boat: str) -> m.TruePose:
+        pose = self.world.pose(boat)
+        return m.TruePose(boat=boat, t=self.world.t_s, lat_deg=pose.lat_deg,
+                          lon_deg=pose.lon_deg, heading_deg=pose.heading_deg,
+                          speed_mps=pose.speed_mps,
+                          energy_wh=self.world.battery(boat)[1],
+                          east_m=pose.east_m, north_m=pose.north_m)
+
+    # ------------------------------------------------------------- running
+    def run_for(self, dt_s: float) -> None:
+        """Step the world ``dt_s`` of mission time, emitting devices and truth (tests, ``paced: false``)."""
+        dt = self.world.params.physics_dt_s
+        n = max(1, int(round(dt_s / dt)))
+        with self.lock:
+            for _ in range(n):
+                self.world.step(dt)
+                self._emit_devices()
+        self._publish_tick()
+
+    def _publish_tick(self, running: bool = True) -> None:
+        self.publish("clock", m.ClockTick(boat=self.boat, t=self.world.t_s,
+                                          speedup=self.params.speedup, running=running))
+
+    def _pace_loop(self) -> None:
+        p = self.params
+        dt = self.world.params.physics_dt_s
+        # The clock source: the one wall-clock read in Oboat (see the module docstring).
+        wall0, sim0 = time.monotonic(), self.world.t_s
+        last_tick = -math.inf
+        max_lag_s = max(1.0, 10 * dt)
+        while not self.stopping:
+            now = time.monotonic()
+            target = sim0 + (now - wall0) * p.speedup
+            with self.lock:
+                steps = 0
+                while self.world.t_s + dt <= target + 1e-9 and steps < 20:
+                    self.world.step(dt)
+                    self._emit_devices()
+                    steps += 1
+                behind = target - self.world.t_s
+            if behind > max_lag_s:
+                # Cannot keep up: re-anchor (mission time slows) instead of bursting.
+                self.lag_events += 1
+                wall0, sim0 = now, self.world.t_s
+            if now - last_tick >= p.tick_period_wall_s:
+                self._publish_tick()
+                last_tick = now
+            next_step_wall = wall0 + (self.world.t_s + dt - sim0) / p.speedup
+            wait = min(next_step_wall - time.monotonic(), p.tick_period_wall_s)
+            if wait > 0:
+                self._wake.wait(wait)
+
+    # -------------------------------------------------------------- inputs
+    def on_thrusters(self, msg: m.ThrusterCommand) -> None:
+        if msg.boat not in self.world.boats:
+            return
+        n = len(self.world.params.hull.thrusters)
+        if len(msg.thrust_n) != n:
+            self._reject("cmd/thrusters", f"{len(msg.thrust_n)} thrusts for {n} thrusters")
+            return
+        self.world.command(msg.boat, msg.thrust_n)
+
+    def on_inject(self, msg: m.Event) -> None:
+        if msg.kind != "fail_thruster":
+            self._reject("sim/inject", f"unknown injection {msg.kind!r}")
+            return
+        try:
+            self.world.fail_thruster(msg.boat, int(msg.text))
+        except (ValueError, KeyError) as exc:
+            self._reject("sim/inject", str(exc))
+            return
+        self.log.info("world: thruster %s of %s failed (injected at t=%.1f s)",
+                      msg.text, msg.boat, self.world.t_s)
+
+    def _reject(self, key: str, why: str) -> None:
+        self.dropped[key] = self.dropped.get(key, 0) + 1
+        self.log.warning("world: dropped %s (%d so far): %s", key, self.dropped[key], why)
+
+    # ---------------------------------------------------------------- stop
+    def _close_servers(self) -> None:
+        for dev in self.devices.values():
+            for srv in dev.servers.values():
+                srv.close()
+
+    def stop(self) -> None:
+        self._wake.set()
+        self._publish_tick(running=False)
+        self._close_servers()
+
+
+OPERATOR = WorldOp

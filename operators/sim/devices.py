@@ -227,7 +227,8 @@ class SonarEmulator:
                   utc_s: Optional[float] = None,
                   fish: Sequence[tuple[float, float]] = (),
                   ping: Optional[tuple[float, Sequence[float]]] = None) -> bytes:
-        out = dbt(depth_m, self.talker) + dpt(depth_m, self.offset_m, None, self.talker)
+        # DPT first: a reader that prefers DPT then never reports this ping twice
+        out = dpt(depth_m, self.offset_m, None, self.talker) + dbt(depth_m, self.talker)
         if water_temp_c is not None:
             out += mtw(water_temp_c, self.talker)
         for depth, strength in fish:

@@ -1,0 +1,48 @@
+"""GPS driver operator: NMEA GGA/RMC/GLL/VTG/GSA/ZDA -> merged fixes.
+
+Inputs:  (none)
+Outputs: sensor/gps (GpsFix), one per receiver epoch with a position
+Parameters: GpsParams (port URL or replay file, baud, speed factor)
+
+Epochs without a fix (mode 1) are counted in ``no_fix``, not published.
+"""
+
+from __future__ import annotations
+
+from oboat.messages import GpsFix
+from oboat.operator import Output
+
+from .nmea import FixMerger, epoch_to_fix
+from .stream import NmeaPortOperator, NmeaPortParams
+
+
+class GpsParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
+    port: str = "socket://127.0.0.1:5601"
+    baud: int = 4800
+
+
+class Gps(NmeaPortOperator):
+    Params = GpsParams
+    outputs = {"fix": Output("sensor/gps", GpsFix, history=10)}
+
+    def start(self) -> None:
+        self.merger = FixMerger()
+        self.no_fix = 0
+        super().start()
+
+    def handle(self, record) -> None:
+        self._publish(self.merger.add(record))
+
+    def end_of_replay(self) -> None:
+        self._publish(self.merger.flush())
+
+    def _publish(self, epochs) -> None:
+        for e in epochs:
+            fix = epoch_to_fix(e, self.boat, self.now())
+            if fix is None:
+                self.no_fix += 1
+            else:
+                self.publish("fix", fix)
+
+
+OPERATOR = Gps

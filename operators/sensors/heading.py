@@ -1,0 +1,70 @@
+"""Heading operator: NMEA HDT / HDG / HDM (+ ROT) -> Heading.
+
+Inputs:  (none)
+Outputs: sensor/heading (Heading), one per heading sentence, with the latest
+         rate of turn (ROT, deg/min -> deg/s) when one has been received
+Parameters: HeadingParams (port URL or replay file, baud, speed factor,
+            variation_deg to make magnetic headings true when the sentence lacks it)
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+from oboat.messages import Heading
+from oboat.operator import Output
+
+from .nmea import Hdg, Hdm, Hdt, Rot
+from .stream import NmeaPortOperator, NmeaPortParams
+
+
+class HeadingParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
+    port: str = "socket://127.0.0.1:5602"
+    baud: int = 4800
+    variation_deg: Optional[float] = None  # + east; applied to HDM and to HDG without variation
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.variation_deg is not None and not (
+                math.isfinite(self.variation_deg) and abs(self.variation_deg) <= 90.0):
+            raise ValueError(f"variation_deg must be within +-90, got {self.variation_deg}")
+
+
+class HeadingOp(NmeaPortOperator):
+    Params = HeadingParams
+    outputs = {"heading": Output("sensor/heading", Heading)}
+
+    def start(self) -> None:
+        self.rate_dps: Optional[float] = None
+        super().start()
+
+    def handle(self, rec) -> None:
+        var = self.params.variation_deg
+        if isinstance(rec, Rot):
+            self.rate_dps = rec.rate_dpm / 60.0 if rec.valid and rec.rate_dpm is not None else None
+            return
+        if isinstance(rec, Hdt):
+            heading, true = rec.heading_deg, True
+        elif isinstance(rec, Hdg):
+            if rec.true_heading_deg is not None:
+                heading, true = rec.true_heading_deg, True
+            elif rec.heading_deg is not None and var is not None:
+                heading, true = rec.heading_deg + (rec.deviation_deg or 0.0) + var, True
+            elif rec.heading_deg is not None:
+                heading, true = rec.heading_deg + (rec.deviation_deg or 0.0), False
+            else:
+                return
+        elif isinstance(rec, Hdm):
+            if rec.heading_deg is None:
+                return
+            heading, true = (rec.heading_deg + var, True) if var is not None else (rec.heading_deg, False)
+        else:
+            return
+        if heading is None:
+            return
+        self.publish("heading", Heading(boat=self.boat, t=self.now(), heading_deg=heading % 360.0,
+                                        rate_dps=self.rate_dps, true=true))
+
+
+OPERATOR = HeadingOp

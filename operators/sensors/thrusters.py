@@ -1,0 +1,92 @@
+"""Motor bridge operator: thrust commands to the motor controller, its telemetry back.
+
+Inputs:  cmd/thrusters (ThrusterCommand) -> ``$POTHR`` line on the serial port
+Outputs: sensor/thrusters (ThrusterStatus) from ``$POESC`` lines,
+         sensor/battery (Battery) from ``$POBAT`` lines
+Parameters: ThrustersParams (port URL or replay file, baud, n_thrusters,
+            max_thrust_n: commands are clamped to +-max)
+
+The controller answers every command with one ``$POESC`` per thruster and
+one ``$POBAT``; a status is published when ``$POBAT`` closes the batch.
+Commands of the wrong length or with non-finite values are dropped and
+counted (``rejected``); commands while the port is down are counted (``unsent``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from oboat.messages import Battery, ThrusterCommand, ThrusterStatus
+from oboat.operator import Input, Output
+
+from .proprietary import BatteryTelemetry, EscTelemetry, build_pothr
+from .stream import NmeaPortOperator, NmeaPortParams
+
+
+class ThrustersParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
+    port: str = "socket://127.0.0.1:5604"
+    baud: int = 115200
+    n_thrusters: int = 4
+    max_thrust_n: float = 40.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 1 <= self.n_thrusters <= 16:
+            raise ValueError(f"n_thrusters must be 1..16, got {self.n_thrusters}")
+        if not (math.isfinite(self.max_thrust_n) and self.max_thrust_n > 0):
+            raise ValueError(f"max_thrust_n must be > 0, got {self.max_thrust_n}")
+
+
+class Thrusters(NmeaPortOperator):
+    Params = ThrustersParams
+    inputs = {"cmd": Input("cmd/thrusters", ThrusterCommand)}
+    outputs = {"status": Output("sensor/thrusters", ThrusterStatus),
+               "battery": Output("sensor/battery", Battery)}
+
+    def start(self) -> None:
+        n = self.params.n_thrusters
+        self.rpm = [math.nan] * n
+        self.current_a = [math.nan] * n
+        self.voltage_v = [math.nan] * n
+        self.seq = 0
+        self.rejected = 0
+        self.unsent = 0
+        super().start()
+
+    def on_cmd(self, msg: ThrusterCommand) -> None:
+        p = self.params
+        if len(msg.thrust_n) != p.n_thrusters or not all(math.isfinite(t) for t in msg.thrust_n):
+            self.rejected += 1
+            self.log.warning("dropped thruster command %s (expected %d finite values)",
+                             msg.thrust_n, p.n_thrusters)
+            return
+        thrust = [max(-p.max_thrust_n, min(p.max_thrust_n, t)) for t in msg.thrust_n]
+        if self.port is None:
+            self.unsent += 1
+            return
+        self.seq += 1
+        try:
+            self.port.write(build_pothr(self.seq, thrust))
+        except Exception as exc:  # noqa: BLE001 - the read loop reconnects
+            self.unsent += 1
+            self.log.warning("cannot send thrust: %s", exc)
+
+    def handle(self, rec) -> None:
+        if isinstance(rec, EscTelemetry):
+            if rec.index < self.params.n_thrusters:
+                self.rpm[rec.index] = rec.rpm
+                self.current_a[rec.index] = rec.current_a
+                self.voltage_v[rec.index] = rec.voltage_v
+            else:
+                self.rejected += 1
+        elif isinstance(rec, BatteryTelemetry):
+            t = self.now()
+            volts = [v for v in self.voltage_v if not math.isnan(v)]
+            self.publish("status", ThrusterStatus(
+                boat=self.boat, t=t, rpm=list(self.rpm), current_a=list(self.current_a),
+                voltage_v=sum(volts) / len(volts) if volts else None))
+            self.publish("battery", Battery(boat=self.boat, t=t, voltage_v=rec.voltage_v,
+                                            energy_wh=rec.energy_wh, capacity_wh=rec.capacity_wh))
+
+
+OPERATOR = Thrusters

@@ -1,0 +1,104 @@
+"""Energy model of a route and the budget it must fit.
+
+A route's energy is propulsion per metre at the cruise speed, plus a cost
+per degree of heading change at each turning point, plus the hotel load
+(electronics, sensors, radio) for the time under way::
+
+    E = L * (wh_per_m + hotel_w / (3600 * speed_mps)) + sum |turn| * wh_per_turn_deg
+
+The budget is the battery's energy less a reserve fraction. The dock reserve
+("from anywhere on the route the boat can still reach the dock") is checked
+with :func:`dock_reserve_slack_wh`; for a route that ends at the dock it holds
+whenever the whole route fits, because the shortest way home from any point
+is never longer than the rest of the route.
+"""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+
+
+class EnergyModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Energy use of the boat under way.
+
+    Attributes
+    ----------
+    speed_mps : float
+        Cruise speed, m/s.
+    wh_per_m : float
+        Propulsion energy per metre at the cruise speed, Wh/m (about 100 W
+        at 1.5 m/s for a small two-thruster hull).
+    wh_per_turn_deg : float
+        Extra energy per degree of heading change at a turning point, Wh/deg
+        (slowing, turning and accelerating again; a U-turn ~ 0.27 Wh).
+    hotel_w : float
+        Electronics and sensors, W.
+    """
+
+    speed_mps: float = 1.5
+    wh_per_m: float = 0.0185
+    wh_per_turn_deg: float = 0.0015
+    hotel_w: float = 12.0
+
+    def __post_init__(self):
+        if not self.speed_mps > 0:
+            raise ValueError(f"speed_mps must be > 0, got {self.speed_mps}")
+        for name in ("wh_per_m", "wh_per_turn_deg", "hotel_w"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+    @property
+    def wh_per_m_total(self) -> float:
+        """Energy per metre including the hotel load, Wh/m."""
+        return self.wh_per_m + self.hotel_w / (3600.0 * self.speed_mps)
+
+
+def cumulative_energy_wh(points: np.ndarray, model: EnergyModel) -> np.ndarray:
+    """Energy used on arrival at each point of the route, Wh (first is 0).
+
+    The turn at a point is charged on arrival at that point.
+    """
+    pts = np.asarray(points, float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros(0)
+    seg = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.zeros(0)
+    e = seg * model.wh_per_m_total
+    if len(pts) >= 3:
+        d = np.diff(pts, axis=0)
+        h = np.arctan2(d[:, 1], d[:, 0])
+        turn = np.abs((np.diff(h) + np.pi) % (2.0 * np.pi) - np.pi)
+        # A zero-length leg has no heading; it adds no turn.
+        turn[(seg[:-1] <= 1e-9) | (seg[1:] <= 1e-9)] = 0.0
+        e[:-1] += np.degrees(turn) * model.wh_per_turn_deg
+    return np.concatenate([[0.0], np.cumsum(e)])
+
+
+def route_energy_wh(points: np.ndarray, model: EnergyModel) -> float:
+    """Energy of flying the polyline ``points`` (n, 2) metres, Wh."""
+    c = cumulative_energy_wh(points, model)
+    return float(c[-1]) if len(c) else 0.0
+
+
+def budget_wh(energy_wh: float, reserve_fraction: float) -> float:
+    """Energy a plan may use: the battery's energy less the reserve, Wh."""
+    if not 0.0 <= reserve_fraction < 1.0:
+        raise ValueError(f"reserve_fraction must be in [0, 1), got {reserve_fraction}")
+    return max(0.0, float(energy_wh)) * (1.0 - reserve_fraction)
+
+
+def dock_reserve_slack_wh(points: np.ndarray, dock_m, model: EnergyModel, budget: float,
+                          water=None) -> float:
+    """Smallest slack over the route of ``budget - (used so far + energy home)``, Wh.
+
+    Energy home is the shortest safe-water distance to the dock (straight
+    line without ``water``) at the per-metre rate. Checking at the turning
+    points is enough: along a leg the energy used grows at the per-metre
+    rate and the way home shrinks at most as fast. Negative slack means the
+    reserve is broken somewhere.
+    """
+    pts = np.asarray(points, float).reshape(-1, 2)
+    used = cumulative_energy_wh(pts, model)
+    dock = np.broadcast_to(np.asarray(dock_m, float), pts.shape)
+    home = water.distances(pts, dock) if water is not None else np.hypot(*(pts - dock).T)
+    return float(np.min(budget - (used + home * model.wh_per_m_total)))

@@ -1,0 +1,226 @@
+"""Stage 2: the energy-bounded fine survey of the regions of interest.
+
+1. Every ROI gets strip patterns: ``n_strips`` parallel lanes filling its
+   disc (lane ``i`` at ``-r + (i + 1/2) 2r/n`` from the centre, ends on the
+   circle), clipped to safe water, in ``n_orientations`` directions and the
+   four ways to enter each (first or last lane, from either end).
+2. ROIs are chosen by value within the budget and ordered as an open path
+   start -> ROIs -> dock over their centres (:mod:`.selection`,
+   :mod:`.routing`), with transit energy from shortest safe-water distances.
+3. For that order, the pattern variant of every ROI is chosen by dynamic
+   programming (Viterbi) so that each entry is near the previous exit.
+4. The real route (with turns) is priced by :mod:`.energy`; while it exceeds
+   the budget, the ROI with the least value per Wh it costs is dropped.
+
+Coordinates are east/north metres; directions degrees at the edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from .energy import EnergyModel, route_energy_wh
+from .roi import RegionOfInterest
+from .selection import path_energy_wh, select_by_value
+from .water import WaterMap, polyline_length_m
+
+
+@dataclass(frozen=True)
+class Pattern:
+    """One way to fly a ROI: its points (m, 2), lane flags (m - 1,), energy (Wh)."""
+
+    points_m: np.ndarray
+    lane: np.ndarray
+    energy_wh: float
+
+
+@dataclass(frozen=True)
+class FinePlan:
+    """A stage-2 plan.
+
+    Attributes
+    ----------
+    waypoints_m : ndarray (n, 2)
+        Start -> ROI patterns -> dock, metres.
+    lane : ndarray (n - 1,) of bool
+        True for legs that are strips inside a ROI.
+    visited : list of int
+        ROI ids in visiting order.
+    dropped : list of int
+        ROI ids not visited (over budget or not surveyable).
+    energy_wh, length_m, budget_wh : float
+    """
+
+    waypoints_m: np.ndarray
+    lane: np.ndarray
+    visited: list[int]
+    dropped: list[int]
+    energy_wh: float
+    length_m: float
+    budget_wh: float
+    fits: bool = True
+
+
+def strip_patterns(roi: RegionOfInterest, water: WaterMap, model: EnergyModel,
+                   n_strips: int = 8, n_orientations: int = 4) -> list[Pattern]:
+    """Every variant of the ROI's strip pattern (empty when no strip is in safe water)."""
+    if n_strips < 1 or n_orientations < 1:
+        raise ValueError("n_strips and n_orientations must be >= 1")
+    r = float(roi.radius_m)
+    c = np.asarray(roi.centre_m, float)
+    w = 2.0 * r / n_strips
+    ys = -r + w * (np.arange(n_strips) + 0.5)
+    hs = np.sqrt(np.maximum(r * r - ys * ys, 0.0))
+    out = []
+    for k in range(n_orientations):
+        th = np.pi * k / n_orientations
+        u = np.array([np.cos(th), np.sin(th)])   # along the strips
+        nrm = np.array([-u[1], u[0]])            # across them
+        ends = np.stack([c + ys[:, None] * nrm - hs[:, None] * u,
+                         c + ys[:, None] * nrm + hs[:, None] * u], axis=1)
+        clipped = shapely.intersection(shapely.linestrings(ends), water.safe)
+        lanes = []
+        for geom in clipped:
+            pieces = []
+            for part in getattr(geom, "geoms", [geom]):
+                if part.geom_type != "LineString" or part.is_empty or part.length < 1e-6:
+                    continue
+                xy = np.asarray(part.coords)[[0, -1]]
+                s = (xy - c) @ u
+                pieces.append(xy[np.argsort(s)])
+            pieces.sort(key=lambda ab: float((ab[0] - c) @ u))
+            if pieces:
+                lanes.append(pieces)
+        if not lanes:
+            continue
+        for order in (lanes, lanes[::-1]):
+            for first_back in (False, True):
+                pts, flags = _fly(order, first_back, water)
+                out.append(Pattern(pts, flags, route_energy_wh(pts, model)))
+    return out
+
+
+def _fly(lanes, first_back: bool, water: WaterMap):
+    pts: list[np.ndarray] = []
+    flags: list[bool] = []
+    back = first_back
+    for pieces in lanes:
+        seq = [ab[::-1] for ab in pieces[::-1]] if back else pieces
+        for ab in seq:
+            if pts:
+                link = water.path(pts[-1], ab[0])
+                pts.extend(link[1:])
+                flags.extend([False] * (len(link) - 1))
+            else:
+                pts.append(ab[0])
+            pts.append(ab[1])
+            flags.append(True)
+        back = not back
+    return np.asarray(pts), np.asarray(flags, bool)
+
+
+def _choose_variants(start, dock, seq_patterns, water: WaterMap, per_m: float):
+    """Viterbi over pattern variants for a fixed ROI order; returns variant indices."""
+    if not seq_patterns:
+        return []
+    prev_pts = np.asarray(start, float)[None, :]
+    cost = np.zeros(1)
+    back: list[np.ndarray] = []
+    for pats in seq_patterns:
+        entry = np.array([p.points_m[0] for p in pats])
+        a = np.repeat(prev_pts, len(entry), axis=0)
+        b = np.tile(entry, (len(prev_pts), 1))
+        t = water.distances(a, b).reshape(len(prev_pts), len(entry)) * per_m
+        total = cost[:, None] + t
+        arg = np.argmin(total, axis=0)
+        back.append(arg)
+        cost = total[arg, np.arange(len(entry))] + np.array([p.energy_wh for p in pats])
+        prev_pts = np.array([p.points_m[-1] for p in pats])
+    home = water.distances(prev_pts, np.repeat(np.asarray(dock, float)[None, :],
+                                               len(prev_pts), axis=0)) * per_m
+    j = int(np.argmin(cost + home))
+    choice = [j]
+    for arg in back[:0:-1]:
+        j = int(arg[j])
+        choice.append(j)
+    return choice[::-1]
+
+
+def _assemble(start, dock, seq_patterns, choice, water: WaterMap):
+    pts = [np.asarray(start, float)[None, :]]
+    flags: list[bool] = []
+    here = np.asarray(start, float)
+    for pats, j in zip(seq_patterns, choice):
+        p = pats[j]
+        link = water.path(here, p.points_m[0])
+        pts.append(link[1:])
+        flags.extend([False] * (len(link) - 1))
+        pts.append(p.points_m[1:])
+        flags.extend(p.lane.tolist())
+        here = p.points_m[-1]
+    link = water.path(here, np.asarray(dock, float))
+    pts.append(link[1:])
+    flags.extend([False] * (len(link) - 1))
+    wps = np.vstack(pts)
+    fl = np.asarray(flags, bool)
+    keep = np.hypot(*np.diff(wps, axis=0).T) > 1e-6
+    return wps[np.concatenate([[True], keep])], fl[keep]
+
+
+def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: WaterMap,
+                     model: EnergyModel, budget_wh: float, n_strips: int = 8,
+                     n_orientations: int = 4, seed: int = 0) -> FinePlan:
+    """Plan the stage-2 route start -> chosen ROIs -> dock within ``budget_wh``.
+
+    Parameters
+    ----------
+    start_m, dock_m : (2,) arrays
+        Boat position and dock, east/north metres (moved into safe water if needed).
+    rois : list of RegionOfInterest
+    water : WaterMap
+    model : EnergyModel
+    budget_wh : float
+        Energy the whole route may use (battery less the reserve), Wh.
+    n_strips : int
+        Strips per ROI (the paper uses 8).
+
+    Returns
+    -------
+    FinePlan. ``fits`` is False only when even going straight to the dock
+    exceeds the budget (the plan then is just that).
+    """
+    start = water.nearest_safe(start_m)
+    dock = water.nearest_safe(dock_m)
+    per_m = model.wh_per_m_total
+    pats = {roi.roi_id: strip_patterns(roi, water, model, n_strips, n_orientations) for roi in rois}
+    usable = [roi for roi in rois if pats[roi.roi_id]]
+    dropped = [roi.roi_id for roi in rois if not pats[roi.roi_id]]
+    n = len(usable)
+    pts = np.vstack([start[None, :], *[roi.centre_m[None, :] for roi in usable], dock[None, :]])
+    edge = water.distance_matrix(pts) * per_m
+    node = np.array([0.0, *[min(p.energy_wh for p in pats[r.roi_id]) for r in usable], 0.0])
+    value = np.array([0.0, *[max(r.value, 0.0) for r in usable], 0.0])
+    path = select_by_value(edge, node, value, budget_wh, 0, n + 1, seed=seed)
+    chosen = [usable[i - 1] for i in path[1:-1]]
+    while True:
+        seq = [pats[r.roi_id] for r in chosen]
+        choice = _choose_variants(start, dock, seq, water, per_m)
+        wps, flags = _assemble(start, dock, seq, choice, water)
+        energy = route_energy_wh(wps, model)
+        if energy <= budget_wh + 1e-9 or not chosen:
+            break
+        # The estimate from centres was optimistic: drop the ROI whose
+        # removal saves the most Wh per unit of value lost.
+        ids = [0, *[usable.index(r) + 1 for r in chosen], n + 1]
+        base = path_energy_wh(edge, node, ids)
+        worst = max(range(len(chosen)), key=lambda k: (
+            base - path_energy_wh(edge, node, ids[:k + 1] + ids[k + 2:]))
+            / max(value[ids[k + 1]], 1e-12))
+        chosen.pop(worst)
+    visited = [r.roi_id for r in chosen]
+    dropped += [r.roi_id for r in usable if r.roi_id not in visited]
+    return FinePlan(wps, flags, visited, sorted(dropped), energy, polyline_length_m(wps),
+                    float(budget_wh), energy <= budget_wh + 1e-9)

@@ -33,8 +33,9 @@ for an irrotational, locally uniform current::
     eta' = R(psi) nu_r + V_current
 
 with ``M = diag(m + Xu', m + Yv', Iz + Nr')``, the added-mass Coriolis/
-centripetal terms of a diagonal ``M`` and linear plus quadratic damping per
-axis. Integrated with classical RK4 (stable well beyond ``dt = 0.05 s``).
+centripetal terms of a diagonal ``M`` and linear plus quadratic damping
+(quadratic in the speed through the water for surge/sway, isotropic for the
+round hull). Integrated with classical RK4 (stable well beyond ``dt = 0.05 s``).
 """
 
 from __future__ import annotations
@@ -103,10 +104,11 @@ def default_thrusters(radius_m: float = THRUSTER_RADIUS_M) -> list[Thruster]:
 class HullParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Rigid-body, hydrodynamic and power parameters of the hull.
 
-    Damping is ``lin * v + quad * v * |v|`` per axis (surge, sway, yaw). The
-    defaults give about 1.67 m/s with the working pair at ``+/-10 N`` (the
-    reverse limit bounds the differential mode) and sway damping close to
-    surge (round hull).
+    Damping is ``lin * u + quad * u * |V|`` in surge (``|V|`` the speed
+    through the water), the same in sway, and ``lin * r + quad * r * |r|`` in
+    yaw. The defaults give about 1.65 m/s with the working pair at ``+/-10 N``
+    (the reverse limit bounds the differential mode); surge and sway are equal
+    because the hull is round, so every pair drives the same.
 
     Parameters
     ----------
@@ -139,8 +141,8 @@ class HullParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     added_mass_yaw_kgm2: float = 0.1
     damp_lin_surge_nspm: float = 2.0
     damp_quad_surge_ns2pm2: float = 5.0
-    damp_lin_sway_nspm: float = 2.5
-    damp_quad_sway_ns2pm2: float = 6.0
+    damp_lin_sway_nspm: float = 2.0
+    damp_quad_sway_ns2pm2: float = 5.0
     damp_lin_yaw_nms: float = 2.0
     damp_quad_yaw_nms2: float = 3.0
     windage_area_m2: float = 0.2
@@ -310,10 +312,13 @@ def step_boat(state: BoatState, thrust_n, hull: HullParams, dt_s: float,
         fwn, fwe = wind_k * wmag * an, wind_k * wmag * ae
         fwx = c * fwn + s * fwe
         fwy = -s * fwn + c * fwe
+        # Quadratic drag on the speed through the water, not per axis: a round
+        # hull drags the same in every direction.
+        sp = math.hypot(ur, vr)
         x = (tau[0] + fwx + m22 * vr * r
-             - (hull.damp_lin_surge_nspm + hull.damp_quad_surge_ns2pm2 * abs(ur)) * ur)
+             - (hull.damp_lin_surge_nspm + hull.damp_quad_surge_ns2pm2 * sp) * ur)
         yy = (tau[1] + fwy - m11 * ur * r
-              - (hull.damp_lin_sway_nspm + hull.damp_quad_sway_ns2pm2 * abs(vr)) * vr)
+              - (hull.damp_lin_sway_nspm + hull.damp_quad_sway_ns2pm2 * sp) * vr)
         nz = (tau[2] - (m22 - m11) * ur * vr
               - (hull.damp_lin_yaw_nms + hull.damp_quad_yaw_nms2 * abs(r)) * r)
         return np.array([vn, ve, r, x / m11, yy / m22, nz / m33])

@@ -85,10 +85,19 @@ def _cut_lanes(rotated: BaseGeometry, spacing_m: float):
 
 
 def _direction_cost(rotated: BaseGeometry, spacing_m: float, turn_cost_m: float) -> float:
-    lanes, _ = _cut_lanes(rotated, spacing_m)
-    n = sum(len(s) for s in lanes)
-    length = sum(x1 - x0 for s in lanes for x0, x1 in s)
-    return length + 2.0 * turn_cost_m * n
+    """Estimated route length for horizontal lanes: lanes, the links between
+    consecutive lanes of each cell, and ``turn_cost_m`` per turn and per cell."""
+    lanes, ys = _cut_lanes(rotated, spacing_m)
+    cost = 0.0
+    for cell in _cells(lanes):
+        cost += 2.0 * turn_cost_m
+        right = False
+        for (l0, a0, a1), (l1, b0, b1) in zip(cell[:-1], cell[1:]):
+            dx = (a0 - b0) if right else (a1 - b1)
+            cost += np.hypot(dx, ys[l1] - ys[l0]) + 2.0 * turn_cost_m
+            right = not right
+        cost += sum(x1 - x0 for _, x0, x1 in cell)
+    return cost
 
 
 def candidate_directions_deg(area: BaseGeometry, step_deg: float = 5.0) -> np.ndarray:

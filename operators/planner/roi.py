@@ -131,7 +131,7 @@ def choose_k(points: np.ndarray, k_max: int = 8, seed: int = 0,
 def _kmeans(points: np.ndarray, k: int, seed: int) -> np.ndarray:
     if k <= 1:
         return np.zeros(len(points), dtype=int)
-    return KMeans(n_clusters=k, n_init=10, random_state=seed).fit_predict(points)
+    return KMeans(n_clusters=k, n_init=4, random_state=seed).fit_predict(points)
 
 
 def extract_rois(sites_m, values, threshold: float, k: int | None = 5,

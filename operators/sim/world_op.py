@@ -159,6 +159,8 @@ class WorldOp(Operator):
         for boat, urls in self.device_urls.items():
             self.log.info("world: devices of %s: %s", boat,
                           ", ".join(f"{k}={u}" for k, u in urls.items()))
+        with self.lock:
+            self._emit_devices()  # the t = 0 epoch of every stream
         self._publish_tick()
         if p.paced:
             self.background(self._pace_loop, "world-pacing")

@@ -1,0 +1,222 @@
+"""Pure control algorithms: allocation, LOS, PID, redundancy, failsafes."""
+
+import math
+
+import numpy as np
+import pytest
+from shapely.geometry import Point
+
+from operators.control.allocation import allocate_thrust, facing_direction, yaw_range
+from operators.control.failsafe import Geofence, Watchdog, battery_low
+from operators.control.los import LosGuidance, LosParams
+from operators.control.pid import HeadingController, HeadingGains, SpeedController, SpeedGains, wrap_pi
+from operators.control.redundancy import (EscFailureDetector, EscParams, choose_active_set)
+from operators.sim.dynamics import default_thrusters, pair_direction_deg, thrust_matrix
+
+B3 = thrust_matrix(default_thrusters())
+
+
+def random_config(rng, n):
+    ang = rng.uniform(0, 2 * np.pi, n)
+    pos = rng.uniform(-0.5, 0.5, (n, 2))
+    B = np.vstack([np.cos(ang), np.sin(ang), pos[:, 0] * np.sin(ang) - pos[:, 1] * np.cos(ang)])
+    lo = -rng.uniform(2, 15, n)
+    hi = rng.uniform(5, 30, n)
+    return B, lo, hi
+
+
+# ------------------------------------------------------------------ allocation
+@pytest.mark.parametrize("seed", range(20))
+def test_allocation_limits_and_exact_when_feasible(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 7))
+    B, lo, hi = random_config(rng, n)
+    t_true = rng.uniform(lo, hi)  # a feasible demand by construction
+    tau = B @ t_true
+    t = allocate_thrust(B, tau, lo, hi)
+    assert np.all(t >= lo - 1e-9) and np.all(t <= hi + 1e-9)
+    assert np.allclose(B @ t, tau, atol=1e-4 * max(1.0, np.abs(tau).max()))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_allocation_yaw_priority_when_saturated(seed):
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(2, 6))
+    B, lo, hi = random_config(rng, n)
+    ylo, yhi = yaw_range(B, lo, hi)
+    # Demands far beyond what the thrusters can make.
+    tau = np.array([rng.uniform(-1, 1) * 500, rng.uniform(-1, 1) * 500,
+                    rng.uniform(ylo, yhi) * 0.9])
+    t = allocate_thrust(B, tau, lo, hi)
+    assert np.all(t >= lo - 1e-9) and np.all(t <= hi + 1e-9)
+    # Yaw is met exactly even though the force cannot be.
+    assert abs(B[2] @ t - tau[2]) <= 1e-3 * max(1.0, abs(tau[2]))
+    # A yaw demand beyond the range gives the extreme.
+    t2 = allocate_thrust(B, [0.0, 0.0, 10 * yhi + 1], lo, hi)
+    assert B[2] @ t2 == pytest.approx(yhi, rel=1e-3, abs=1e-6)
+
+
+def test_allocation_pair_surge_with_yaw_keeps_yaw():
+    t = allocate_thrust(B3, [40.0, 0.0, 3.0], -10, 20, active=[0, 1])
+    assert t[2] == 0.0
+    assert B3[2] @ t == pytest.approx(3.0, abs=1e-3)
+    assert np.all(t >= -10 - 1e-9) and np.all(t <= 20 + 1e-9)
+
+
+def test_allocation_failed_columns_get_zero_and_bad_input_raises():
+    t = allocate_thrust(B3, [5.0, 0.0, 0.0], -10, 20, active=[0, 2])
+    assert t[1] == 0.0
+    with pytest.raises(ValueError):
+        allocate_thrust(B3, [np.nan, 0, 0], -10, 20)
+    with pytest.raises(ValueError):
+        allocate_thrust(B3, [1, 0, 0], -10, 20, active=[5])
+
+
+@pytest.mark.parametrize("pair", [(0, 1), (1, 2), (0, 2)])
+def test_facing_direction_matches_dynamics_pair_direction(pair):
+    ang, force = facing_direction(B3, -10, 20, pair, prefer_rad=0.0)
+    ref = pair_direction_deg(default_thrusters(), pair)
+    d = math.degrees(ang) % 360
+    # The pair pushes equally both ways (reverse-limited): either sense is valid.
+    assert abs(math.remainder(d - ref, 180.0)) < 1e-6
+    assert force == pytest.approx(math.sqrt(3) * 10, rel=1e-9)
+
+
+def test_facing_direction_prefers_least_rotation():
+    ang, _ = facing_direction(B3, -10, 20, [0, 2], prefer_rad=0.0)
+    assert math.degrees(ang) == pytest.approx(60.0, abs=1e-6)
+    ang, _ = facing_direction(B3, -10, 20, [1, 2], prefer_rad=0.0)
+    assert math.degrees(ang) == pytest.approx(-60.0, abs=1e-6)
+
+
+def test_choose_active_set_replaces_failed():
+    assert choose_active_set(B3, -10, 20, healthy=[0, 2], current=[0, 1]) == [0, 2]
+    assert choose_active_set(B3, -10, 20, healthy=[1, 2], current=[0, 1]) == [1, 2]
+    assert choose_active_set(B3, -10, 20, healthy=[2], current=[0, 1]) is None
+
+
+# ------------------------------------------------------------------------ LOS
+def test_los_geometry_and_switching():
+    g = LosGuidance((0, 0), [(0, 50), (50, 50)], LosParams(integral_gain_mps=0.0))
+    out = g.update(3.0, 10.0, 0.1)  # 3 m right (east) of a northbound leg
+    assert out.cross_track_m == pytest.approx(3.0)
+    assert out.along_track_m == pytest.approx(10.0)
+    assert out.course_rad < 0  # steer left (west) back to the leg
+    assert out.course_rad == pytest.approx(-math.atan(3.0 / 5.0))
+    assert out.distance_to_go_m == pytest.approx(40 + 50)
+    out = g.update(-1.0, 50.5, 0.1)  # past the normal line of waypoint 0
+    assert out.leg_index == 1 and out.reached == (0,)
+    out = g.update(49.0, 50.0, 0.1)  # within acceptance of the last
+    assert out.done and out.reached == (1,)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ilos_integral_cancels_a_steady_offset(seed):
+    """Kinematic check: a boat that moves along its commanded course plus a cross drift."""
+    rng = np.random.default_rng(seed)
+    drift = rng.uniform(0.15, 0.4)
+    for sigma, expect_small in ((0.0, False), (0.4, True)):
+        g = LosGuidance((0, 0), [(0, 2000)], LosParams(integral_gain_mps=sigma))
+        p = np.array([0.0, 0.0])
+        for _ in range(6000):
+            out = g.update(p[0], p[1], 0.1)
+            p += 0.1 * (1.5 * np.array([math.sin(out.course_rad), math.cos(out.course_rad)])
+                        + np.array([drift, 0.0]))
+        e = out.cross_track_m
+        if expect_small:
+            assert abs(e) < 0.05
+        else:
+            assert abs(e) > 0.5  # plain LOS keeps a steady offset
+
+
+def test_ilos_carries_drift_across_reversed_legs():
+    g = LosGuidance((0, 0), [(0, 100), (10, 100), (10, 0)], LosParams(integral_gain_mps=0.4))
+    g.y_int = 2.0  # learned on the northbound leg
+    g.update(0.0, 100.5, 0.1, integrate=False)  # -> connector (east), perpendicular
+    g.update(10.5, 100.0, 0.1, integrate=False)  # -> southbound
+    assert g.leg == 2
+    assert g.y_int == pytest.approx(-2.0, rel=1e-6)
+
+
+def test_los_corner_slowdown():
+    g = LosGuidance((0, 0), [(0, 100), (10, 100)], LosParams())
+    far = g.update(0.0, 10.0, 0.1).speed_scale
+    near = g.update(0.0, 97.0, 0.1).speed_scale
+    assert far == 1.0 and near < 0.9
+
+
+# ------------------------------------------------------------------------ PID
+def test_heading_pid_wraps_and_clamps():
+    c = HeadingController(HeadingGains(kp_nm_per_rad=10, ki_nm_per_rad_s=0, kd_nm_s_per_rad=0))
+    # 350 deg -> 10 deg is a 20 deg turn to starboard, not 340 to port.
+    out = c.update(math.radians(10), math.radians(350), 0.1, 0.0)
+    assert out == pytest.approx(10 * math.radians(20))
+    assert c.update(math.radians(170), math.radians(-170), 0.1, 0.0, (-1, 1)) == -1.0
+    assert wrap_pi(3 * math.pi) == pytest.approx(-math.pi)
+
+
+def test_heading_pid_anti_windup_and_derivative_on_measurement():
+    g = HeadingGains(kp_nm_per_rad=1, ki_nm_per_rad_s=5, kd_nm_s_per_rad=2, i_limit_nm=100)
+    c = HeadingController(g)
+    for _ in range(200):  # saturated for 20 s
+        c.update(1.0, 0.0, 0.1, 0.0, (-1.0, 1.0))
+    assert c.integral_nm < 1.0  # clamped: does not wind up to 100
+    c2 = HeadingController(HeadingGains(kp_nm_per_rad=0, ki_nm_per_rad_s=0, kd_nm_s_per_rad=2))
+    assert c2.update(1.0, 0.0, 0.1, 0.0) == 0.0  # reference step: no derivative kick
+    assert c2.update(1.0, 0.0, 0.1, 0.5) == pytest.approx(-1.0)
+
+
+def test_speed_pi_feed_forward_and_integral():
+    s = SpeedController(SpeedGains(ff_lin_n_s_per_m=2, ff_quad_n_s2_per_m2=5, kp_n_s_per_m=0,
+                                   ki_n_per_m=1, i_limit_n=3))
+    assert s.update(1.5, 1.5, 0.1) == pytest.approx(2 * 1.5 + 5 * 2.25)
+    for _ in range(100):
+        s.update(1.5, 1.0, 0.1)
+    assert s.integral_n == pytest.approx(3.0)  # bounded
+
+
+# ---------------------------------------------------------------- redundancy
+def test_esc_detector_persistence_and_noise():
+    rng = np.random.default_rng(3)
+    det = EscFailureDetector(3, EscParams(persist_s=0.6))
+    cmd = np.array([10.0, -8.0, 0.0])
+    t = 0.0
+    for _ in range(500):  # healthy, noisy telemetry, with short dropouts
+        rpm = 560 * np.sign(cmd) * np.sqrt(np.abs(cmd)) + rng.normal(0, 30, 3)
+        amps = np.array([2.0, 2.0, 0.05]) + rng.normal(0, 0.02, 3)
+        if rng.random() < 0.05:
+            rpm[0] = 0.0  # a single bad sample
+        assert det.update(t, cmd, rpm, amps) == []
+        t += 0.2
+    found_at = None
+    for _ in range(20):
+        rpm = np.array([0.0, -1580.0, 0.0])
+        amps = np.array([0.05, 2.0, 0.05])
+        new = det.update(t, cmd, rpm, amps)
+        if new:
+            found_at = t
+            assert new == [0]
+            break
+        t += 0.2
+    assert found_at is not None
+
+
+# ----------------------------------------------------------------- failsafes
+def test_watchdog_levels():
+    w = Watchdog(2.0, 5.0)
+    w.feed(10.0)
+    assert w.level(11.9) == Watchdog.OK
+    assert w.level(12.0) == Watchdog.HOLD
+    assert w.level(15.0) == Watchdog.STOP
+    with pytest.raises(ValueError):
+        Watchdog(3.0, 1.0)
+
+
+def test_geofence_outside_and_guard():
+    fence = Geofence([(0, 0), (100, 0), (100, 100), (0, 100)], margin_m=3.0)
+    assert fence.outside([(50, 50), (150, 50), (-1, 5)]) == [1, 2]
+    assert fence.guard(50, 50, 0.0, 10.0) is None
+    hold = fence.guard(50, 98, 0.0, 5.0)  # heading north, out of the water
+    assert hold is not None and fence.inner.buffer(1e-6).contains(Point(hold))
+    assert battery_low(10, 100, 0.2) and not battery_low(30, 100, 0.2)
+    assert not battery_low(float("nan"), 100, 0.2)

@@ -182,6 +182,21 @@ def cmd_migrate(args) -> int:
     return 0
 
 
+def cmd_certs(args) -> int:
+    from .security import make_certs
+
+    hosts = args.hosts
+    if not hosts and args.dataflow:
+        hosts = list(_flow(args.dataflow).hosts)
+    if not hosts:
+        print("error: name hosts or give --dataflow", file=sys.stderr)
+        return 1
+    paths = make_certs(Path(args.out), hosts, ips=args.ip or ["127.0.0.1"])
+    for name, p in paths.items():
+        print(f"{name}: {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="oboat", description="Oboat: survey boat dataflow")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -221,6 +236,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boat")
     p.add_argument("--connect", action="append")
     p.set_defaults(fn=cmd_migrate)
+    p = sub.add_parser("certs", help="make a CA and a TLS certificate per host")
+    p.add_argument("hosts", nargs="*")
+    p.add_argument("--dataflow", help="make one for every host of this dataflow")
+    p.add_argument("--out", default="certs")
+    p.add_argument("--ip", action="append", help="IP address the certificates name (repeatable)")
+    p.set_defaults(fn=cmd_certs)
     return ap
 
 

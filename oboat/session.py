@@ -57,7 +57,7 @@ def router_config(flow: Dataflow, host_name: str, listen: Optional[list[str]] = 
     if host.users:
         from .security import apply_router_security
 
-        apply_router_security(conf, host)
+        apply_router_security(conf, host, flow)
     return conf
 
 

@@ -264,30 +264,35 @@ def test_gps_operator_replays_a_real_capture():
     assert h.now() >= 24 / 10.0  # paced: 24 s of capture at 10x
 
 
+def wait_connections(h, srv, n, timeout_s=10.0):
+    """Advance mission time (reconnect back-off) until the server saw ``n`` connections."""
+    deadline = time.monotonic() + timeout_s
+    while srv.connections < n:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{srv.connections} of {n} connections")
+        h.advance(0.1)
+        with h._cv:
+            h._cv.wait(0.02)
+
+
 def test_gps_operator_over_a_socket_and_reconnects():
     with SerialServer() as srv:
         h = Harness(gps.Gps, {"port": srv.url, "reconnect_s": 0.1}).start()
         try:
             emu = NmeaGpsEmulator()
-            deadline = time.monotonic() + 5
-            while srv.connections < 1 and time.monotonic() < deadline:
-                h.advance(0.1)
+            wait_connections(h, srv, 1)
             for k in range(3):
-                srv.write(emu.sentences(1000.0 + k, 10.0, 20.0, 1.0, 45.0))
-            h.wait_published("fix", 2)
+                srv.write(emu.sentences(1.7e9 + k, 10.0, 20.0, 1.0, 45.0))
+            h.wait_published("fix", 3, timeout_s=10)
             srv.disconnect_clients()
-            while srv.connections < 2 and time.monotonic() < deadline + 5:
-                h.advance(0.2)
-                with h._cv:
-                    h._cv.wait(0.02)
-            assert srv.connections == 2
+            wait_connections(h, srv, 2)
             for k in range(3, 6):
-                srv.write(emu.sentences(1000.0 + k, 10.0, 20.0, 1.0, 45.0))
-            h.wait_published("fix", 4)
+                srv.write(emu.sentences(1.7e9 + k, 10.0, 20.0, 1.0, 45.0))
+            h.wait_published("fix", 6, timeout_s=10)
         finally:
             h.stop()
     assert h.op.counts["reconnects"] >= 1
-    assert all(f.lat_deg == pytest.approx(10.0) for f in h.published["fix"])
+    assert [f.utc_s for f in h.published["fix"]] == [1.7e9 + k for k in range(6)]
 
 
 def test_heading_operator_on_pypilot_capture_and_emulator():
@@ -305,9 +310,7 @@ def test_heading_operator_on_pypilot_capture_and_emulator():
     with SerialServer() as srv:
         h = Harness(heading.HeadingOp, {"port": srv.url, "variation_deg": 3.0}).start()
         try:
-            deadline = time.monotonic() + 5
-            while srv.connections < 1 and time.monotonic() < deadline:
-                h.advance(0.1)
+            wait_connections(h, srv, 1)
             srv.write(HeadingEmulator(magnetic=True).sentences(90.0, 2.0, variation_deg=-4.0))
             srv.write(HeadingEmulator().sentences(359.5, -1.0))
             got = h.wait_published("heading", 2)
@@ -381,9 +384,11 @@ def test_thruster_bridge_round_trip():
         h = Harness(thrusters.Thrusters, {"port": srv.url, "n_thrusters": 2,
                                           "max_thrust_n": 30.0}).start()
         try:
-            deadline = time.monotonic() + 5
+            wait_connections(h, srv, 1)
+            deadline = time.monotonic() + 10
             while h.op.port is None and time.monotonic() < deadline:
-                h.advance(0.1)
+                with h._cv:
+                    h._cv.wait(0.02)
             h.feed("cmd", ThrusterCommand(boat="b1", t=0.0, thrust_n=[10.0, -50.0]))
             h.feed("cmd", ThrusterCommand(boat="b1", t=0.0, thrust_n=[1.0]))          # wrong size
             h.feed("cmd", ThrusterCommand(boat="b1", t=0.0, thrust_n=[math.nan, 1.0]))  # not finite

@@ -64,6 +64,7 @@ class PilotParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     low_battery_fraction: float = 0.2
     fence_horizon_s: float = 3.0
     fence_margin_m: float = 3.0
+    brake_below_mps: float = 0.1
 
     def __post_init__(self):
         if not self.active_thrusters or len(set(self.active_thrusters)) != len(
@@ -142,6 +143,7 @@ class Pilot:
         self.speed_mps = 0.0
         self.heading_rad: Optional[float] = None
         self.rate_radps: Optional[float] = None
+        self.cog_rad: Optional[float] = None
         self._last_fix: Optional[tuple[float, np.ndarray]] = None
         # Mission
         self.mode = "idle"
@@ -209,6 +211,8 @@ class Pilot:
             self.speed_mps = float(fix.speed_mps)
         elif self._last_fix is not None and t > self._last_fix[0]:
             self.speed_mps = float(np.hypot(*(p - self._last_fix[1])) / (t - self._last_fix[0]))
+        cog = fix.course_deg
+        self.cog_rad = math.radians(cog) if cog is not None and math.isfinite(cog) else None
         self._last_fix = (t, p)
         self.pos_en = p
         self.lat_deg, self.lon_deg = float(fix.lat_deg), float(fix.lon_deg)
@@ -386,8 +390,12 @@ class Pilot:
         if self.mode in ("follow", "return"):
             course, speed_ref = self._guide(dt)
             if course is not None and self.fence is not None:
-                reach = min(max(self.speed_mps, 0.5) * p.fence_horizon_s,
+                # The reach uses the speed the boat would run, not the current one, so
+                # a boat slowed by the hold does not clear it and bolt again.
+                reach = min(max(self.speed_mps, speed_ref, 0.5) * p.fence_horizon_s,
                             self.distance_to_go_m if self.distance_to_go_m > 0 else math.inf)
+                if self._fence_hold is not None:
+                    reach *= 2.0  # hysteresis: clear only with room to spare
                 hold = self.fence.guard(self.pos_en[0], self.pos_en[1], course, reach)
                 if hold is not None:
                     if self._fence_hold is None:
@@ -463,6 +471,12 @@ class Pilot:
             return None, 0.0
         return math.atan2(d[0], d[1]), min(p.hold_speed_mps, 0.3 * dist)
 
+    def _forward_speed_mps(self) -> float:
+        """Speed over ground along the facing direction (signed), from SOG and COG."""
+        if self.cog_rad is None:
+            return self.speed_mps
+        return self.speed_mps * math.cos(self.cog_rad - self.heading_rad - self.offset_rad)
+
     def _actuate(self, heading_ref_rad: float, speed_ref_mps: float, dt: float, t_s: float,
                  drive: bool) -> np.ndarray:
         """Heading PID + speed PI -> generalised force -> thrusts (yaw first)."""
@@ -477,9 +491,12 @@ class Pilot:
                                       (yaw_lo, yaw_hi))
         _, f_max = facing_direction(self.B, self.t_min, self.t_max, self.active,
                                     self.offset_rad)
+        fwd = self._forward_speed_mps()
         if drive and speed_ref_mps > 0:
-            surge = self.speed_ctl.update(speed_ref_mps * turn_scale, self.speed_mps, dt,
-                                          (-f_max, f_max))
+            surge = self.speed_ctl.update(speed_ref_mps * turn_scale, fwd, dt, (-f_max, f_max))
+        elif abs(fwd) > p.brake_below_mps:
+            # Not driving: brake actively (drag alone lets the hull coast for metres).
+            surge = self.speed_ctl.update(0.0, fwd, dt, (-f_max, f_max))
         else:
             self.speed_ctl.reset()
             surge = 0.0

@@ -1,0 +1,160 @@
+"""The pure pilot driving operators.sim.dynamics with noisy simulated sensors."""
+
+import math
+
+import numpy as np
+import pytest
+from shapely.geometry import Point
+
+from oboat.messages import Battery, MissionCommand
+from operators.control.failsafe import Geofence
+from tests.control.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,
+                                       min_pass_distance, zigzag_en)
+
+START = (-5.0, -5.0)
+
+
+def follow_zigzag(cfg: SimConfig, hook=None, limit_s=900.0):
+    wps = zigzag_en()
+    cl = ClosedLoop(cfg=cfg, start_en=START)
+    cl.pilot.on_route(cl.route(wps), 0.0)
+    cl.run(limit_s, until=lambda c: c.pilot.route_done, hook=hook)
+    return cl, wps
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_zigzag_every_waypoint_within_3m(seed):
+    cl, wps = follow_zigzag(SimConfig(seed=seed))
+    assert cl.pilot.route_done
+    assert cl.trace.nav[-1].route_done and cl.trace.nav[-1].mode == "hold"
+    assert np.all(min_pass_distance(cl.trace, wps) <= 3.0)
+
+
+def test_ilos_cross_current_rms_at_most_1m():
+    cl, wps = follow_zigzag(SimConfig(current_ne_mps=(0.3, 0.0), seed=4))
+    assert cl.pilot.route_done
+    rms, _ = cross_track_stats(cl.trace, wps, START)
+    assert rms <= 1.0
+    # Going at about the route speed on the legs.
+    nav_speed = np.median([n.speed_mps for n in cl.trace.nav if n.mode == "follow"])
+    assert nav_speed > 1.2
+
+
+def test_thruster_failure_detected_rotated_and_route_completed():
+    fail_t = 60.0
+
+    def hook(c):
+        if c.t >= fail_t and not c.failed:
+            c.failed.add(1)
+
+    cl, wps = follow_zigzag(SimConfig(current_ne_mps=(0.1, 0.0), seed=2), hook=hook)
+    ev = [(t, k) for t, k, _ in cl.trace.events if k == "thruster_failure"]
+    assert ev and ev[0][0] - fail_t <= 2.0
+    assert cl.pilot.active == [0, 2]
+    offset = cl.pilot.offset_rad
+    assert math.degrees(offset) == pytest.approx(60.0, abs=1e-6)
+    # Heading recovered: within 10 s of detection the hull points (course - offset) within 15 deg
+    # and stays there, measured against the track direction.
+    t, en, hdg, _ = cl.trace.arrays()
+    det = ev[0][0]
+    sel = (t > det + 10.0) & (t < det + 20.0)
+    vel = np.gradient(en[sel], axis=0)
+    course = np.arctan2(vel[:, 0], vel[:, 1])
+    err = np.degrees(np.abs(np.angle(np.exp(1j * (hdg[sel] + offset - course)))))
+    assert np.median(err) < 15.0
+    assert cl.pilot.route_done
+    assert np.all(min_pass_distance(cl.trace, wps) <= 3.0)
+    assert all(n.active_thrusters == [0, 2] for n in cl.trace.nav if n.t > det + 0.01)
+
+
+@pytest.mark.parametrize("signal", ["gps", "heading"])
+def test_sensor_loss_stops_thrusters_within_half_a_second(signal):
+    cl = ClosedLoop(cfg=SimConfig(seed=5), start_en=START)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+    cl.run(20.0)
+    lost_at = cl.t
+    setattr(cl, f"{signal}_on", False)
+    limit = cl.pilot.params.gps_stop_after_s if signal == "gps" else \
+        cl.pilot.params.heading_stop_after_s
+    cl.run(limit + 2.0)
+    t, _, _, thrust = cl.trace.arrays()
+    stopped = t[(np.abs(thrust).sum(axis=1) == 0) & (t > lost_at)]
+    assert stopped.size and stopped[0] - (lost_at + limit) <= 0.5
+    # Until the limit (minus the sensor's own period) thrusters still ran.
+    assert np.abs(thrust[(t > lost_at) & (t < lost_at + limit - 0.3)]).sum() > 0
+    assert cl.trace.nav[-1].mode == "failsafe"
+    # The signal comes back: the route continues.
+    setattr(cl, f"{signal}_on", True)
+    cl.run(5.0)
+    assert cl.trace.nav[-1].mode == "follow"
+
+
+def test_no_command_after_route_end_stops_thrusters():
+    cl = ClosedLoop(cfg=SimConfig(seed=6), start_en=(0.0, 0.0))
+    cl.pilot.on_route(cl.route(np.array([[0.0, 15.0]])), 0.0)
+    cl.run(60.0, until=lambda c: c.pilot.route_done)
+    assert cl.pilot.mode == "hold"
+    limit = cl.pilot.params.command_stop_after_s  # counted from the route message at t = 0
+    cl.run(limit + 2.0 - cl.t)
+    t, _, _, thrust = cl.trace.arrays()
+    late = t >= limit + 0.5
+    assert np.all(np.abs(thrust[late]).sum(axis=1) == 0)
+    assert any(k == "failsafe" and "no route" in txt for _, k, txt in cl.trace.events)
+
+
+def test_geofence_refuses_outside_waypoints_and_holds_inside():
+    # A U-shaped lake: a leg between the arms crosses land.
+    lake = [(0, 0), (100, 0), (100, 100), (70, 100), (70, 30), (30, 30), (30, 100), (0, 100)]
+    fence = Geofence(lake, margin_m=3.0)
+    cl = ClosedLoop(cfg=SimConfig(seed=7), start_en=(15.0, 60.0), fence=fence)
+    cl.pilot.on_route(cl.route(np.array([[15.0, 80.0], [150.0, 80.0]]), route_id=1), 0.0)
+    kinds = [(k, txt) for k, txt in cl.pilot._events]
+    assert any(k == "route_refused" and "[1]" in txt for k, txt in kinds)
+    cl.pilot.on_route(cl.route(np.array([[15.0, 80.0], [85.0, 80.0]]), route_id=2), 0.0)
+    cl.run(120.0)
+    en = np.array(cl.trace.en)
+    assert all(fence.contains(e, n) for e, n in en)
+    assert min(fence.polygon.exterior.distance(Point(p)) for p in en) > 1.5
+    assert cl.trace.nav[-1].mode == "failsafe" and "geofence" in cl.trace.nav[-1].reason
+    assert not cl.pilot.route_done
+
+
+def test_low_battery_returns_to_dock():
+    dock = (0.0, -20.0)
+    cl = ClosedLoop(cfg=SimConfig(seed=8), start_en=START, dock_en=dock)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+    cl.run(30.0)
+    cl.pilot.on_battery(Battery(boat="b1", t=cl.t, voltage_v=13.0, energy_wh=10.0,
+                                capacity_wh=100.0), cl.t)
+    cl.run(300.0, until=lambda c: c.pilot.mode == "docked")
+    assert cl.pilot.mode == "docked"
+    assert math.hypot(cl.state.east_m - dock[0], cl.state.north_m - dock[1]) < 3.5
+    kinds = [k for _, k, _ in cl.trace.events]
+    assert "low_battery" in kinds and "docked" in kinds
+    assert np.all(cl.thrust == 0)
+
+
+def test_pause_resume_abort():
+    cl = ClosedLoop(cfg=SimConfig(seed=9), start_en=START)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+    cl.run(20.0)
+    cl.pilot.on_mission(MissionCommand(boat="b1", t=cl.t, action="pause"), cl.t)
+    at = np.array([cl.state.east_m, cl.state.north_m])
+    cl.run(30.0)
+    assert cl.trace.nav[-1].mode == "paused"
+    assert np.hypot(*(np.array([cl.state.east_m, cl.state.north_m]) - at)) < 6.0
+    cl.pilot.on_mission(MissionCommand(boat="b1", t=cl.t, action="resume"), cl.t)
+    cl.run(5.0)
+    assert cl.trace.nav[-1].mode == "follow"
+    cl.pilot.on_mission(MissionCommand(boat="b1", t=cl.t, action="abort"), cl.t)
+    cl.run(1.0)
+    assert cl.trace.nav[-1].mode == "stopped" and np.all(cl.thrust == 0)
+
+
+def test_route_ending_at_dock_docks():
+    dock = (30.0, 0.0)
+    cl = ClosedLoop(cfg=SimConfig(seed=10), start_en=(0.0, 0.0), dock_en=dock)
+    cl.pilot.on_route(cl.route(np.array([[0.0, 20.0], [30.0, 20.0], [30.0, 0.0]]), end="dock"), 0.0)
+    cl.run(200.0, until=lambda c: c.pilot.mode == "docked")
+    assert cl.pilot.mode == "docked" and cl.pilot.route_done
+    assert cl.trace.nav[-1].route_done

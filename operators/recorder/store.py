@@ -507,7 +507,7 @@ def row_to_message(type_name: str, row: dict) -> Message:
     fields: dict[str, Any] = {"boat": row["boat"], "t": float(row["t"])}
     for c in columns_of(cls):
         v = row.get(c.name)
-        if v is None or (v == "" and c.sql_type != "TEXT"):
+        if v is None or (v == "" and c.sql_type in ("INTEGER", "REAL")):
             fields[c.name] = None
             continue
         if c.json:

@@ -1,0 +1,362 @@
+"""The coarse-to-fine mission as a pure state machine (no runtime, no Zenoh).
+
+:class:`Mission` takes the planner's inputs (start, NavState, SitePredictions,
+Battery, MissionCommand) and returns the messages to publish as
+``(output name, message)`` pairs; its whole state is a msgspec
+:class:`PlannerState`, so a standby planner restores it and carries on.
+
+Stages (``MissionStatus.stage`` / ``state``): 0 "idle" -> 1 "survey" ->
+1 "survey_done" -> 2 "fine_survey" -> 4 "done".
+
+Route ids grow with every plan and are stored with the route before it is
+published; ``published_route_id`` is saved after. A standby that restores a
+state whose route was planned but maybe not published re-sends it with the
+same id (the pilot ignores a route id it already follows), so no route is
+lost and none is duplicated.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import msgspec
+import numpy as np
+import shapely
+from shapely.geometry import MultiPoint, Polygon
+
+from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, Roi, RoiSet,
+                            Route, SitePredictions, StagePlan, Waypoint)
+from operators.geodesy import LocalFrame
+
+from .coverage import plan_coverage, plan_turning_points
+from .energy import EnergyModel, budget_wh, cumulative_energy_wh
+from .fine import plan_fine_survey
+from .roi import RegionOfInterest, extract_rois
+from .water import WaterMap
+
+#: Default geographic origin when no lake gives one (the simulator's default).
+DEFAULT_ORIGIN_DEG = (59.91, 10.75)
+
+
+class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Planner parameters (the dataflow's ``with:``).
+
+    The survey area is, in order of precedence: ``geojson`` (a lake file),
+    ``lake`` (a simulator lake name, built with the mission seed unless
+    ``lake_seed`` >= 0), and ``area`` (a polygon of [lat, lon] inside the
+    lake; default: the whole lake). ``turning_points`` ([lat, lon] list)
+    replaces the zig-zag by the user's route. Without any lake, the water is
+    the convex hull of ``area`` / ``turning_points`` grown by twice the
+    margin.
+    """
+
+    lake: str = "demo"
+    lake_seed: int = -1
+    geojson: str = ""
+    origin_lat_deg: float = DEFAULT_ORIGIN_DEG[0]
+    origin_lon_deg: float = DEFAULT_ORIGIN_DEG[1]
+    area: list[tuple[float, float]] = []
+    turning_points: list[tuple[float, float]] = []
+    dock: Optional[tuple[float, float]] = None  # lat, lon; default the lake's
+    spacing_m: float = 20.0
+    margin_m: float = 5.0
+    direction_deg: Optional[float] = None
+    speed_mps: float = 1.5
+    k: int = 5  # 0 = choose automatically (silhouette over 2..8)
+    threshold: float = 0.5
+    value_mode: str = "sum"
+    min_roi_radius_m: float = 10.0
+    strips: int = 8
+    energy: EnergyModel = EnergyModel()
+    reserve_fraction: float = 0.2
+    assumed_energy_wh: float = 500.0  # until a Battery message arrives
+    autostart_s: Optional[float] = 0.0  # start at this mission time; None = wait for "start"
+    replan_drop_fraction: float = 0.1
+
+    def __post_init__(self):
+        if not self.spacing_m > 0:
+            raise ValueError(f"spacing_m must be > 0, got {self.spacing_m}")
+        if not self.margin_m >= 0:
+            raise ValueError(f"margin_m must be >= 0, got {self.margin_m}")
+        if not self.speed_mps > 0:
+            raise ValueError(f"speed_mps must be > 0, got {self.speed_mps}")
+        if self.k < 0:
+            raise ValueError(f"k must be >= 0 (0 = automatic), got {self.k}")
+        if self.strips < 1:
+            raise ValueError(f"strips must be >= 1, got {self.strips}")
+        if not 0.0 <= self.reserve_fraction < 1.0:
+            raise ValueError(f"reserve_fraction must be in [0, 1), got {self.reserve_fraction}")
+        if self.value_mode not in ("sum", "mean"):
+            raise ValueError(f"value_mode must be 'sum' or 'mean', got {self.value_mode!r}")
+        if not 0.0 < self.replan_drop_fraction < 1.0:
+            raise ValueError("replan_drop_fraction must be in (0, 1)")
+        if self.turning_points and len(self.turning_points) < 2:
+            raise ValueError("turning_points needs at least two [lat, lon] points")
+        if self.area and len(self.area) < 3:
+            raise ValueError("area needs at least three [lat, lon] points")
+        if not self.lake and not self.geojson and not self.area and not self.turning_points:
+            raise ValueError("give a lake, a geojson file, an area or turning points")
+
+
+class PlannerState(msgspec.Struct, kw_only=True):
+    """Everything a standby planner needs to take over."""
+
+    stage: int = 0
+    state: str = "idle"
+    next_route_id: int = 1
+    published_route_id: int = 0
+    stage1_route_id: int = -1
+    stage2_route_id: int = -1
+    route: Optional[Route] = None  # the route in force
+    stage1: Optional[StagePlan] = None
+    stage2: Optional[StagePlan] = None
+    roi_set: Optional[RoiSet] = None
+    roi_done: list[int] = []  # ROI ids already surveyed in stage 2
+    roi_end_leg: list[tuple[int, int]] = []  # (roi id, last waypoint index) in the stage-2 route
+    plan_energy_wh: float = 0.0  # battery when the stage-2 plan was made
+    plan_cum_wh: list[float] = []  # planned energy used on reaching each waypoint
+    nav: Optional[NavState] = None
+    battery: Optional[Battery] = None
+    replans: int = 0
+
+
+class Mission:
+    """The planner's mission logic.
+
+    Parameters
+    ----------
+    params : PlannerParams
+    boat : str
+    seed : int
+        The mission seed (the simulator's lake uses it too).
+    """
+
+    def __init__(self, params: PlannerParams, boat: str, seed: int = 0):
+        self.p = params
+        self.boat = boat
+        self.seed = int(seed)
+        self.s = PlannerState()
+        self._load_area()
+
+    # ------------------------------------------------------------ the area
+    def _load_area(self) -> None:
+        p = self.p
+        lake = None
+        if p.geojson or p.lake:
+            from operators.sim import lake as simlake  # the simulator's lake loader
+
+            if p.geojson:
+                lake = simlake.lake_from_geojson(p.geojson)
+            else:
+                seed = self.seed if p.lake_seed < 0 else p.lake_seed
+                lake = simlake.make_lake(p.lake, seed, (p.origin_lat_deg, p.origin_lon_deg))
+        if lake is not None:
+            self.frame: LocalFrame = lake.frame
+            water_poly = lake.polygon
+            dock = np.asarray(lake.dock_en, float)
+        else:
+            pts = p.area or p.turning_points
+            lat0 = float(np.mean([q[0] for q in pts]))
+            lon0 = float(np.mean([q[1] for q in pts]))
+            self.frame = LocalFrame(lat0, lon0)
+            water_poly = MultiPoint(self._local(pts)).convex_hull.buffer(
+                2.0 * p.margin_m + 1.0, join_style="mitre")
+            dock = self._local(pts)[0]
+        if p.dock is not None:
+            dock = self._local([p.dock])[0]
+        self.dock_m = dock
+        self.water = WaterMap(water_poly, p.margin_m)
+        self.region = Polygon(self._local(p.area)) if p.area else water_poly
+        if not self.region.is_valid:
+            raise ValueError(f"area polygon is invalid: {shapely.is_valid_reason(self.region)}")
+
+    def _local(self, latlon) -> np.ndarray:
+        ll = np.asarray(latlon, float).reshape(-1, 2)
+        e, n = self.frame.to_local(ll[:, 0], ll[:, 1])
+        return np.column_stack([np.atleast_1d(e), np.atleast_1d(n)])
+
+    def _waypoints(self, pts_m: np.ndarray) -> list[Waypoint]:
+        lat, lon = self.frame.to_geodetic(pts_m[:, 0], pts_m[:, 1])
+        return [Waypoint(float(a), float(b)) for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon))]
+
+    def _position_m(self) -> np.ndarray:
+        nav = self.s.nav
+        if nav is None:
+            return self.dock_m
+        return self._local([(nav.lat_deg, nav.lon_deg)])[0]
+
+    def _energy_wh(self) -> float:
+        return self.s.battery.energy_wh if self.s.battery is not None else self.p.assumed_energy_wh
+
+    def _status(self, t: float, detail: str = ""):
+        return ("status", MissionStatus(boat=self.boat, t=t, stage=self.s.stage,
+                                        state=self.s.state, detail=detail))
+
+    # ------------------------------------------------------------- inputs
+    @property
+    def started(self) -> bool:
+        return self.s.stage > 0
+
+    def start(self, t: float) -> list[tuple[str, Any]]:
+        """Plan and send stage 1 (does nothing once started)."""
+        if self.started:
+            return []
+        here = self._position_m()
+        if self.p.turning_points:
+            plan = plan_turning_points(self._local(self.p.turning_points), self.water)
+        else:
+            plan = plan_coverage(self.region, self.water, self.p.spacing_m, self.p.direction_deg,
+                                 start_m=self.water.nearest_safe(here))
+        wps = self._waypoints(plan.waypoints_m)
+        rid = self._new_route_id()
+        route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
+                      speed_mps=self.p.speed_mps, end="hold")
+        energy = float(cumulative_energy_wh(plan.waypoints_m, self._model())[-1])
+        self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
+                                  length_m=plan.length_m, energy_wh=energy)
+        self.s.stage1_route_id = rid
+        self.s.route = route
+        self.s.stage, self.s.state = 1, "survey"
+        return [("stage1", self.s.stage1), ("route", route),
+                self._status(t, f"{plan.n_lanes} lanes, {plan.length_m:.0f} m, {energy:.1f} Wh")]
+
+    def on_command(self, cmd: MissionCommand) -> list[tuple[str, Any]]:
+        if cmd.action == "start":
+            return self.start(cmd.t)
+        return []
+
+    def on_battery(self, b: Battery) -> list[tuple[str, Any]]:
+        if not (np.isfinite(b.energy_wh) and b.energy_wh >= 0):
+            raise ValueError(f"battery energy {b.energy_wh} Wh is not a valid reading")
+        self.s.battery = b
+        if self.s.state != "fine_survey" or not self.s.plan_cum_wh:
+            return []
+        leg = self.s.nav.leg_index if (self.s.nav is not None
+                                       and self.s.nav.route_id == self.s.stage2_route_id) else 0
+        leg = min(max(leg, 0), len(self.s.plan_cum_wh) - 1)
+        expected = self.s.plan_energy_wh - self.s.plan_cum_wh[leg]
+        if b.energy_wh < expected - self.p.replan_drop_fraction * self.s.plan_energy_wh:
+            self._mark_done(leg)
+            self.s.replans += 1
+            return self._plan_stage2(b.t, f"replan {self.s.replans}: battery {b.energy_wh:.1f} "
+                                          f"Wh, plan expected {expected:.1f} Wh")
+        return []
+
+    def on_nav(self, nav: NavState) -> list[tuple[str, Any]]:
+        self.s.nav = nav
+        out: list[tuple[str, Any]] = []
+        if self.s.state == "survey" and nav.route_id == self.s.stage1_route_id and nav.route_done:
+            self.s.state = "survey_done"
+            out.append(self._status(nav.t))
+        elif self.s.state == "fine_survey" and nav.route_id == self.s.stage2_route_id:
+            self._mark_done(nav.leg_index)
+            if nav.route_done or nav.mode == "docked":
+                self.s.stage, self.s.state = 4, "done"
+                out.append(self._status(nav.t, f"visited ROIs {self.s.roi_done}"))
+        return out
+
+    def on_sites(self, sp: SitePredictions) -> list[tuple[str, Any]]:
+        if sp.stage != 1 or self.s.roi_set is not None or not self.started:
+            return []
+        n = len(sp.lat_deg)
+        if len(sp.lon_deg) != n or len(sp.p_fish) != n:
+            raise ValueError(f"SitePredictions arrays differ in length: {n}, "
+                             f"{len(sp.lon_deg)}, {len(sp.p_fish)}")
+        sites = self._local(np.column_stack([sp.lat_deg, sp.lon_deg])) if n else np.zeros((0, 2))
+        rois = extract_rois(sites, np.asarray(sp.p_fish, float), self.p.threshold,
+                            self.p.k or None, self.water, seed=self.seed,
+                            value_mode=self.p.value_mode, min_radius_m=self.p.min_roi_radius_m)
+        msgs = []
+        for r in rois:
+            lat, lon = self.frame.to_geodetic(r.centre_m[0], r.centre_m[1])
+            msgs.append(Roi(roi_id=r.roi_id, lat_deg=float(lat), lon_deg=float(lon),
+                            radius_m=r.radius_m, value=r.value, n_sites=r.n_sites))
+        self.s.roi_set = RoiSet(boat=self.boat, t=sp.t, rois=msgs, threshold=self.p.threshold,
+                                k=len(rois))
+        return [("rois", self.s.roi_set), *self._plan_stage2(sp.t, f"{len(rois)} ROIs")]
+
+    # ------------------------------------------------------------ stage 2
+    def _model(self) -> EnergyModel:
+        m = self.p.energy
+        return EnergyModel(speed_mps=self.p.speed_mps, wh_per_m=m.wh_per_m,
+                           wh_per_turn_deg=m.wh_per_turn_deg, hotel_w=m.hotel_w)
+
+    def _rois_m(self) -> list[RegionOfInterest]:
+        out = []
+        for r in self.s.roi_set.rois if self.s.roi_set else []:
+            if r.roi_id in self.s.roi_done:
+                continue
+            c = self._local([(r.lat_deg, r.lon_deg)])[0]
+            out.append(RegionOfInterest(r.roi_id, c, r.radius_m, r.value, r.n_sites))
+        return out
+
+    def _mark_done(self, leg_index: int) -> None:
+        for roi_id, end in self.s.roi_end_leg:
+            if leg_index > end and roi_id not in self.s.roi_done:
+                self.s.roi_done.append(roi_id)
+
+    def _plan_stage2(self, t: float, detail: str) -> list[tuple[str, Any]]:
+        model = self._model()
+        energy = self._energy_wh()
+        budget = budget_wh(energy, self.p.reserve_fraction)
+        rois = self._rois_m()
+        plan = plan_fine_survey(self._position_m(), self.dock_m, rois, self.water, model, budget,
+                                n_strips=self.p.strips, seed=self.seed)
+        wps_m = plan.waypoints_m
+        if np.hypot(*(wps_m[-1] - self.dock_m)) > 1e-6:
+            # The dock sits inside the margin: the last leg is the approach.
+            wps_m = np.vstack([wps_m, self.dock_m])
+        wps = self._waypoints(wps_m)
+        rid = self._new_route_id()
+        route = Route(boat=self.boat, t=t, route_id=rid, stage=2, waypoints=wps,
+                      speed_mps=self.p.speed_mps, end="dock")
+        by_id = {r.roi_id: r for r in self.s.roi_set.rois}
+        self.s.stage2 = StagePlan(boat=self.boat, t=t, stage=2, route_id=rid, waypoints=wps,
+                                  length_m=plan.length_m, energy_wh=plan.energy_wh,
+                                  rois=[by_id[i] for i in plan.visited],
+                                  dropped_rois=plan.dropped)
+        self.s.stage2_route_id = rid
+        self.s.route = route
+        self.s.plan_energy_wh = energy
+        self.s.plan_cum_wh = cumulative_energy_wh(wps_m, model).tolist()
+        self.s.roi_end_leg = _roi_end_legs(wps_m, plan.visited, self._rois_m())
+        self.s.stage, self.s.state = 2, "fine_survey"
+        note = (f"{detail}; visiting {plan.visited}, dropped {plan.dropped}, "
+                f"{plan.energy_wh:.1f} of {budget:.1f} Wh")
+        if not plan.fits:
+            note += "; even the way home exceeds the budget"
+        return [("stage2", self.s.stage2), ("route", route), self._status(t, note)]
+
+    def _new_route_id(self) -> int:
+        rid = self.s.next_route_id
+        self.s.next_route_id += 1
+        return rid
+
+    # ------------------------------------------------------- publication
+    def pending_route(self) -> Optional[Route]:
+        """The route in force when it may not have been published yet."""
+        r = self.s.route
+        if r is not None and r.route_id > self.s.published_route_id:
+            return r
+        return None
+
+    def mark_published(self, route_id: int) -> None:
+        self.s.published_route_id = max(self.s.published_route_id, route_id)
+
+
+def _roi_end_legs(wps_m: np.ndarray, visited: list[int], rois: list[RegionOfInterest]):
+    """For each visited ROI, the index of the last waypoint inside its disc."""
+    by_id = {r.roi_id: r for r in rois}
+    out = []
+    lo = 0
+    for rid in visited:
+        r = by_id[rid]
+        inside = np.hypot(*(wps_m - r.centre_m).T) <= r.radius_m + 1e-6
+        first = np.flatnonzero(inside[lo:])
+        if len(first):
+            end = lo + int(first[0])
+            while end + 1 < len(inside) and inside[end + 1]:
+                end += 1
+            out.append((rid, end))
+            lo = end
+    return out

@@ -1,0 +1,114 @@
+"""Planner operator: the coarse-to-fine mission (stage 1 zig-zag, ROIs, stage 2).
+
+Inputs:
+    state/nav (NavState)             boat position, route progress, route_done
+    habitat/sites (SitePredictions)  fish probability at the stage-1 sites
+    sensor/battery (Battery)         energy left, for the stage-2 budget and replans
+    cmd/mission (MissionCommand)     "start" when ``autostart_s`` is None
+Outputs:
+    plan/stage1 (StagePlan), plan/stage2 (StagePlan), plan/rois (RoiSet)
+    cmd/route (Route)                stage 1 (end "hold"), stage 2 (end "dock")
+    state/mission (MissionStatus)
+Parameters: :class:`operators.planner.mission.PlannerParams` (survey area, lane
+spacing, margin, speed, k, threshold, strips, energy model, reserve, autostart).
+
+All mission logic is in :mod:`operators.planner.mission`; this module only
+wires messages to it, publishes what it returns and saves the state after
+every change. Bad input (an invalid reading, inconsistent arrays) is logged
+and counted in ``self.rejected``, never raised.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, RoiSet, Route,
+                            SitePredictions, StagePlan)
+from oboat.operator import Input, Operator, Output, timer
+
+from .mission import Mission, PlannerParams, PlannerState
+
+
+class Planner(Operator):
+    Params = PlannerParams
+    State = PlannerState
+    inputs = {
+        "nav": Input("state/nav", NavState),
+        "sites": Input("habitat/sites", SitePredictions),
+        "battery": Input("sensor/battery", Battery),
+        "command": Input("cmd/mission", MissionCommand),
+    }
+    outputs = {
+        "stage1": Output("plan/stage1", StagePlan, history=1),
+        "stage2": Output("plan/stage2", StagePlan, history=1),
+        "rois": Output("plan/rois", RoiSet, history=1),
+        "route": Output("cmd/route", Route, history=1),
+        "status": Output("state/mission", MissionStatus, history=1),
+    }
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.mission = Mission(self.params, self.boat, self.seed)
+        self.rejected: dict[str, int] = {}
+
+    # ------------------------------------------------------------ state
+    def snapshot(self) -> PlannerState:
+        # A deep copy: the mission keeps mutating its own state afterwards.
+        return msgspec.msgpack.decode(msgspec.msgpack.encode(self.mission.s), type=PlannerState)
+
+    def restore(self, state: PlannerState) -> None:
+        self.mission.s = state
+
+    # -------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        pending = self.mission.pending_route()
+        if pending is not None:
+            # Taking over: the previous instance may have died before sending it.
+            self._emit([("route", pending)])
+        self._maybe_autostart()
+
+    @timer(period_s=1.0)
+    def tick(self) -> None:
+        self._maybe_autostart()
+
+    def _maybe_autostart(self) -> None:
+        at = self.params.autostart_s
+        if at is not None and not self.mission.started and self.now() >= at:
+            self._run("start", self.mission.start, self.now())
+
+    # ----------------------------------------------------------- inputs
+    def on_nav(self, msg: NavState) -> None:
+        self._run("nav", self.mission.on_nav, msg)
+
+    def on_sites(self, msg: SitePredictions) -> None:
+        self._run("sites", self.mission.on_sites, msg)
+
+    def on_battery(self, msg: Battery) -> None:
+        self._run("battery", self.mission.on_battery, msg)
+
+    def on_command(self, msg: MissionCommand) -> None:
+        self._run("command", self.mission.on_command, msg)
+
+    # ---------------------------------------------------------- helpers
+    def _run(self, what: str, fn, arg) -> None:
+        try:
+            out = fn(arg)
+        except ValueError as exc:
+            self.rejected[what] = self.rejected.get(what, 0) + 1
+            self.log.warning("planner: %s rejected: %s", what, exc)
+            return
+        if out:
+            self._emit(out)
+
+    def _emit(self, out) -> None:
+        # Save first: the state then holds any new route, so a standby that
+        # takes over from it re-sends the route if this instance dies here.
+        self.save_state()
+        for name, msg in out:
+            self.publish(name, msg)
+            if name == "route":
+                self.mission.mark_published(msg.route_id)
+        self.save_state()
+
+
+OPERATOR = Planner

@@ -1,0 +1,163 @@
+import numpy as np
+import pytest
+from shapely.geometry import LineString
+
+from oboat.harness import Harness
+from oboat.messages import Battery, MissionCommand, NavState, SitePredictions
+from operators.planner.mission import Mission, PlannerParams
+from operators.planner.planner_op import Planner
+
+PARAMS = {"lake": "demo", "spacing_m": 25.0, "k": 3, "threshold": 0.5}
+
+
+def _nav(h, t, route_id, *, done=False, mode="follow", leg=0, pos=None):
+    lat, lon = pos if pos is not None else (h.op.mission.frame.lat0_deg, h.op.mission.frame.lon0_deg)
+    return NavState(boat="b1", t=t, lat_deg=lat, lon_deg=lon, heading_deg=0.0, speed_mps=1.0,
+                    mode=mode, route_id=route_id, leg_index=leg, route_done=done)
+
+
+def _sites(mission, rng, stage=1):
+    """Three hot spots of sites in the lake's water, the rest cold."""
+    water = mission.water
+    centres = []
+    while len(centres) < 3:
+        c = rng.uniform(*np.array(water.safe.bounds).reshape(2, 2))
+        if water.contains_point(c) and all(np.hypot(*(c - d)) > 60 for d in centres):
+            centres.append(c)
+    hot = np.vstack([c + rng.normal(0, 6, (20, 2)) for c in centres])
+    cold = rng.uniform(*np.array(water.safe.bounds).reshape(2, 2), size=(100, 2))
+    pts = np.vstack([hot, cold])
+    p = np.r_[np.full(len(hot), 0.9), np.full(len(cold), 0.1)]
+    lat, lon = mission.frame.to_geodetic(pts[:, 0], pts[:, 1])
+    return SitePredictions(boat="b1", t=0.0, model_version=1, stage=stage, lat_deg=list(lat),
+                           lon_deg=list(lon), p_fish=list(p)), centres
+
+
+def _route_m(mission, route):
+    ll = np.array([[w.lat_deg, w.lon_deg] for w in route.waypoints])
+    return mission._local(ll)
+
+
+def test_full_mission_protocol():
+    h = Harness(Planner, PARAMS, seed=3).start()
+    m = h.op.mission
+    # Stage 1 at start (autostart at t >= 0).
+    assert [s.state for s in h.published["status"]] == ["survey"]
+    r1 = h.published["route"][0]
+    assert r1.stage == 1 and r1.end == "hold" and h.published["stage1"][0].route_id == r1.route_id
+    line = LineString(_route_m(m, r1))
+    assert line.within(m.water.water)
+    # Progress on another route id does not end the survey; route_done on ours does.
+    h.feed("nav", _nav(h, 10.0, r1.route_id + 7, done=True))
+    assert len(h.published["status"]) == 1
+    h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
+    assert h.published["status"][-1].state == "survey_done"
+    # Stage 2 on the first stage-1 predictions.
+    h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
+    sp, centres = _sites(m, np.random.default_rng(0))
+    h.feed("sites", sp)
+    h.feed("sites", sp)  # a repeat changes nothing
+    assert len(h.published["rois"]) == 1 and len(h.published["rois"][0].rois) == 3
+    plan2 = h.published["stage2"][0]
+    r2 = h.published["route"][-1]
+    assert r2.stage == 2 and r2.end == "dock" and r2.route_id > r1.route_id
+    assert plan2.route_id == r2.route_id
+    assert plan2.energy_wh <= 400.0 * 0.8
+    assert sorted([r.roi_id for r in plan2.rois] + plan2.dropped_rois) == [0, 1, 2]
+    assert h.published["status"][-1].stage == 2 and h.published["status"][-1].state == "fine_survey"
+    # Done when the stage-2 route ends at the dock.
+    h.feed("nav", _nav(h, 900.0, r2.route_id, mode="docked", done=True, leg=len(r2.waypoints)))
+    assert h.published["status"][-1].stage == 4 and h.published["status"][-1].state == "done"
+    # State saved after every change, and it round-trips through msgspec.
+    assert len(h.states) >= 6
+    import msgspec
+    blob = msgspec.msgpack.encode(h.states[-1])
+    assert msgspec.msgpack.decode(blob, type=Planner.State).stage == 4
+    h.stop()
+
+
+def test_wait_for_start_command_and_bad_input_is_counted():
+    h = Harness(Planner, {**PARAMS, "autostart_s": None}).start()
+    h.advance(5.0)
+    assert h.published["route"] == []
+    h.feed("sites", _sites(h.op.mission, np.random.default_rng(1))[0])  # before start: ignored
+    assert h.published["rois"] == []
+    h.feed("command", MissionCommand(boat="b1", t=6.0, action="start"))
+    h.feed("command", MissionCommand(boat="b1", t=7.0, action="start"))
+    assert len(h.published["route"]) == 1
+    h.feed("battery", Battery(boat="b1", t=8.0, voltage_v=1.0, energy_wh=float("nan"), capacity_wh=1.0))
+    bad = SitePredictions(boat="b1", t=9.0, model_version=1, stage=1, lat_deg=[1.0, 2.0],
+                          lon_deg=[1.0], p_fish=[0.5, 0.5])
+    h.feed("sites", bad)
+    assert h.op.rejected == {"battery": 1, "sites": 1}
+    assert h.published["rois"] == []
+    h.stop()
+
+
+def test_autostart_later():
+    h = Harness(Planner, {**PARAMS, "autostart_s": 30.0}).start()
+    h.advance(29.0)
+    assert h.published["route"] == []
+    h.advance(2.0)
+    assert len(h.published["route"]) == 1
+    h.stop()
+
+
+def test_replan_when_battery_drops():
+    h = Harness(Planner, PARAMS).start()
+    m = h.op.mission
+    r1 = h.published["route"][0]
+    h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
+    h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=300.0, capacity_wh=500.0))
+    h.feed("sites", _sites(m, np.random.default_rng(2))[0])
+    r2 = h.published["route"][-1]
+    n_routes = len(h.published["route"])
+    # A small drop, as planned: no replan.
+    h.feed("battery", Battery(boat="b1", t=30.0, voltage_v=25.0, energy_wh=299.0, capacity_wh=500.0))
+    assert len(h.published["route"]) == n_routes
+    # Far below the plan: replan from the current position with what is left.
+    h.feed("nav", _nav(h, 40.0, r2.route_id, leg=1))
+    h.feed("battery", Battery(boat="b1", t=41.0, voltage_v=22.0, energy_wh=40.0, capacity_wh=500.0))
+    assert len(h.published["route"]) == n_routes + 1
+    r3 = h.published["route"][-1]
+    assert r3.route_id > r2.route_id and r3.stage == 2
+    assert h.published["stage2"][-1].energy_wh <= 40.0 * 0.8 + 1e-9
+    assert "replan" in h.published["status"][-1].detail
+    h.stop()
+
+
+def test_standby_takes_over_without_duplicate_or_missing_route():
+    a = Harness(Planner, PARAMS, seed=3).start()
+    r1 = a.published["route"][0]
+    # The active dies right after saving the planned route, before publishing it:
+    # the first saved state already holds the route.
+    first_saved = a.states[0]
+    assert first_saved.route.route_id == r1.route_id and first_saved.published_route_id < r1.route_id
+    b = Harness(Planner, PARAMS, seed=3)
+    b.op.restore(first_saved)
+    b.start()
+    assert [r.route_id for r in b.published["route"]] == [r1.route_id]  # re-sent, same id
+    # Taking over from the final state re-sends nothing and does not re-plan stage 1.
+    c = Harness(Planner, PARAMS, seed=3)
+    c.op.restore(a.states[-1])
+    c.start()
+    assert c.published["route"] == []
+    c.feed("nav", _nav(c, 20.0, r1.route_id, done=True, mode="hold"))
+    assert c.published["status"][-1].state == "survey_done"
+    for h in (a, b, c):
+        h.stop()
+
+
+def test_turning_points_and_params_validation():
+    m = Mission(PlannerParams(lake="demo"), "b1", seed=0)
+    pts_m = [m.water.nearest_safe(p) for p in [(-60, -30), (60, -30), (60, 30)]]
+    ll = [tuple(float(v) for v in m.frame.to_geodetic(*p)) for p in pts_m]
+    m2 = Mission(PlannerParams(lake="demo", turning_points=ll), "b1", seed=0)
+    out = dict(m2.start(0.0))
+    assert np.allclose(_route_m(m2, out["route"]), pts_m, atol=1e-3)
+    with pytest.raises(ValueError):
+        PlannerParams(spacing_m=0)
+    with pytest.raises(ValueError):
+        PlannerParams(reserve_fraction=1.0)
+    with pytest.raises(ValueError):
+        PlannerParams(lake="", turning_points=[])

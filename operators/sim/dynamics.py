@@ -292,7 +292,7 @@ def step_boat(state: BoatState, thrust_n, hull: HullParams, dt_s: float,
     if not (dt_s > 0 and math.isfinite(dt_s)):
         raise ValueError(f"dt_s must be a finite time > 0 s, got {dt_s}")
     t_eff = effective_thrust_n(thrust_n, hull, failed)
-    tau = thrust_matrix(hull.thrusters) @ t_eff
+    tau = [float(x) for x in thrust_matrix(hull.thrusters) @ t_eff]
     cn, ce = float(current_ne_mps[0]), float(current_ne_mps[1])
     wn, we = float(wind_ne_mps[0]), float(wind_ne_mps[1])
 
@@ -321,19 +321,25 @@ def step_boat(state: BoatState, thrust_n, hull: HullParams, dt_s: float,
               - (hull.damp_lin_sway_nspm + hull.damp_quad_sway_ns2pm2 * sp) * vr)
         nz = (tau[2] - (m22 - m11) * ur * vr
               - (hull.damp_lin_yaw_nms + hull.damp_quad_yaw_nms2 * abs(r)) * r)
-        return np.array([vn, ve, r, x / m11, yy / m22, nz / m33])
+        return (vn, ve, r, x / m11, yy / m22, nz / m33)
+
+    def axpy(a, k, y):
+        return tuple(yi + a * ki for yi, ki in zip(y, k))
 
     psi0 = state.heading_rad
     c0, s0 = math.cos(psi0), math.sin(psi0)
     # Body-frame current at the start; relative velocity is the dynamic state.
     ucur, vcur = c0 * cn + s0 * ce, -s0 * cn + c0 * ce
-    y0 = np.array([state.north_m, state.east_m, psi0,
-                   state.u_mps - ucur, state.v_mps - vcur, state.r_radps])
+    y0 = (state.north_m, state.east_m, psi0,
+          state.u_mps - ucur, state.v_mps - vcur, state.r_radps)
+    # Plain floats: this runs 20 times per sim second per boat; numpy's
+    # per-call overhead would dominate a 6-element state.
     k1 = deriv(y0)
-    k2 = deriv(y0 + 0.5 * dt_s * k1)
-    k3 = deriv(y0 + 0.5 * dt_s * k2)
-    k4 = deriv(y0 + dt_s * k3)
-    y = y0 + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    k2 = deriv(axpy(0.5 * dt_s, k1, y0))
+    k3 = deriv(axpy(0.5 * dt_s, k2, y0))
+    k4 = deriv(axpy(dt_s, k3, y0))
+    y = tuple(yi + dt_s / 6.0 * (a + 2.0 * b + 2.0 * c + d)
+              for yi, a, b, c, d in zip(y0, k1, k2, k3, k4))
     psi = y[2]
     c, s = math.cos(psi), math.sin(psi)
     ucur, vcur = c * cn + s * ce, -s * cn + c * ce

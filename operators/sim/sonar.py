@@ -18,6 +18,7 @@ and a strong bottom echo at the bathymetry depth with a decaying tail
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import msgspec
 import numpy as np
@@ -81,14 +82,18 @@ class Detection(msgspec.Struct, frozen=True):
 
 
 def schools_in_beam(east_m: float, north_m: float, t_s: float, schools: FishSchools,
-                    bathy: Bathymetry, params: SonarParams = SonarParams()) -> list[Detection]:
-    """Every school inside the beam at the boat's position (no detection misses)."""
+                    bathy: Bathymetry, params: SonarParams = SonarParams(),
+                    bottom_m: Optional[float] = None) -> list[Detection]:
+    """Every school inside the beam at the boat's position (no detection misses).
+
+    ``bottom_m`` is the depth under the boat when the caller already has it.
+    """
     if not len(schools):
         return []
     se, sn = schools.positions(t_s)
     rho = np.hypot(se - east_m, sn - north_m)
     half = math.radians(params.beam_deg / 2)
-    bottom = float(bathy.depth_m(east_m, north_m))
+    bottom = float(bathy.depth_m(east_m, north_m)) if bottom_m is None else bottom_m
     d = np.minimum(schools.depth_m, max(bottom - 0.1, 0.0))
     hit = (rho < d * math.tan(half) + schools.radius_m) & (d > params.transducer_depth_m)
     out = []
@@ -103,9 +108,14 @@ def schools_in_beam(east_m: float, north_m: float, t_s: float, schools: FishScho
 
 def detect_fish(east_m: float, north_m: float, t_s: float, schools: FishSchools,
                 bathy: Bathymetry, rng: np.random.Generator,
-                params: SonarParams = SonarParams()) -> list[Detection]:
-    """Schools the sonar reports on one ping (each in-beam school with ``p_detect``)."""
-    hits = schools_in_beam(east_m, north_m, t_s, schools, bathy, params)
+                params: SonarParams = SonarParams(),
+                hits: Optional[list[Detection]] = None) -> list[Detection]:
+    """Schools the sonar reports on one ping (each in-beam school with ``p_detect``).
+
+    ``hits`` are the in-beam schools when the caller already has them.
+    """
+    if hits is None:
+        hits = schools_in_beam(east_m, north_m, t_s, schools, bathy, params)
     return [h for h in hits if rng.random() < params.p_detect]
 
 
@@ -115,19 +125,26 @@ def _db_add(a_db: np.ndarray, b_db: np.ndarray) -> np.ndarray:
 
 def echogram_ping(east_m: float, north_m: float, t_s: float, schools: FishSchools,
                   bathy: Bathymetry, rng: np.random.Generator,
-                  params: SonarParams = SonarParams()) -> np.ndarray:
-    """One echogram column (dB per bin from the surface; bin ``k`` covers ``[k, k+1) * bin_m``)."""
+                  params: SonarParams = SonarParams(),
+                  hits: Optional[list[Detection]] = None,
+                  bottom_m: Optional[float] = None) -> np.ndarray:
+    """One echogram column (dB per bin from the surface; bin ``k`` covers ``[k, k+1) * bin_m``).
+
+    ``hits`` (in-beam schools) and ``bottom_m`` may be passed when already known.
+    """
     nb = int(round(params.max_range_m / params.bin_m))
     z = (np.arange(nb) + 0.5) * params.bin_m
     amp = params.noise_floor_db + rng.normal(0.0, params.noise_sd_db, nb)
     below_tx = z - params.transducer_depth_m
     ring = np.where(below_tx >= 0, -30.0 - 60.0 * below_tx, params.noise_floor_db)
     amp = _db_add(amp, ring)
-    for det in schools_in_beam(east_m, north_m, t_s, schools, bathy, params):
+    bottom = float(bathy.depth_m(east_m, north_m)) if bottom_m is None else bottom_m
+    if hits is None:
+        hits = schools_in_beam(east_m, north_m, t_s, schools, bathy, params, bottom)
+    for det in hits:
         sigma = max(schools.thickness_m[det.school] / 2.0, params.bin_m)
         echo = det.strength_db - 0.5 * ((z - det.depth_m) / sigma) ** 2 * (10 / math.log(10))
         amp = _db_add(amp, echo)
-    bottom = float(bathy.depth_m(east_m, north_m))
     if 0 < bottom < params.max_range_m:
         dz = z - bottom
         # Sharp leading edge, slow decay into the sediment.

@@ -31,7 +31,7 @@ from .fish import FishParams, FishSchools, FishTruth, make_truth
 from .gnss import GpsNoise, GpsNoiseParams
 from .lake import DEFAULT_ORIGIN_DEG, LAKE_NAMES, Lake, lake_from_geojson, make_lake
 from .power import Battery, EscModel, esc_telemetry
-from .sonar import Detection, SonarParams, detect_fish, echogram_ping
+from .sonar import Detection, SonarParams, detect_fish, echogram_ping, schools_in_beam
 
 #: 2024-06-01T09:00:00Z: the UTC time of mission time 0 (GPS sentences need a date).
 DEFAULT_START_UTC_S = 1717232400.0
@@ -129,6 +129,14 @@ class GnssFix(msgspec.Struct, frozen=True):
     hdop: float
     sats: int
     utc_s: float
+
+
+class SonarPing(msgspec.Struct, frozen=True):
+    """One ping of the sounder: depth below the transducer, detections, echogram (dB)."""
+
+    depth_m: float
+    fish: list[Detection]
+    amplitude_db: Optional[np.ndarray]
 
 
 class _Boat:
@@ -352,6 +360,29 @@ class World:
         sp = self.params.sonar
         d = self.bottom_depth_m(boat) - sp.transducer_depth_m + b.rng.normal(0, sp.depth_noise_m)
         return max(0.0, d)
+
+    def sonar_ping(self, boat: str, echogram: bool = True) -> SonarPing:
+        """One sonar ping now: depth below the transducer, detections and (optionally) the echogram.
+
+        Cheaper than :meth:`depth_below_transducer_m`, :meth:`fish` and
+        :meth:`echogram` apart: the beam and the bottom are computed once.
+        """
+        b = self._boat(boat)
+        s, sp = b.state, self.params.sonar
+        bottom = float(self.bathymetry.depth_m(s.east_m, s.north_m))
+        hits = schools_in_beam(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, sp,
+                               bottom)
+        fish = detect_fish(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, b.rng,
+                           sp, hits)
+        amp = (echogram_ping(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, b.rng,
+                             sp, hits, bottom) if echogram else None)
+        depth = max(0.0, bottom - sp.transducer_depth_m + b.rng.normal(0, sp.depth_noise_m))
+        return SonarPing(depth_m=depth, fish=fish, amplitude_db=amp)
+
+    def heading(self, boat: str) -> tuple[float, float]:
+        """True (heading_deg, rate_dps + to starboard): what the compass reports."""
+        s = self._boat(boat).state
+        return (math.degrees(s.heading_rad) % 360.0, math.degrees(s.r_radps))
 
     def fish(self, boat: str) -> list[Detection]:
         """Schools the sonar reports on a ping now."""

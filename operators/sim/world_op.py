@@ -222,14 +222,14 @@ class WorldOp(Operator):
                                              fix.course_deg, 1, fix.hdop, fix.utc_s)
                 dev.servers["gps"].write(data)
             if self._due_now(boat, "heading", p.heading_period_s) and "heading" in dev.servers:
-                pose = world.pose(boat)
-                dev.servers["heading"].write(dev.heading.sentences(pose.heading_deg, pose.rate_dps))
+                dev.servers["heading"].write(dev.heading.sentences(*world.heading(boat)))
             if self._due_now(boat, "sonar", p.sonar_period_s) and "sonar" in dev.servers:
-                fish = [(d.depth_m, d.strength_db) for d in world.fish(boat)]
-                ping = ((world.params.sonar.bin_m, [float(a) for a in world.echogram(boat)])
-                        if p.echogram else None)
-                data = dev.sonar.sentences(world.depth_below_transducer_m(boat),
-                                           world.water(boat)["temp_c"], world.utc_s, fish, ping)
+                sp = world.sonar_ping(boat, p.echogram)
+                fish = [(d.depth_m, d.strength_db) for d in sp.fish]
+                ping = ((world.params.sonar.bin_m, sp.amplitude_db.tolist())
+                        if sp.amplitude_db is not None else None)
+                data = dev.sonar.sentences(sp.depth_m, world.water(boat)["temp_c"], world.utc_s,
+                                           fish, ping)
                 dev.servers["sonar"].write(data)
             if self._due_now(boat, "probes", p.probe_period_s):
                 for kind, ezo in dev.ezo.items():

@@ -1,0 +1,117 @@
+"""Simulator speed: real-time factor (sim seconds per wall second).
+
+Measured side by side in one run, on the same seed:
+- physics alone (World.step with a held command, one boat),
+- physics plus every device query at its default rate (GPS 5 Hz, heading 10 Hz,
+  water 1 Hz, sonar ping with detections + echogram 5 Hz, ESC/battery 10 Hz,
+  ground truth 2 Hz),
+- the same for a three-boat fleet,
+- the world operator's own loop (paced: false, devices emitted to servers
+  without clients), which is what runs at ``speedup``.
+Also: world construction time per lake. Target: >= 100x real time.
+
+Usage: python3 bench/sim.py [--sim-s 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from rich.console import Console
+from rich.table import Table
+
+from oboat.harness import Harness
+from oboat.messages import ThrusterCommand
+from operators.sim.world import World, WorldParams
+from operators.sim.world_op import DEFAULT_PORTS, WorldOp
+
+CMD = [10.0, -10.0, 0.0]
+
+
+def physics_only(w: World, sim_s: float) -> float:
+    boats = list(w.boats)
+    t0 = time.perf_counter()
+    w.step(sim_s, {b: CMD for b in boats})
+    return sim_s / (time.perf_counter() - t0)
+
+
+def with_queries(w: World, sim_s: float) -> float:
+    boats = list(w.boats)
+    for b in boats:
+        w.command(b, CMD)
+    dt = w.params.physics_dt_s
+    n = int(round(sim_s / dt))
+    t0 = time.perf_counter()
+    for k in range(n):
+        w.step(dt)
+        for b in boats:
+            if k % 2 == 0:  # 10 Hz: compass, ESC telemetry
+                w.heading(b)
+                w.esc(b)
+                w.battery(b)
+            if k % 4 == 0:  # 5 Hz: GPS epoch, sonar ping with echogram, MTW
+                w.gnss_fix(b)
+                w.sonar_ping(b)
+                w.water(b)
+            if k % 10 == 0:  # 2 Hz: ground truth
+                w.pose(b)
+            if k % 20 == 0:  # 1 Hz: water probes
+                w.water_reading(b)
+    return sim_s / (time.perf_counter() - t0)
+
+
+def operator_loop(sim_s: float, lake: str) -> float:
+    h = Harness(WorldOp, {"lake": lake, "paced": False, "devices": {k: 0 for k in DEFAULT_PORTS}},
+                seed=7).start()
+    try:
+        h.feed("thrusters", ThrusterCommand(
+            boat="b1", t=0.0, thrust_n=CMD))
+        t0 = time.perf_counter()
+        h.op.run_for(sim_s)
+        return sim_s / (time.perf_counter() - t0)
+    finally:
+        h.stop()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sim-s", type=float, default=300.0, help="sim seconds per measurement")
+    args = ap.parse_args()
+    con = Console()
+
+    build = Table(title="World construction (seed 7)")
+    build.add_column("lake")
+    build.add_column("area m^2", justify="right")
+    build.add_column("schools", justify="right")
+    build.add_column("hotspots", justify="right")
+    build.add_column("build s", justify="right")
+    worlds = {}
+    for lake in ("small", "demo", "big"):
+        t0 = time.perf_counter()
+        w = World(WorldParams(lake=lake), 7)
+        dt = time.perf_counter() - t0
+        worlds[lake] = w
+        build.add_row(lake, f"{w.lake.area_m2:,.0f}", str(len(w.schools)),
+                      str(len(w.truth.hotspots_en)), f"{dt:.2f}")
+    con.print(build)
+
+    rt = Table(title=f"Real-time factor (sim s per wall s, {args.sim_s:.0f} sim s each, dt 0.05 s)")
+    rt.add_column("lake")
+    rt.add_column("physics only", justify="right")
+    rt.add_column("+ device queries", justify="right")
+    rt.add_column("3 boats + queries", justify="right")
+    rt.add_column("operator loop", justify="right")
+    rt.add_column("queries / physics", justify="right")
+    for lake in ("small", "demo", "big"):
+        p = physics_only(World(WorldParams(lake=lake), 7), args.sim_s)
+        q = with_queries(World(WorldParams(lake=lake), 7), args.sim_s)
+        f = with_queries(World(WorldParams(lake=lake), 7, boats=["b1", "b2", "b3"]), args.sim_s)
+        o = operator_loop(args.sim_s, lake)
+        rt.add_row(lake, f"{p:,.0f}x", f"{q:,.0f}x", f"{f:,.0f}x", f"{o:,.0f}x", f"{q / p:.2f}")
+    con.print(rt)
+    con.print("target: >= 100x real time (the default speedup is 30x)")
+
+
+if __name__ == "__main__":
+    main()

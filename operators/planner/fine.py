@@ -24,7 +24,7 @@ import shapely
 
 from .energy import EnergyModel, route_energy_wh
 from .roi import RegionOfInterest
-from .selection import path_energy_wh, select_by_value
+from .selection import select_by_value
 from .water import WaterMap, polyline_length_m
 
 
@@ -205,6 +205,24 @@ def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: Water
     value = np.array([0.0, *[max(r.value, 0.0) for r in usable], 0.0])
     path = select_by_value(edge, node, value, budget_wh, 0, n + 1, seed=seed)
     chosen = [usable[i - 1] for i in path[1:-1]]
+    plan = realise_route(start, dock, chosen, pats, water, model, budget_wh)
+    dropped += [r.roi_id for r in usable if r.roi_id not in plan.visited]
+    return FinePlan(plan.waypoints_m, plan.lane, plan.visited, sorted(dropped), plan.energy_wh,
+                    plan.length_m, plan.budget_wh, plan.fits)
+
+
+def realise_route(start_m, dock_m, chosen: list[RegionOfInterest], pats: dict, water: WaterMap,
+                  model: EnergyModel, budget_wh: float) -> FinePlan:
+    """The real route through ``chosen`` in that order, within ``budget_wh``.
+
+    Pattern variants are chosen by Viterbi; while the priced route exceeds
+    the budget, the ROI whose removal saves the most Wh per unit of value is
+    dropped. ``pats`` maps ROI id -> its patterns (:func:`strip_patterns`).
+    """
+    start = np.asarray(start_m, float)
+    dock = np.asarray(dock_m, float)
+    per_m = model.wh_per_m_total
+    chosen = list(chosen)
     while True:
         seq = [pats[r.roi_id] for r in chosen]
         choice = _choose_variants(start, dock, seq, water, per_m)
@@ -214,13 +232,12 @@ def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: Water
             break
         # The estimate from centres was optimistic: drop the ROI whose
         # removal saves the most Wh per unit of value lost.
-        ids = [0, *[usable.index(r) + 1 for r in chosen], n + 1]
-        base = path_energy_wh(edge, node, ids)
-        worst = max(range(len(chosen)), key=lambda k: (
-            base - path_energy_wh(edge, node, ids[:k + 1] + ids[k + 2:]))
-            / max(value[ids[k + 1]], 1e-12))
-        chosen.pop(worst)
-    visited = [r.roi_id for r in chosen]
-    dropped += [r.roi_id for r in usable if r.roi_id not in visited]
-    return FinePlan(wps, flags, visited, sorted(dropped), energy, polyline_length_m(wps),
+        stops = [start, *[r.centre_m for r in chosen], dock]
+        def saving(k):
+            a, b, c = stops[k], stops[k + 1], stops[k + 2]
+            via = water.distance(a, b) + water.distance(b, c) - water.distance(a, c)
+            node = min(p.energy_wh for p in pats[chosen[k].roi_id])
+            return (node + via * per_m) / max(chosen[k].value, 1e-12)
+        chosen.pop(max(range(len(chosen)), key=saving))
+    return FinePlan(wps, flags, [r.roi_id for r in chosen], [], energy, polyline_length_m(wps),
                     float(budget_wh), energy <= budget_wh + 1e-9)

@@ -167,6 +167,11 @@ class Pilot:
         self.dropped: dict[str, int] = {}
         self._events: list[tuple[str, str]] = []
 
+    def take_events(self) -> list[tuple[str, str]]:
+        """Events raised outside ``step`` (e.g. by ``on_route``), and clear them."""
+        events, self._events = self._events, []
+        return events
+
     # ------------------------------------------------------------------ helpers
     def _event(self, kind: str, text: str) -> None:
         self._events.append((kind, text))

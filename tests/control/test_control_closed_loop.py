@@ -108,7 +108,7 @@ def test_geofence_refuses_outside_waypoints_and_holds_inside():
     fence = Geofence(lake, margin_m=3.0)
     cl = ClosedLoop(cfg=SimConfig(seed=7), start_en=(15.0, 60.0), fence=fence)
     cl.pilot.on_route(cl.route(np.array([[15.0, 80.0], [150.0, 80.0]]), route_id=1), 0.0)
-    kinds = [(k, txt) for k, txt in cl.pilot._events]
+    kinds = cl.pilot.take_events()
     assert any(k == "route_refused" and "[1]" in txt for k, txt in kinds)
     cl.pilot.on_route(cl.route(np.array([[15.0, 80.0], [85.0, 80.0]]), route_id=2), 0.0)
     cl.run(120.0)

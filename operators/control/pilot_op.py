@@ -1,0 +1,208 @@
+"""Pilot operator: wires sensors, routes and mission commands to the pure ``Pilot``.
+
+Inputs:
+    sensor/gps       GpsFix          -> position, speed (and a thruster command at once)
+    sensor/heading   Heading         -> heading, rate of turn (and a thruster command at once)
+    cmd/route        Route           -> a route to follow (refused ones give an Event)
+    sensor/thrusters ThrusterStatus  -> ESC telemetry for failure detection
+    sensor/battery   Battery         -> low battery: return to the dock
+    cmd/mission      MissionCommand  -> pause, resume, start, abort, return_home
+Outputs:
+    cmd/thrusters    ThrusterCommand (after every GPS/heading message and on the timer)
+    state/nav        NavState        (on the timer)
+    state/event      Event           (thruster failure, failsafes, refused routes, ...)
+Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
+explicit ``geofence`` [[lat, lon], ...] and ``dock`` [lat, lon]), the thrusters
+(default: the hull's), ``pilot`` (PilotParams: gains, look-ahead, acceptance
+radius, watchdogs, low-battery threshold) and the control rate (10 Hz mission time).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import msgspec
+import numpy as np
+
+from oboat.messages import (Battery, Event, GpsFix, Heading, MissionCommand, NavState, Route,
+                            ThrusterCommand, ThrusterStatus)
+from oboat.operator import Input, Operator, Output, timer
+from operators.geodesy import LocalFrame
+from operators.sim.dynamics import Thruster, default_thrusters, thrust_matrix
+
+from .failsafe import Geofence
+from .pilot import Pilot, PilotParams
+
+#: Control period (s of mission time); the timer decorator needs a constant.
+CONTROL_PERIOD_S = 0.1
+
+
+class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Pilot operator parameters.
+
+    lake : str
+        Named test lake (``operators.sim.lake.make_lake``, seeded by the mission
+        seed) used when neither ``geofence`` nor ``lake_geojson`` is given; ""
+        for no geofence.
+    lake_geojson : str
+        Path of a lake GeoJSON (``operators.sim.lake.lake_from_geojson``).
+    geofence : list of [lat_deg, lon_deg]
+        Explicit fence polygon (wins over the lake).
+    dock : [lat_deg, lon_deg]
+        Dock position (wins over the lake's).
+    thrusters : list of Thruster
+        Hull thrusters; empty = ``operators.sim.dynamics.default_thrusters()``.
+    pilot : PilotParams
+    """
+
+    lake: str = "demo"
+    lake_geojson: str = ""
+    geofence: list[list[float]] = []
+    dock: list[float] = []
+    thrusters: list[Thruster] = []
+    pilot: PilotParams = PilotParams()
+
+    def __post_init__(self):
+        if self.geofence and (len(self.geofence) < 3 or any(len(p) != 2 for p in self.geofence)):
+            raise ValueError("geofence: at least 3 [lat_deg, lon_deg] points")
+        if self.dock and len(self.dock) != 2:
+            raise ValueError("dock: [lat_deg, lon_deg]")
+        if self.thrusters and max(self.pilot.active_thrusters) >= len(self.thrusters):
+            raise ValueError("pilot.active_thrusters refers to a thruster that is not listed")
+
+
+def _resolve_water(params: PilotOpParams, seed: int):
+    """(frame, fence or None, dock_en or None) from the parameters."""
+    lake = None
+    if not params.geofence:
+        from operators.sim.lake import lake_from_geojson, make_lake
+        if params.lake_geojson:
+            lake = lake_from_geojson(params.lake_geojson)
+        elif params.lake:
+            lake = make_lake(params.lake, seed=seed)
+    if lake is not None:
+        frame = lake.frame
+        fence = Geofence(lake.polygon, params.pilot.fence_margin_m)
+        dock_en = lake.dock_en
+    else:
+        pts = np.asarray(params.geofence, dtype=float)
+        ref = pts[0] if pts.size else (np.asarray(params.dock) if params.dock else None)
+        frame = LocalFrame(float(ref[0]), float(ref[1])) if ref is not None else None
+        fence, dock_en = None, None
+        if pts.size:
+            e, n = frame.to_local(pts[:, 0], pts[:, 1])
+            fence = Geofence(np.column_stack([e, n]), params.pilot.fence_margin_m)
+    if params.dock and frame is not None:
+        e, n = frame.to_local(params.dock[0], params.dock[1])
+        dock_en = (float(e), float(n))
+    return frame, fence, dock_en
+
+
+class PilotOperator(Operator):
+    Params = PilotOpParams
+    inputs = {
+        "gps": Input("sensor/gps", GpsFix),
+        "heading": Input("sensor/heading", Heading),
+        "route": Input("cmd/route", Route),
+        "thrusters": Input("sensor/thrusters", ThrusterStatus),
+        "battery": Input("sensor/battery", Battery),
+        "mission": Input("cmd/mission", MissionCommand),
+    }
+    outputs = {
+        "thrust": Output("cmd/thrusters", ThrusterCommand),
+        "nav": Output("state/nav", NavState, history=1),
+        "event": Output("state/event", Event, history=50),
+    }
+
+    def start(self):
+        prm = self.params
+        thrusters = prm.thrusters or default_thrusters()
+        frame, fence, dock_en = _resolve_water(prm, self.seed)
+        self._fence, self._dock_en = fence, dock_en
+        self._thrusters = thrusters
+        self.pilot: Optional[Pilot] = None
+        if frame is not None:
+            self._make_pilot(frame)
+        self._pending: list = []  # messages before a frame exists (no lake, no dock)
+
+    def _make_pilot(self, frame: LocalFrame) -> None:
+        B = thrust_matrix(self._thrusters)
+        self.pilot = Pilot(self.params.pilot, frame, B,
+                           [t.min_thrust_n for t in self._thrusters],
+                           [t.max_thrust_n for t in self._thrusters],
+                           boat=self.boat, fence=self._fence, dock_en=self._dock_en)
+
+    # ------------------------------------------------------------------ inputs
+    def on_gps(self, msg: GpsFix):
+        if self.pilot is None:
+            if not (msg.fix_quality and math.isfinite(msg.lat_deg) and math.isfinite(msg.lon_deg)):
+                return
+            # No lake or fence given: the first fix is the frame origin.
+            self._make_pilot(LocalFrame(msg.lat_deg, msg.lon_deg))
+            for name, m in self._pending:
+                getattr(self.pilot, f"on_{name}")(m, self.now())
+            self._pending.clear()
+        self.pilot.on_gps(msg, self.now())
+        self._step(nav=False)
+
+    def on_heading(self, msg: Heading):
+        if self._feed("heading", msg):
+            self._step(nav=False)
+
+    def on_route(self, msg: Route):
+        self._feed("route", msg)
+        self._flush_events()
+
+    def on_thrusters(self, msg: ThrusterStatus):
+        self._feed("thrusters", msg)
+
+    def on_battery(self, msg: Battery):
+        self._feed("battery", msg)
+
+    def on_mission(self, msg: MissionCommand):
+        self._feed("mission", msg)
+        self._flush_events()
+
+    def _feed(self, name: str, msg) -> bool:
+        if self.pilot is None:
+            if name != "thrusters":
+                self._pending.append((name, msg))
+            return False
+        getattr(self.pilot, f"on_{name}")(msg, self.now())
+        return True
+
+    # ---------------------------------------------------------------- outputs
+    @timer(period_s=CONTROL_PERIOD_S)
+    def tick(self):
+        if self.pilot is None:
+            return
+        self._step(nav=True)
+
+    def _step(self, nav: bool) -> None:
+        t = self.now()
+        out = self.pilot.step(t)
+        self.publish("thrust", ThrusterCommand(boat=self.boat, t=t,
+                                               thrust_n=[float(x) for x in out.thrust_n]))
+        if nav:
+            self.publish("nav", out.nav)
+        self._publish_events(t, out.events)
+
+    def _flush_events(self) -> None:
+        if self.pilot is not None:
+            self._publish_events(self.now(), self.pilot.take_events())
+
+    def _publish_events(self, t: float, events) -> None:
+        for kind, text in events:
+            self.log.info("%s: %s", kind, text)
+            self.publish("event", Event(boat=self.boat, t=t, kind=kind, text=text,
+                                        source=self.name))
+
+    def stop(self):
+        if self.pilot is not None:
+            # Leave the thrusters off when the pilot goes away.
+            self.publish("thrust", ThrusterCommand(boat=self.boat, t=self.now(),
+                                                   thrust_n=[0.0] * len(self._thrusters)))
+
+
+OPERATOR = PilotOperator

@@ -1,0 +1,105 @@
+"""The pilot operator in the in-process harness with scripted inputs."""
+
+import numpy as np
+import pytest
+
+from oboat.harness import Harness
+from oboat.messages import GpsFix, Heading, MissionCommand, Route, ThrusterStatus, Waypoint
+from operators.control.pilot_op import PilotOperator
+from operators.geodesy import LocalFrame
+
+ORIGIN = (59.91, 10.75)
+FENCE = [[ORIGIN[0] + dn / 111_000, ORIGIN[1] + de / 55_600]
+         for de, dn in [(-100, -100), (100, -100), (100, 100), (-100, 100)]]
+
+
+def make(**extra):
+    params = {"geofence": FENCE, "dock": [ORIGIN[0] - 50 / 111_000, ORIGIN[1]], **extra}
+    return Harness(PilotOperator, params=params).start()
+
+
+def ll(frame, e, n):
+    lat, lon = frame.to_geodetic(e, n)
+    return float(lat), float(lon)
+
+
+def feed_pose(h, frame, e=0.0, n=0.0, hdg=0.0):
+    lat, lon = ll(frame, e, n)
+    h.feed("gps", GpsFix(boat="b1", t=h.now(), lat_deg=lat, lon_deg=lon, speed_mps=0.0))
+    h.feed("heading", Heading(boat="b1", t=h.now(), heading_deg=hdg, rate_dps=0.0))
+
+
+def test_operator_follows_and_publishes():
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    n_cmd = len(h.published["thrust"])
+    assert n_cmd == 2  # one thruster command right after each GPS/heading message
+    wps = [Waypoint(*ll(frame, 0.0, 40.0)), Waypoint(*ll(frame, 30.0, 40.0))]
+    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1, waypoints=wps))
+    assert any(e.kind == "route_accepted" for e in h.published["event"])
+    h.advance(1.0)
+    navs = h.published["nav"]
+    assert len(navs) == 10  # 10 Hz timer
+    assert navs[-1].mode == "follow" and navs[-1].route_id == 1
+    assert navs[-1].distance_to_go_m == pytest.approx(70.0, abs=1.0)
+    thrust = h.published["thrust"][-1].thrust_n
+    assert len(thrust) == 3 and thrust[2] == 0.0 and thrust[0] > 0 > thrust[1]  # surge ahead
+    h.stop()
+    assert h.published["thrust"][-1].thrust_n == [0.0, 0.0, 0.0]
+
+
+def test_operator_refuses_outside_route_and_reports_failures():
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    bad = [Waypoint(*ll(frame, 0.0, 40.0)), Waypoint(*ll(frame, 0.0, 400.0))]
+    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1, waypoints=bad))
+    ev = [e for e in h.published["event"] if e.kind == "route_refused"]
+    assert ev and "[1]" in ev[0].text
+    good = [Waypoint(*ll(frame, 0.0, 40.0))]
+    h.feed("route", Route(boat="b1", t=0.0, route_id=2, stage=1, waypoints=good))
+    for _ in range(20):  # thruster 1 gives no rpm while commanded
+        h.advance(0.1)
+        feed_pose(h, frame)
+        cmd = h.published["thrust"][-1].thrust_n
+        rpm = [560.0 * np.sign(c) * np.sqrt(abs(c)) for c in cmd]
+        rpm[1] = 0.0
+        h.feed("thrusters", ThrusterStatus(boat="b1", t=h.now(), rpm=rpm,
+                                           current_a=[2.0, 0.05, 2.0]))
+    kinds = [e.kind for e in h.published["event"]]
+    assert "thruster_failure" in kinds and "reconfigured" in kinds
+    assert h.published["nav"][-1].active_thrusters == [0, 2]
+    h.feed("mission", MissionCommand(boat="b1", t=h.now(), action="abort"))
+    h.advance(0.2)
+    assert h.published["nav"][-1].mode == "stopped"
+    assert h.published["thrust"][-1].thrust_n == [0.0, 0.0, 0.0]
+    h.stop()
+
+
+def test_operator_watchdog_stops_without_gps():
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1,
+                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    limit = h.op.params.pilot.gps_stop_after_s
+    for _ in range(int(limit / 0.1) + 15):  # heading keeps coming, GPS does not
+        h.advance(0.1)
+        h.feed("heading", Heading(boat="b1", t=h.now(), heading_deg=0.0, rate_dps=0.0))
+    late = [m for m in h.published["thrust"] if m.t >= limit + 0.5]
+    assert late and all(m.thrust_n == [0.0, 0.0, 0.0] for m in late)
+    assert h.published["nav"][-1].mode == "failsafe"
+    h.stop()
+
+
+def test_operator_default_lake_and_bad_params():
+    h = Harness(PilotOperator, params={}).start()  # the demo lake
+    assert h.op.pilot.fence is not None and h.op.pilot.dock_en is not None
+    h.stop()
+    with pytest.raises(Exception):
+        Harness(PilotOperator, params={"geofence": [[1.0, 2.0]]})
+    with pytest.raises(Exception):
+        Harness(PilotOperator, params={"pilot": {"los": {"lookahead_m": -1}}})
+    with pytest.raises(Exception):
+        Harness(PilotOperator, params={"no_such": 1})

@@ -209,6 +209,12 @@ class PositionHistory:
     def last_t(self) -> Optional[float]:
         return self._t[-1] if self._t else None
 
+    def hold_last(self, t_s: float) -> Optional[np.ndarray]:
+        """The last fix's position for a time at most ``max_gap_s`` after it, else None."""
+        if not self._t or not 0 <= t_s - self._t[-1] <= self.max_gap_s:
+            return None
+        return np.asarray(self._en[-1], float)
+
 
 class PointCloud:
     """A growing set of points with values, re-drawn when it has grown enough.

@@ -228,10 +228,12 @@ class Viz(Operator):
     def _on_FishEvent(self, msg: m.FishEvent):
         self._place(msg)
 
-    def _place(self, msg) -> None:
+    def _place(self, msg, final: bool = False) -> None:
         pos = self.history.at(msg.t)
         last = self.history.last_t
-        if pos is None and (last is None or last < msg.t):
+        if pos is None and final:
+            pos = self.history.hold_last(msg.t)  # no later fix will come
+        elif pos is None and (last is None or last < msg.t):
             # The fix after it may still come: keep it a little while.
             self.unplaced.append(msg)
             if len(self.unplaced) > 1000:
@@ -317,6 +319,9 @@ class Viz(Operator):
     def stop(self):
         # The last, not yet re-drawn, growth of every cloud (this may be another thread: set its time).
         self._at(self.t_last)
+        for msg in self.unplaced:
+            self._place(msg, final=True)
+        self.unplaced = []
         if len(self.track):
             self._strip(self.track, "boat/track", BOAT_RGBA, 0.4)
         if len(self.truth_track):

@@ -1,0 +1,100 @@
+"""The viz operator writes a Rerun recording that loads back with the mission's entities."""
+
+import socket
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from oboat import codec
+from oboat.harness import Harness
+from oboat.messages import GpsFix, WaterSample
+from oboat.testing import running, wait_until
+from operators.viz.viz_op import Viz
+from tests.viz.synth_mission import make_mission
+
+
+def _entities(path):
+    rows: dict[str, int] = {}
+    timelines: set[str] = set()
+    for chunk in RrdReader(path).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        timelines.update(chunk.timeline_names)
+    return rows, timelines
+
+
+def test_recording_has_every_entity_of_the_tree(tmp_path):
+    path = tmp_path / "out" / "m.rrd"
+    msgs = make_mission(seed=1)
+    h = Harness(Viz, {"save": str(path), "lake": "small", "lake_seed": 0}).start()
+    for key, msg in msgs:
+        h.feed("all", msg, key)
+    h.stop()
+    assert path.stat().st_size > 10_000
+    rows, timelines = _entities(path)
+    want = {"/lake", "/boat/pose", "/boat/track", "/truth/pose", "/truth/track", "/plan/stage1",
+            "/plan/stage2", "/fish", "/rois", "/habitat/map/0", "/habitat/map/1", "/events",
+            "/water/ph", "/water/temp_c", "/water/do_mgl", "/water/turbidity_ntu",
+            "/battery/energy_wh", "/nav/cross_track_m",
+            "/samples/ph", "/samples/temp_c", "/samples/do_mgl", "/samples/turbidity_ntu"}
+    assert want <= set(rows), sorted(want - set(rows))
+    assert "mission" in timelines
+    n_water = sum(type(m).__name__ == "WaterSample" for _, m in msgs)
+    assert rows["/water/ph"] == n_water  # one scalar per sample
+    assert h.op.unplaced_dropped == 0
+    # Every sample was placed on the track; the last redraw holds them all.
+    assert len(h.op.samples["ph"]) == n_water
+
+
+def test_a_sample_before_its_fixes_waits_and_is_placed(tmp_path):
+    h = Harness(Viz, {"save": str(tmp_path / "m.rrd"), "origin_lat_deg": 59.91, "origin_lon_deg": 10.75}).start()
+    h.feed("all", GpsFix(boat="b1", t=0.0, lat_deg=59.91, lon_deg=10.75), "oboat/b1/sensor/gps")
+    h.feed("all", WaterSample(boat="b1", t=1.0, ph=7.0), "oboat/b1/sensor/water")  # newer than any fix
+    assert len(h.op.samples["ph"]) == 0 and len(h.op.unplaced) == 1
+    h.feed("all", GpsFix(boat="b1", t=2.0, lat_deg=59.91 + 2e-5, lon_deg=10.75), "oboat/b1/sensor/gps")
+    assert len(h.op.samples["ph"]) == 1 and not h.op.unplaced
+    pt = h.op.samples["ph"].points[0]
+    assert pt[0] == pytest.approx(0.0, abs=1e-6) and pt[1] == pytest.approx(1.113, abs=0.01)  # half way
+    h.feed("all", GpsFix(boat="b2", t=3.0, lat_deg=0.0, lon_deg=0.0), "oboat/b2/sensor/gps")  # other boat
+    assert h.op.counts["GpsFix"] == 2
+    h.stop()
+
+
+@pytest.mark.parametrize("bad,match", [
+    ({"save": "", "live": False}, "nothing to do"), ({"origin_lat_deg": 59.0}, "both"),
+    ({"origin_lat_deg": 95.0, "origin_lon_deg": 0.0}, "out of range"), ({"track_max_points": 1}, "track_max_points"),
+    ({"live_mode": "tv"}, "live_mode"), ({"max_gap_s": 0}, "max_gap_s"),
+])
+def test_bad_params_are_rejected(bad, match):
+    with pytest.raises(Exception, match=match):
+        Viz.decode_params(bad)
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_live_serve_mode_also_saves(tmp_path):
+    path = tmp_path / "live.rrd"
+    h = Harness(Viz, {"save": str(path), "live": True, "live_mode": "serve", "grpc_port": _free_port(),
+                      "origin_lat_deg": 59.91, "origin_lon_deg": 10.75}).start()
+    h.feed("all", GpsFix(boat="b1", t=0.0, lat_deg=59.91, lon_deg=10.75), "oboat/b1/sensor/gps")
+    h.stop()
+    assert "/boat/pose" in _entities(path)[0]
+
+
+def test_end_to_end_on_the_router(tmp_path, router):
+    path = tmp_path / "e2e.rrd"
+    client = router.client()
+    pub = client.declare_publisher("oboat/b1/sensor/water")
+    with running(router, Viz, name="viz", params={"save": str(path)}) as node:
+        # Re-publish until the subscription is live (the node counts what it received).
+        wait_until(lambda: (pub.put(codec.encode(WaterSample(boat="b1", t=0.0, ph=7.0))),
+                            node.received.get("oboat/b1/sensor/water", 0) > 0)[1], 10, interval_s=0.05)
+        for i in range(1, 50):
+            pub.put(codec.encode(WaterSample(boat="b1", t=float(i), ph=7.0 + i / 100)))
+        wait_until(lambda: node.received.get("oboat/b1/sensor/water", 0) >= 50, 10)
+    rows, _ = _entities(path)
+    assert rows.get("/water/ph", 0) >= 50

@@ -50,10 +50,11 @@ def make_mission(seed: int = 0, boat: str = "b1", n_fix: int = 200) -> list[tupl
                                                east_m=float(e), north_m=float(n))))
         if i % 2 == 1:
             out.append((k("sensor/water"), m.WaterSample(
-                boat=boat, t=t + 0.5, ph=7.0 + 0.01 * e, temp_c=15 + 0.05 * n,
-                do_mgl=8 + rng.normal(0, 0.2), turbidity_ntu=None if i % 10 == 1 else 5 + 0.1 * abs(e))))
+                boat=boat, t=t + 0.5, ph=float(7.0 + 0.01 * e), temp_c=float(15 + 0.05 * n),
+                do_mgl=float(8 + rng.normal(0, 0.2)),
+                turbidity_ntu=None if i % 10 == 1 else float(5 + 0.1 * abs(e)))))
         if i % 25 == 12:
-            out.append((k("sensor/sonar"), m.FishEvent(boat=boat, t=t + 0.3, depth_m=2.0, strength_db=-40)))
+            out.append((k("sensor/sonar"), m.FishEvent(boat=boat, t=t + 0.3, depth_m=2.0, strength_db=-40.0)))
         if i % 10 == 0:
             energy -= 0.2
             out.append((k("sensor/battery"), m.Battery(boat=boat, t=t, voltage_v=12.0, energy_wh=energy,

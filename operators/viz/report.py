@@ -1,0 +1,354 @@
+"""The mission report: ``report.html`` + PNG maps and a metrics table, from the mission store.
+
+``make_report(db_path, out_dir, truth=None)`` reads a mission file written by
+the recorder and writes, in ``out_dir``:
+
+- ``route.png``: planned stage-1/stage-2 routes vs the driven GPS track
+  (and the simulator's true track when recorded);
+- ``water.png``: samples coloured by pH, temperature, DO and turbidity;
+- ``fish.png``: fish events on the track;
+- ``rois.png``: ROI circles and the stage-2 route;
+- ``maps.png``: the latest probability surface of each ROI (when any);
+- ``report.html``: sections ``route``, ``water``, ``fish``, ``rois``,
+  ``maps``, ``metrics`` (stable ids) with the figures, the metrics table
+  (duration, distance driven, energy used, samples, fish events, plans,
+  model metrics with confusion matrices) and the event log.
+
+Maps are in local east/north metres around the lake's origin when ``truth``
+(a simulator ``Lake``: its shoreline is drawn on every map) is given, else
+around the first recorded position. Pure except for matplotlib (Agg).
+"""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+from typing import Any, Optional, Union
+
+import numpy as np
+
+from oboat import messages as m
+from operators.geodesy import LocalFrame
+from operators.recorder.store import MissionStore
+
+from . import scene
+
+SECTIONS = ("route", "water", "fish", "rois", "maps", "metrics")
+
+
+class MissionData:
+    """What the report needs from a store, decoded once.
+
+    Attributes are lists of messages in time order (``fixes`` only those
+    with a fix), the latest plan per stage, the latest map per ROI and the
+    latest metrics per name.
+    """
+
+    def __init__(self, store: MissionStore):
+        self.mission = store.mission() or {}
+        self.time_range = store.time_range()
+        self.fixes = [f for f in store.messages("GpsFix") if f.fix_quality > 0]
+        self.truth = store.messages("TruePose")
+        self.samples = store.messages("WaterSample")
+        self.fish = store.messages("FishEvent")
+        self.battery = store.messages("Battery")
+        self.events = store.messages("Event")
+        self.plans: dict[int, m.StagePlan] = {p.stage: p for p in store.messages("StagePlan")}
+        self.roiset: Optional[m.RoiSet] = store.last("RoiSet")
+        self.maps: dict[int, m.ProbabilityMap] = {p.roi_id: p for p in store.messages("ProbabilityMap")}
+        self.metrics: dict[str, m.Metrics] = {x.name: x for x in store.messages("Metrics")}
+        self.n_messages = store.count()
+
+    @property
+    def rois(self) -> list[m.Roi]:
+        """The ROIs of the stage-2 plan, else of the last RoiSet."""
+        if 2 in self.plans and self.plans[2].rois:
+            return list(self.plans[2].rois)
+        return list(self.roiset.rois) if self.roiset else []
+
+    def first_position(self) -> Optional[tuple[float, float]]:
+        for src in (self.fixes, self.truth):
+            if src:
+                return src[0].lat_deg, src[0].lon_deg
+        for p in self.plans.values():
+            if p.waypoints:
+                return p.waypoints[0].lat_deg, p.waypoints[0].lon_deg
+        return None
+
+
+def mission_metrics(data: MissionData, frame: LocalFrame) -> list[tuple[str, str]]:
+    """The report's headline figures as (name, formatted value) rows."""
+    rows: list[tuple[str, str]] = []
+    if data.mission:
+        rows.append(("mission", f"{data.mission.get('name', '')} (seed {data.mission.get('seed')}, "
+                                f"boat {data.mission.get('boat')})"))
+    if data.time_range:
+        rows.append(("duration", f"{data.time_range[1] - data.time_range[0]:.1f} s"))
+    track = _track(data.fixes, frame)
+    rows.append(("distance driven (GPS)", f"{scene.track_length_m(track):.1f} m"))
+    if data.truth:
+        rows.append(("distance driven (truth)", f"{scene.track_length_m(_track(data.truth, frame)):.1f} m"))
+    if data.battery:
+        used = data.battery[0].energy_wh - data.battery[-1].energy_wh
+        rows.append(("energy used (battery)", f"{used:.2f} Wh"))
+    elif data.truth:
+        rows.append(("energy used (truth)", f"{data.truth[0].energy_wh - data.truth[-1].energy_wh:.2f} Wh"))
+    rows.append(("water samples", str(len(data.samples))))
+    rows.append(("fish events", str(len(data.fish))))
+    for stage, p in sorted(data.plans.items()):
+        rows.append((f"stage {stage} plan", f"{p.length_m:.1f} m, {p.energy_wh:.2f} Wh, "
+                                            f"{len(p.waypoints)} waypoints"
+                                            + (f", {len(p.rois)} ROIs" if p.rois else "")
+                                            + (f", dropped ROIs {p.dropped_rois}" if p.dropped_rois else "")))
+    rows.append(("regions of interest", str(len(data.rois))))
+    rows.append(("events", str(len(data.events))))
+    rows.append(("messages stored", str(data.n_messages)))
+    return rows
+
+
+# ------------------------------------------------------------------- figures
+
+
+def _track(msgs, frame: LocalFrame) -> np.ndarray:
+    if not msgs:
+        return np.zeros((0, 2))
+    return scene.to_local(frame, [x.lat_deg for x in msgs], [x.lon_deg for x in msgs])
+
+
+def _placed(msgs, data: MissionData, frame: LocalFrame, max_gap_s: float = 10.0) -> np.ndarray:
+    """Positions of position-less messages on the GPS track (NaN rows where unknown)."""
+    if not data.fixes:
+        return np.full((len(msgs), 2), np.nan)
+    return scene.interpolate_positions([f.t for f in data.fixes], _track(data.fixes, frame),
+                                       [x.t for x in msgs], max_gap_s)
+
+
+def _base_axes(ax, frame: LocalFrame, lake, title: str):
+    if lake is not None:
+        for ring in scene.lake_strips(frame, lake.rings_deg()):
+            ax.plot(ring[:, 0], ring[:, 1], color="#5a8cc8", lw=1.0)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+
+
+def _save(fig, path: Path) -> str:
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path.name
+
+
+def _fig_route(data, frame, lake, out: Path) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 6))
+    _base_axes(ax, frame, lake, "planned vs driven route")
+    styles = {1: dict(color="#3c78dc", ls="--", lw=1.2), 2: dict(color="#c83cc8", ls="--", lw=1.2)}
+    for stage, p in sorted(data.plans.items()):
+        pts = scene.route_points(frame, p.waypoints)
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], label=f"stage {stage} plan", **styles.get(stage, dict(color="grey")))
+    if data.truth:
+        tr = _track(data.truth, frame)
+        ax.plot(tr[:, 0], tr[:, 1], color="#28b45a", lw=0.8, alpha=0.8, label="true track")
+    if data.fixes:
+        tr = _track(data.fixes, frame)
+        ax.plot(tr[:, 0], tr[:, 1], color="#e6501e", lw=1.0, label="GPS track")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    return _save(fig, out / "route.png")
+
+
+def _fig_water(data, frame, lake, out: Path) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 9))
+    pos = _placed(data.samples, data, frame)
+    for ax, (param, (label, unit)) in zip(axes.ravel(), scene.WATER_PARAMS.items()):
+        _base_axes(ax, frame, lake, f"{label}" + (f" ({unit})" if unit else ""))
+        v = np.array([scene.water_value(s, param) for s in data.samples]) if data.samples else np.zeros(0)
+        ok = np.isfinite(v) & np.isfinite(pos[:, 0]) if len(v) else np.zeros(0, bool)
+        if ok.any():
+            sc = ax.scatter(pos[ok, 0], pos[ok, 1], c=v[ok], cmap="viridis", s=14)
+            fig.colorbar(sc, ax=ax, shrink=0.8)
+        else:
+            ax.text(0.5, 0.5, "no placed samples", transform=ax.transAxes, ha="center")
+    return _save(fig, out / "water.png")
+
+
+def _fig_fish(data, frame, lake, out: Path) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 6))
+    _base_axes(ax, frame, lake, f"fish events ({len(data.fish)})")
+    if data.fixes:
+        tr = _track(data.fixes, frame)
+        ax.plot(tr[:, 0], tr[:, 1], color="0.6", lw=0.8, label="GPS track")
+    pos = _placed(data.fish, data, frame)
+    ok = np.isfinite(pos[:, 0])
+    if ok.any():
+        ax.scatter(pos[ok, 0], pos[ok, 1], color="#fac800", edgecolor="k", s=40, zorder=3, label="fish event")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    return _save(fig, out / "fish.png")
+
+
+def _fig_rois(data, frame, lake, out: Path) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 6))
+    _base_axes(ax, frame, lake, f"regions of interest ({len(data.rois)})")
+    if data.fixes:
+        tr = _track(data.fixes, frame)
+        ax.plot(tr[:, 0], tr[:, 1], color="0.75", lw=0.8, label="GPS track")
+    strips, labels = scene.roi_strips(frame, data.rois)
+    for s, lab in zip(strips, labels):
+        ax.plot(s[:, 0], s[:, 1], color="#dc1e1e", lw=1.5)
+        c = s[:-1].mean(axis=0)
+        ax.annotate(lab, c, ha="center", va="center", fontsize=8)
+    if 2 in data.plans:
+        pts = scene.route_points(frame, data.plans[2].waypoints)
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], color="#c83cc8", ls="--", lw=1.0, label="stage 2 plan")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    return _save(fig, out / "rois.png")
+
+
+def _fig_maps(data, frame, lake, out: Path) -> Optional[str]:
+    import matplotlib.pyplot as plt
+
+    maps = [data.maps[k] for k in sorted(data.maps)]
+    if not maps:
+        return None
+    ncol = min(3, len(maps))
+    nrow = (len(maps) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.5 * ncol, 4 * nrow), squeeze=False)
+    rois = {r.roi_id: r for r in data.rois}
+    for ax, pm in zip(axes.ravel(), maps):
+        try:
+            pts, p = scene.probability_map_points(pm, frame)
+        except ValueError as exc:
+            ax.text(0.5, 0.5, str(exc), transform=ax.transAxes, ha="center", wrap=True)
+            continue
+        _base_axes(ax, frame, lake, f"roi {pm.roi_id}: P(fish)")
+        # Cells are axis-aligned in the map's frame; at lake scale its rotation against ours is
+        # negligible, so the grid is drawn as an image over its (converted) extent.
+        half = pm.cell_m / 2
+        ext = (pts[:, 0].min() - half, pts[:, 0].max() + half, pts[:, 1].min() - half, pts[:, 1].max() + half)
+        sc = ax.imshow(p.reshape(pm.ny, pm.nx), origin="lower", extent=ext, cmap="magma", vmin=0, vmax=1,
+                       interpolation="nearest")
+        pad = 3 * pm.cell_m
+        ax.set_xlim(ext[0] - pad, ext[1] + pad)
+        ax.set_ylim(ext[2] - pad, ext[3] + pad)
+        ax.set_aspect("equal", adjustable="box")  # fixed limits: the box adapts, not the data
+        if pm.roi_id in rois:
+            s = scene.roi_strips(frame, [rois[pm.roi_id]])[0][0]
+            ax.plot(s[:, 0], s[:, 1], color="cyan", lw=1.2)
+        fig.colorbar(sc, ax=ax, shrink=0.8)
+    for ax in axes.ravel()[len(maps):]:
+        ax.axis("off")
+    return _save(fig, out / "maps.png")
+
+
+# ---------------------------------------------------------------------- html
+
+
+def _table(rows, header=None) -> str:
+    e = html.escape
+    head = "<tr>" + "".join(f"<th>{e(str(h))}</th>" for h in header) + "</tr>" if header else ""
+    body = "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table>{head}{body}</table>"
+
+
+def _img(name: Optional[str], alt: str) -> str:
+    return f'<img src="{html.escape(name)}" alt="{html.escape(alt)}">' if name else "<p>no data</p>"
+
+
+def _model_html(data: MissionData) -> str:
+    if not data.metrics:
+        return "<p>no model metrics recorded</p>"
+    parts = []
+    for name, mt in sorted(data.metrics.items()):
+        parts.append(f"<h3>model: {html.escape(name)} (t = {mt.t:.1f} s)</h3>")
+        parts.append(_table([(k, f"{v:.4g}") for k, v in sorted(mt.values.items())], ("metric", "value")))
+        if mt.confusion:
+            n = len(mt.confusion)
+            parts.append("<p>confusion matrix (rows: observed, columns: predicted)</p>")
+            parts.append(_table([[f"obs {i}"] + list(r) for i, r in enumerate(mt.confusion)],
+                                [""] + [f"pred {j}" for j in range(n)]))
+    return "".join(parts)
+
+
+_CSS = ("body{font-family:sans-serif;margin:2em;max-width:1100px}img{max-width:100%}"
+        "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;"
+        "text-align:left}section{margin-bottom:2em}")
+
+
+def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any = None) -> Path:
+    """Write the mission report; returns the path of ``report.html``.
+
+    Parameters
+    ----------
+    db_path : str or Path
+        The mission store (opened read-only).
+    out_dir : str or Path
+        Created when missing; figures are written beside the HTML.
+    truth : operators.sim.lake.Lake, optional
+        The simulated lake: its frame is the maps' origin and its shoreline
+        is drawn on every map.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    store = MissionStore(db_path, readonly=True)
+    try:
+        data = MissionData(store)
+    finally:
+        store.close()
+    if truth is not None:
+        frame = truth.frame
+    else:
+        first = data.first_position()
+        frame = LocalFrame(*first) if first else LocalFrame(0.0, 0.0)
+    figs = {
+        "route": _fig_route(data, frame, truth, out),
+        "water": _fig_water(data, frame, truth, out),
+        "fish": _fig_fish(data, frame, truth, out),
+        "rois": _fig_rois(data, frame, truth, out),
+        "maps": _fig_maps(data, frame, truth, out),
+    }
+    e = html.escape
+    title = f"Oboat mission report: {data.mission.get('name', Path(db_path).stem)}"
+    n_placed = int(np.isfinite(_placed(data.samples, data, frame)[:, 0]).sum())
+    events = [(f"{ev.t:.1f}", ev.kind, ev.text, ev.source) for ev in data.events]
+    body = [
+        f"<h1>{e(title)}</h1>",
+        f"<p>origin of the maps: {frame.lat0_deg:.6f}, {frame.lon0_deg:.6f} (lat, lon)</p>",
+        '<section id="route"><h2>Route: planned vs driven</h2>', _img(figs["route"], "route"), "</section>",
+        f'<section id="water"><h2>Water quality</h2><p>{len(data.samples)} samples, {n_placed} placed on '
+        "the GPS track by time</p>", _img(figs["water"], "water"), "</section>",
+        f'<section id="fish"><h2>Fish events</h2><p>{len(data.fish)} events</p>',
+        _img(figs["fish"], "fish"), "</section>",
+        '<section id="rois"><h2>Regions of interest</h2>', _img(figs["rois"], "rois"),
+        _table([(r.roi_id, f"{r.lat_deg:.6f}", f"{r.lon_deg:.6f}", f"{r.radius_m:.1f}", f"{r.value:.3g}",
+                 r.n_sites) for r in data.rois], ("roi", "lat", "lon", "radius (m)", "value", "sites"))
+        if data.rois else "<p>no regions of interest</p>", "</section>",
+        '<section id="maps"><h2>Probability surfaces</h2>',
+        _img(figs["maps"], "probability maps") if figs["maps"] else "<p>no probability maps recorded</p>",
+        "</section>",
+        '<section id="metrics"><h2>Metrics</h2>', _table(mission_metrics(data, frame), ("figure", "value")),
+        _model_html(data), "<h3>events</h3>",
+        _table(events, ("t (s)", "kind", "text", "source")) if events else "<p>no events</p>", "</section>",
+    ]
+    page = (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{e(title)}</title>"
+            f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>")
+    path = out / "report.html"
+    path.write_text(page, encoding="utf-8")
+    return path

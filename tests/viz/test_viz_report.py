@@ -1,0 +1,96 @@
+"""The mission report from a synthetic store: sections, images, figures; and the CLI entries."""
+
+import re
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from oboat.messages import Event, GpsFix
+from operators.geodesy import LocalFrame
+from operators.recorder.cli import export_main
+from operators.recorder.store import MissionStore
+from operators.sim.lake import make_lake
+from operators.viz import scene
+from operators.viz.cli import report_main
+from operators.viz.report import SECTIONS, make_report
+from tests.viz.synth_mission import LAKE, write_store
+
+
+def _cell(html_text, name):
+    m = re.search(rf"<tr><td>{re.escape(name)}</td><td>([^<]*)</td></tr>", html_text)
+    assert m, f"no row {name!r}"
+    return m.group(1)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_report_has_every_section_and_real_images(tmp_path, seed):
+    msgs = write_store(tmp_path / "m.db", seed)
+    path = make_report(tmp_path / "m.db", tmp_path / "rep", truth=make_lake(LAKE, 0))
+    text = path.read_text()
+    for sid in SECTIONS:
+        assert f'<section id="{sid}">' in text
+    imgs = re.findall(r'<img src="([^"]+)"', text)
+    assert set(imgs) == {"route.png", "water.png", "fish.png", "rois.png", "maps.png"}
+    for name in imgs:
+        with Image.open(tmp_path / "rep" / name) as im:
+            assert im.format == "PNG" and im.size[0] > 200 and im.size[1] > 200
+            # Not a blank canvas: a map has many colours.
+            assert len(im.convert("RGB").getcolors(maxcolors=1 << 20)) > 20
+
+    # The figures are the mission's.
+    fixes = [x for _, x in msgs if isinstance(x, GpsFix)]
+    fr = make_lake(LAKE, 0).frame
+    dist = scene.track_length_m(scene.to_local(fr, [f.lat_deg for f in fixes], [f.lon_deg for f in fixes]))
+    assert _cell(text, "distance driven (GPS)") == f"{dist:.1f} m"
+    n = lambda name: sum(type(x).__name__ == name for _, x in msgs)  # noqa: E731
+    assert _cell(text, "water samples") == str(n("WaterSample"))
+    assert _cell(text, "fish events") == str(n("FishEvent"))
+    bat = [x for _, x in msgs if type(x).__name__ == "Battery"]
+    assert _cell(text, "energy used (battery)") == f"{bat[0].energy_wh - bat[-1].energy_wh:.2f} Wh"
+    assert _cell(text, "duration") == f"{max(x.t for _, x in msgs) - min(x.t for _, x in msgs):.1f} s"
+    assert _cell(text, "messages stored") == str(len(msgs))
+    assert _cell(text, "auc") == "0.85" and "confusion matrix" in text
+
+
+def test_report_of_an_empty_store_says_no_data(tmp_path):
+    MissionStore(tmp_path / "e.db").close()
+    text = make_report(tmp_path / "e.db", tmp_path / "rep").read_text()
+    for sid in SECTIONS:
+        assert f'<section id="{sid}">' in text
+    assert "no probability maps recorded" in text and "no model metrics recorded" in text
+    assert not (tmp_path / "rep" / "maps.png").exists()
+    assert _cell(text, "water samples") == "0"
+
+
+def test_report_without_truth_uses_the_first_fix_and_escapes_text(tmp_path):
+    st = MissionStore(tmp_path / "m.db")
+    fr = LocalFrame(45.0, 7.0)
+    for i in range(10):
+        lat, lon = fr.to_geodetic(float(i), 0.0)
+        st.insert(GpsFix(boat="b1", t=float(i), lat_deg=float(lat), lon_deg=float(lon)), "oboat/b1/sensor/gps")
+    st.insert(Event(boat="b1", t=3.0, kind="failsafe", text="<script>x</script>"), "oboat/b1/state/event")
+    st.close()
+    text = make_report(tmp_path / "m.db", tmp_path / "rep").read_text()
+    assert "45.000000, 7.000000" in text
+    assert "<script>" not in text and "&lt;script&gt;" in text
+    assert _cell(text, "distance driven (GPS)") == "9.0 m"
+
+
+def test_report_cli(tmp_path, capsys):
+    write_store(tmp_path / "m.db", 0)
+    assert report_main([str(tmp_path / "m.db"), "--out", str(tmp_path / "r"), "--lake", LAKE]) == 0
+    assert (tmp_path / "r" / "report.html").exists()
+    assert report_main([str(tmp_path / "missing.db"), "--out", str(tmp_path / "r2")]) == 2
+    assert "no mission store" in capsys.readouterr().err
+    assert report_main([str(tmp_path / "m.db"), "--lake", "atlantis", "--out", str(tmp_path / "r3")]) == 2
+
+
+def test_export_cli(tmp_path, capsys):
+    msgs = write_store(tmp_path / "m.db", 0)
+    assert export_main([str(tmp_path / "m.db"), "--csv", str(tmp_path / "c"), "--parquet", str(tmp_path / "p")]) == 0
+    out = capsys.readouterr().out
+    assert f"({sum(type(x).__name__ == 'GpsFix' for _, x in msgs)} rows)" in out
+    assert (tmp_path / "c" / "water_sample.csv").exists() and (tmp_path / "p" / "gps_fix.parquet").exists()
+    assert export_main([str(tmp_path / "m.db")]) == 2  # nothing asked
+    assert export_main([str(tmp_path / "nope.db"), "--csv", str(tmp_path / "c")]) == 2

@@ -34,6 +34,7 @@ from __future__ import annotations
 import warnings
 import msgspec
 import numpy as np
+from scipy.optimize import minimize
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
@@ -42,6 +43,10 @@ from oboat.messages import ProbabilityMap, Roi
 from operators.geodesy import LocalFrame
 
 from .model import HabitatClassifier
+
+
+#: Likelihood-optimiser iterations per field (a fit converges in about 20).
+_GP_MAX_ITER = 60
 
 
 class Grid(msgspec.Struct, frozen=True):
@@ -107,9 +112,13 @@ def interpolate_fields(east_m, north_m, values, query_e_m, query_n_m, *,
             idx = idx[np.linspace(0, idx.size - 1, max_points).round().astype(int)]
         P = np.column_stack([e[idx], n[idx]])
         y = V[idx, j]
-        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(
-            np.clip(length_scale_m, *bounds_m), bounds_m) + WhiteKernel(0.05, (1e-6, 1.0))
-        gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0)
+        # The noise floor (0.1 % of the normalised variance) keeps the likelihood
+        # well conditioned: near-noiseless data otherwise drive the optimiser
+        # into thousands of evaluations.
+        kernel = ConstantKernel(1.0, (1e-2, 1e2)) * RBF(
+            np.clip(length_scale_m, *bounds_m), bounds_m) + WhiteKernel(0.05, (1e-3, 1.0))
+        gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0,
+                                      optimizer=_bounded_lbfgs)
         with warnings.catch_warnings():
             # A length scale at its bound is a fact about the data, not an error.
             warnings.simplefilter("ignore", ConvergenceWarning)
@@ -118,6 +127,13 @@ def interpolate_fields(east_m, north_m, values, query_e_m, query_n_m, *,
         mean[:, j] = m
         sd[:, j] = s
     return mean, sd
+
+
+def _bounded_lbfgs(obj_func, initial_theta, bounds):
+    """L-BFGS-B on the GP's negative log-likelihood with an iteration cap."""
+    res = minimize(obj_func, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds,
+                   options={"maxiter": _GP_MAX_ITER})
+    return res.x, res.fun
 
 
 def propagate(model: HabitatClassifier, mean, sd, *, n_draws: int = 64,

@@ -286,7 +286,7 @@ def solve_heuristic(dist, start: int, end: int, nodes=None, seed: int = 0,
     seed : int
         Seed of the kicks.
     max_kicks : int, optional
-        Number of perturbations (default 60 per inner node).
+        Number of perturbations (default 30 per inner node).
     time_limit_s : float, optional
         Stop kicking after this much compute time.
     k_neighbours : int
@@ -328,7 +328,7 @@ def solve_heuristic(dist, start: int, end: int, nodes=None, seed: int = 0,
     cost = _cost(D, ls.path)
     best_path, best_cost = list(ls.path), cost
     if max_kicks is None:
-        max_kicks = 60 * m
+        max_kicks = 30 * m
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     inner_n = n - 2

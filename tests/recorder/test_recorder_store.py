@@ -9,7 +9,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from oboat.messages import ALL_TYPES, BY_NAME, GpsFix, Metrics, Ping, WaterSample
+from oboat.messages import ALL_TYPES, GpsFix, Metrics, Ping, WaterSample
 from operators.recorder.keyfilter import KeyFilter, key_matches
 from operators.recorder.store import (
     MissionStore, StoreWriter, export_csv, export_parquet, row_to_message, table_name)

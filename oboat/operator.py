@@ -43,6 +43,15 @@ class NoParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of an operator that takes none."""
 
 
+@dataclass(frozen=True)
+class Queryable:
+    """A queryable: key (relative or absolute). Queries on it call
+    ``on_query_<name>(key, params) -> list[(reply_key, payload_bytes)]``, where
+    ``params`` are the selector's parameters (``key?since=12;limit=500``)."""
+
+    key: str
+
+
 def timer(period_s: float) -> Callable:
     """Mark a method as a timer firing every ``period_s`` of mission time."""
     if not period_s > 0:
@@ -73,6 +82,9 @@ class Binding:
     def background(self, fn: Callable[[], None], name: str) -> None:  # pragma: no cover
         raise NotImplementedError
 
+    def query(self, key: str, params: dict, timeout_s: float) -> list:  # pragma: no cover
+        raise NotImplementedError
+
     @property
     def stopping(self) -> bool:  # pragma: no cover - interface
         raise NotImplementedError
@@ -89,6 +101,7 @@ class Operator:
     State: ClassVar[Optional[type]] = None
     inputs: ClassVar[dict[str, Input]] = {}
     outputs: ClassVar[dict[str, Output]] = {}
+    queryables: ClassVar[dict[str, Queryable]] = {}
 
     def __init__(self, *, name: str, boat: str, host: str, params: Any, seed: int,
                  binding: Binding):
@@ -120,6 +133,9 @@ class Operator:
         for name in cls.inputs:
             if not callable(getattr(cls, f"on_{name}", None)):
                 raise TypeError(f"{cls.__name__}: input {name!r} has no on_{name} method")
+        for name in cls.queryables:
+            if not callable(getattr(cls, f"on_query_{name}", None)):
+                raise TypeError(f"{cls.__name__}: queryable {name!r} has no on_query_{name} method")
         if not (isinstance(cls.Params, type) and issubclass(cls.Params, msgspec.Struct)):
             raise TypeError(f"{cls.__name__}: Params must be a msgspec Struct")
 
@@ -163,6 +179,13 @@ class Operator:
     def background(self, fn: Callable[[], None], name: str = "") -> None:
         """Run ``fn`` in its own thread; it should return when ``self.stopping``."""
         self._binding.background(fn, name or fn.__name__)
+
+    def query(self, key: str, params: Optional[dict] = None, timeout_s: float = 5.0) -> list:
+        """Query ``key`` (relative or absolute); returns ``[(reply_key, payload_bytes)]``.
+
+        Blocking: call it from a ``background`` thread, not a callback.
+        """
+        return self._binding.query(key, params or {}, timeout_s)
 
     @property
     def stopping(self) -> bool:

@@ -123,6 +123,10 @@ class Node(Binding):
             key = keys.resolve(self.boat, inp.key)
             self._declared.append(s.declare_subscriber(key, self._input_callback(iname, inp)))
 
+        for qname, q in self.cls.queryables.items():
+            self._declared.append(s.declare_queryable(
+                keys.resolve(self.boat, q.key), self._query_callback(qname)))
+
         if isinstance(self.clock, SimClock):
             self._declared.append(s.declare_subscriber("oboat/*/sim/clock", self._on_clock))
         # Migration commands are the runtime's business, not the operator's.
@@ -193,6 +197,35 @@ class Node(Binding):
                     log.exception("%s: error in %s on %s", self.name, handler_name, key)
 
         return callback
+
+    def _query_callback(self, qname: str) -> Callable:
+        handler_name = f"on_query_{qname}"
+
+        def callback(query: zenoh.Query) -> None:
+            op = self._op
+            if op is None:
+                return  # standby: the active instance answers
+            params = {k: v for k, v in query.selector.parameters}
+            try:
+                with op.lock:
+                    replies = getattr(op, handler_name)(str(query.key_expr), params)
+                for rkey, payload in replies:
+                    query.reply(rkey, payload)
+            except Exception:
+                self.errors[handler_name] += 1
+                log.exception("%s: error in %s", self.name, handler_name)
+
+        return callback
+
+    def query(self, key: str, params: dict, timeout_s: float) -> list:
+        sel = keys.resolve(self.boat, key)
+        if params:
+            sel += "?" + ";".join(f"{k}={v}" for k, v in params.items())
+        out = []
+        for reply in self.session.get(sel, timeout=timeout_s):
+            if reply.ok is not None:
+                out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+        return out
 
     def _log_drop(self, key: str, exc: Exception) -> None:
         # One line per key per second at most: a flood of garbage must not flood the log.
@@ -491,6 +524,9 @@ class _Instance(Binding):
 
     def background(self, fn: Callable[[], None], name: str) -> None:
         self.node.background(fn, name)
+
+    def query(self, key: str, params: dict, timeout_s: float) -> list:
+        return self.node.query(key, params, timeout_s)
 
     @property
     def stopping(self) -> bool:

@@ -64,6 +64,7 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     grid_cell_m: float = 5.0
     map_margin_m: float = 0.0
     n_draws: int = 64
+    map_max_points: int = 300
     detect_from_pings: bool = False
     detect: DetectParams = msgspec.field(default_factory=DetectParams)
     cv_folds: int = 5
@@ -98,6 +99,8 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"cv_folds must be >= 2, got {self.cv_folds}")
         if self.min_train < 2 or self.save_every < 1 or self.n_draws < 0:
             raise ValueError("min_train >= 2, save_every >= 1 and n_draws >= 0 required")
+        if self.map_max_points < 3:
+            raise ValueError(f"map_max_points must be >= 3, got {self.map_max_points}")
 
 
 class State(msgspec.Struct, frozen=True):
@@ -426,6 +429,7 @@ class HabitatMission:
                 model, frame, roi, ds["east"][near], ds["north"][near], ds["X"][near],
                 cell_m=self.params.grid_cell_m, boat=self.boat, t=now_s,
                 n_draws=self.params.n_draws, seed=self.seed + roi.roi_id,
+                max_points=self.params.map_max_points,
                 margin_m=self.params.map_margin_m)
         except ValueError as exc:
             self.log.warning("no map for ROI %d: %s", roi.roi_id, exc)

@@ -38,6 +38,7 @@ from scipy.optimize import minimize
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+from threadpoolctl import threadpool_limits
 
 from oboat.messages import ProbabilityMap, Roi
 from operators.geodesy import LocalFrame
@@ -81,7 +82,7 @@ def grid_around(center_e_m: float, center_n_m: float, radius_m: float, cell_m: f
 
 def interpolate_fields(east_m, north_m, values, query_e_m, query_n_m, *,
                        length_scale_m: float = 20.0, bounds_m=(1.0, 1000.0),
-                       max_points: int = 600) -> tuple[np.ndarray, np.ndarray]:
+                       max_points: int = 300) -> tuple[np.ndarray, np.ndarray]:
     """GP regression of each column of ``values`` at query points.
 
     Parameters
@@ -119,11 +120,13 @@ def interpolate_fields(east_m, north_m, values, query_e_m, query_n_m, *,
             np.clip(length_scale_m, *bounds_m), bounds_m) + WhiteKernel(0.05, (1e-3, 1.0))
         gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0,
                                       optimizer=_bounded_lbfgs)
-        with warnings.catch_warnings():
+        # Matrices of a few hundred rows gain nothing from BLAS threads, which
+        # only contend with the other operators for the boat's two cores.
+        with warnings.catch_warnings(), threadpool_limits(limits=1, user_api="blas"):
             # A length scale at its bound is a fact about the data, not an error.
             warnings.simplefilter("ignore", ConvergenceWarning)
             gp.fit(P, y)
-        m, s = gp.predict(Q, return_std=True)
+            m, s = gp.predict(Q, return_std=True)
         mean[:, j] = m
         sd[:, j] = s
     return mean, sd
@@ -155,7 +158,7 @@ def propagate(model: HabitatClassifier, mean, sd, *, n_draws: int = 64,
 
 def fit_probability_map(model: HabitatClassifier, frame: LocalFrame, roi: Roi, east_m, north_m,
                         X, *, cell_m: float = 5.0, boat: str, t: float, n_draws: int = 64,
-                        seed: int = 0, max_points: int = 600,
+                        seed: int = 0, max_points: int = 300,
                         margin_m: float = 0.0) -> ProbabilityMap:
     """The probability map of one ROI from its samples.
 

@@ -191,7 +191,7 @@ def test_probability_map_layout_and_round_trip():
     _, ee, nn = sample_route(zigzag(ce - 30, cn - 30, ce + 30, cn + 30, 8), 1.5, 2.0)
     Xr = lake.fields(ee, nn)
     pm = fit_probability_map(model, FRAME, roi, ee, nn, Xr, cell_m=5.0, boat="b1", t=1.0,
-                             n_draws=32)
+                             n_draws=32, max_points=150)
     pm = msgspec.msgpack.decode(msgspec.msgpack.encode(pm), type=ProbabilityMap)
     east, north, p, sd = map_to_arrays(pm)
     assert p.shape == (pm.ny, pm.nx) == (12, 12) and sd.shape == p.shape
@@ -215,7 +215,7 @@ def test_map_uncertainty_is_higher_where_data_are_sparse():
     # Samples only in the western half of the circle.
     _, ee, nn = sample_route(zigzag(110, 60, 150, 140, 8), 1.5, 2.0)
     pm = fit_probability_map(model, FRAME, roi, ee, nn, lake.fields(ee, nn), cell_m=5.0,
-                             boat="b1", t=0.0)
+                             boat="b1", t=0.0, max_points=150)
     east, _, _, sd = map_to_arrays(pm)
     assert sd[:, east > 175].mean() > 2 * sd[:, (east > 115) & (east < 145)].mean()
 

@@ -99,6 +99,10 @@ class ThrusterStatus(Message, frozen=True):
     rpm: list[float]
     current_a: list[float]
     voltage_v: Optional[float] = None
+    #: The command (N per thruster) this telemetry answers, when the motor
+    #: controller says so: failure detection compares like with like however
+    #: late the telemetry arrives.
+    commanded_n: list[float] = []
 
 
 class Battery(Message, frozen=True):

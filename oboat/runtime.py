@@ -173,6 +173,8 @@ class Node(Binding):
         with_key = inp.with_key
 
         def callback(sample: zenoh.Sample) -> None:
+            if self._op is None:
+                return  # standby: the active instance serves this input
             key = str(sample.key_expr)
             try:
                 msg = dec.decode(sample.payload.to_bytes())
@@ -183,7 +185,7 @@ class Node(Binding):
             self.received[key] += 1
             op = self._op
             if op is None:
-                return  # standby: the active instance serves this input
+                return
             with op.lock:
                 if self._op is not op:
                     return

@@ -271,10 +271,12 @@ class Pilot:
         self._set_mode("follow", f"route {route.route_id}")
 
     def on_thrusters(self, status: ThrusterStatus, t_s: Optional[float] = None) -> None:
-        """ESC telemetry: judged against the last command."""
+        """ESC telemetry: judged against the command it answers (else the last one)."""
         t = status.t if t_s is None else t_s
         self._last_telemetry_t = t
-        for k in self.esc.update(t, self.last_thrust, status.rpm, status.current_a):
+        cmd = status.commanded_n if len(status.commanded_n) == len(self.last_thrust) \
+            else self.last_thrust
+        for k in self.esc.update(t, cmd, status.rpm, status.current_a):
             self._thruster_failed(k, "ESC telemetry: no rpm/current for the command")
 
     def on_battery(self, msg: Battery, t_s: Optional[float] = None) -> None:

@@ -125,6 +125,7 @@ class PilotOperator(Operator):
         if frame is not None:
             self._make_pilot(frame)
         self._pending: list = []  # messages before a frame exists (no lake, no dock)
+        self._last_cmd_t = -math.inf
 
     def _make_pilot(self, frame: LocalFrame) -> None:
         B = thrust_matrix(self._thrusters)
@@ -182,8 +183,13 @@ class PilotOperator(Operator):
     def _step(self, nav: bool) -> None:
         t = self.now()
         out = self.pilot.step(t)
-        self.publish("thrust", ThrusterCommand(boat=self.boat, t=t,
-                                               thrust_n=[float(x) for x in out.thrust_n]))
+        # Sensor updates drive the commands; the timer sends one only when no
+        # sensor did for a period (watchdogs, lost sensors), so the motor link
+        # and the simulator are not fed twice per period.
+        if not nav or t - self._last_cmd_t >= 0.9 * CONTROL_PERIOD_S:
+            self._last_cmd_t = t
+            self.publish("thrust", ThrusterCommand(boat=self.boat, t=t,
+                                                   thrust_n=[float(x) for x in out.thrust_n]))
         if nav:
             self.publish("nav", out.nav)
         self._publish_events(t, out.events)

@@ -42,6 +42,12 @@ class EscParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Faulty time (net of healthy time) that declares a failure, s.
     max_gap_s : float
         Longest telemetry gap counted as faulty/healthy time, s.
+    settle_s : float
+        A thruster is judged only when every command of the last
+        ``settle_s`` asked it for at least ``min_cmd_n`` in the same
+        direction: telemetry lags the command (serial round trip, and the
+        simulator running many times faster than the wall), so a thruster
+        just commanded from rest or through zero must not look dead.
     """
 
     min_cmd_n: float = 3.0
@@ -49,12 +55,13 @@ class EscParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     min_current_a: float = 0.1
     persist_s: float = 0.6
     max_gap_s: float = 0.5
+    settle_s: float = 1.0
 
     def __post_init__(self):
         if not (self.min_cmd_n > 0 and self.min_rpm >= 0 and self.min_current_a >= 0):
             raise ValueError("ESC thresholds: min_cmd_n > 0, min_rpm and min_current_a >= 0")
-        if not (self.persist_s > 0 and self.max_gap_s > 0):
-            raise ValueError("ESC persist_s and max_gap_s must be > 0")
+        if not (self.persist_s > 0 and self.max_gap_s > 0 and self.settle_s >= 0):
+            raise ValueError("ESC persist_s and max_gap_s must be > 0, settle_s >= 0")
 
 
 class EscFailureDetector:
@@ -67,6 +74,7 @@ class EscFailureDetector:
         self.score_s = np.zeros(n_thrusters)
         self.failed: set[int] = set()
         self._last_t: Optional[float] = None
+        self._history: deque = deque()  # (t_s, command array) of the last settle_s
 
     def update(self, t_s: float, commanded_n, rpm, current_a) -> list[int]:
         """Feed one telemetry sample; return thrusters newly declared failed.
@@ -86,11 +94,20 @@ class EscFailureDetector:
         cur_a[: i.size] = i
         dt = 0.0 if self._last_t is None else min(max(t_s - self._last_t, 0.0), p.max_gap_s)
         self._last_t = t_s
+        self._history.append((t_s, cmd))
+        # Keep the newest command older than the window: it was in force at its start.
+        while len(self._history) > 1 and self._history[1][0] <= t_s - p.settle_s:
+            self._history.popleft()
+        span_s = t_s - self._history[0][0]
+        past = np.array([c for _, c in self._history])
+        # Held: the same direction, at least min_cmd_n, over the whole settle window.
+        held = (np.all(past >= p.min_cmd_n, axis=0) | np.all(past <= -p.min_cmd_n, axis=0))
+        settled = span_s >= p.settle_s - 1e-9 or p.settle_s == 0
         new = []
         for k in range(n):
             if k in self.failed or not (np.isfinite(rpm_a[k]) and np.isfinite(cur_a[k])):
                 continue
-            if abs(cmd[k]) < p.min_cmd_n:
+            if not (settled and held[k]):
                 continue
             faulty = abs(rpm_a[k]) < p.min_rpm or cur_a[k] < p.min_current_a
             self.score_s[k] = max(0.0, self.score_s[k] + (dt if faulty else -dt))

@@ -2,7 +2,7 @@
 
 Inputs:  cmd/thrusters (ThrusterCommand) -> ``$POTHR`` line on the serial port
 Outputs: sensor/thrusters (ThrusterStatus) from ``$POESC`` lines,
-         sensor/battery (Battery) from ``$POBAT`` lines
+         sensor/battery (Battery) from ``$POBAT`` lines, at most every battery_period_s
 Parameters: ThrustersParams (port URL or replay file, baud, n_thrusters,
             max_thrust_n: commands are clamped to +-max)
 
@@ -15,6 +15,7 @@ counted (``rejected``); commands while the port is down are counted (``unsent``)
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from oboat.messages import Battery, ThrusterCommand, ThrusterStatus
 from oboat.operator import Input, Output
@@ -26,8 +27,10 @@ from .stream import NmeaPortOperator, NmeaPortParams
 class ThrustersParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
     port: str = "socket://127.0.0.1:5604"
     baud: int = 115200
-    n_thrusters: int = 4
-    max_thrust_n: float = 40.0
+    # The default round hull: three 20 N thrusters (operators.sim.dynamics).
+    n_thrusters: int = 3
+    max_thrust_n: float = 20.0
+    battery_period_s: float = 1.0  # mission time between Battery messages
 
     def __post_init__(self):
         super().__post_init__()
@@ -51,6 +54,10 @@ class Thrusters(NmeaPortOperator):
         self.seq = 0
         self.rejected = 0
         self.unsent = 0
+        # Commands sent and not yet answered: the controller answers each
+        # $POTHR with one telemetry batch, in order.
+        self.outstanding: deque = deque(maxlen=64)
+        self.last_battery_t = -math.inf
         super().start()
 
     def on_cmd(self, msg: ThrusterCommand) -> None:
@@ -67,6 +74,7 @@ class Thrusters(NmeaPortOperator):
         self.seq += 1
         try:
             self.port.write(build_pothr(self.seq, thrust))
+            self.outstanding.append(thrust)
         except Exception as exc:  # noqa: BLE001 - the read loop reconnects
             self.unsent += 1
             self.log.warning("cannot send thrust: %s", exc)
@@ -82,11 +90,16 @@ class Thrusters(NmeaPortOperator):
         elif isinstance(rec, BatteryTelemetry):
             t = self.now()
             volts = [v for v in self.voltage_v if not math.isnan(v)]
+            answered = self.outstanding.popleft() if self.outstanding else []
             self.publish("status", ThrusterStatus(
                 boat=self.boat, t=t, rpm=list(self.rpm), current_a=list(self.current_a),
-                voltage_v=sum(volts) / len(volts) if volts else None))
-            self.publish("battery", Battery(boat=self.boat, t=t, voltage_v=rec.voltage_v,
-                                            energy_wh=rec.energy_wh, capacity_wh=rec.capacity_wh))
+                voltage_v=sum(volts) / len(volts) if volts else None, commanded_n=answered))
+            # The pack changes slowly: one Battery a second is plenty.
+            if t - self.last_battery_t >= self.params.battery_period_s:
+                self.last_battery_t = t
+                self.publish("battery", Battery(boat=self.boat, t=t, voltage_v=rec.voltage_v,
+                                                energy_wh=rec.energy_wh,
+                                                capacity_wh=rec.capacity_wh))
 
 
 OPERATOR = Thrusters

@@ -34,11 +34,11 @@ SAMPLE_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm
 
 
 class WaterParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    ph_url: str = "socket://127.0.0.1:5611"
-    do_url: str = "socket://127.0.0.1:5612"
-    ec_url: str = "socket://127.0.0.1:5613"
-    rtd_url: str = "socket://127.0.0.1:5614"
-    turbidity_url: str = "socket://127.0.0.1:5615"
+    ph_url: str = "socket://127.0.0.1:5610"
+    do_url: str = "socket://127.0.0.1:5611"
+    ec_url: str = "socket://127.0.0.1:5612"
+    rtd_url: str = "socket://127.0.0.1:5613"
+    turbidity_url: str = "socket://127.0.0.1:5614"
     ezo_baud: int = 9600
     turbidity_baud: int = 4800
     turbidity_address: int = 1

@@ -1,0 +1,28 @@
+# The default mission: a simulated lake, one boat and a shore station, all on this machine.
+# `oboat run dataflow.yaml` runs every host here; `--host boat-1` / `--host shore` runs one part.
+mission: {name: demo-lake, seed: 7, clock: sim, timeout_s: 900}
+
+hosts:
+  shore:  {listen: ["tcp/127.0.0.1:7447"]}
+  boat-1: {boat: b1, connect: ["tcp/127.0.0.1:7447"]}
+
+operators:
+  # The simulated lake and boat; serves the emulated serial devices on 127.0.0.1:5601-5614.
+  world:    {run: operators.sim.world_op, on: shore, with: {lake: demo, speedup: 30, echogram: false}}
+
+  # Boat: drivers read the emulated devices through the same code as real serial ports.
+  gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}
+  heading:  {run: operators.sensors.heading,   on: boat-1, with: {port: "socket://127.0.0.1:5602"}}
+  sonar:    {run: operators.sensors.sonar,     on: boat-1, with: {port: "socket://127.0.0.1:5603"}}
+  motors:   {run: operators.sensors.thrusters, on: boat-1, with: {port: "socket://127.0.0.1:5604"}}
+  water:    {run: operators.sensors.water,     on: boat-1}
+  pilot:    {run: operators.control.pilot_op,  on: boat-1, with: {lake: demo}}
+
+  # Planner and habitat model: active on shore, standby on the boat.
+  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], with: {lake: demo}}
+  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
+
+  # Every sample is kept on the boat and on shore.
+  store-boat:  {run: operators.recorder.recorder_op, on: boat-1, with: {path: out/demo-lake-boat.db}}
+  store-shore: {run: operators.recorder.recorder_op, on: shore,  with: {path: out/demo-lake.db}}
+  viz:         {run: operators.viz.viz_op, on: shore, with: {save: out/demo-lake.rrd, lake: demo}}

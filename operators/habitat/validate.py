@@ -18,8 +18,6 @@ test rows are left out of the pooled scores and counted in ``n_unscored``.
 
 from __future__ import annotations
 
-from typing import Optional
-
 import numpy as np
 from sklearn.base import clone
 from sklearn.metrics import (accuracy_score, brier_score_loss, confusion_matrix,
@@ -191,10 +189,3 @@ def train_one_predict_rest(X, y, groups, *, estimator=None,
     out["all_heldout"] = classification_metrics(y[~tr], model.p_fish(X[~tr]))
     return out
 
-
-def optimism(grouped: dict, random: dict, key: str = "auc") -> Optional[float]:
-    """Random-CV score minus grouped-CV score (> 0: random CV is optimistic)."""
-    a, b = random.get(key), grouped.get(key)
-    if a is None or b is None or not (np.isfinite(a) and np.isfinite(b)):
-        return None
-    return float(a - b)

@@ -9,7 +9,9 @@ may be the same node for a closed tour). Solvers:
 - :func:`solve_heuristic`: iterated local search — nearest-neighbour start,
   2-opt and Or-opt (segments of 1–3 nodes, both orientations) on K-nearest
   neighbour lists with don't-look bits, perturbed by local double-bridge
-  kicks and accepting equal-or-better tours. Deterministic for a seed.
+  kicks (random segments or edges near one node in space), accepting tours
+  no worse than the current one or within 0.1 % of the best, in two
+  independent chains. Deterministic for a seed.
 - :func:`solve_ortools`: OR-Tools routing (reference and optional solver).
 """
 
@@ -273,7 +275,8 @@ class _LocalSearch:
 
 def solve_heuristic(dist, start: int, end: int, nodes=None, seed: int = 0,
                     max_kicks: int | None = None, time_limit_s: float | None = None,
-                    k_neighbours: int = 10, init: list[int] | None = None) -> list[int]:
+                    k_neighbours: int = 10, init: list[int] | None = None,
+                    accept_slack: float = 0.001, chains: int = 2) -> list[int]:
     """Good open path start -> nodes -> end by iterated local search.
 
     Parameters
@@ -286,13 +289,17 @@ def solve_heuristic(dist, start: int, end: int, nodes=None, seed: int = 0,
     seed : int
         Seed of the kicks.
     max_kicks : int, optional
-        Number of perturbations (default 30 per inner node).
+        Number of perturbations (default 40 per inner node).
     time_limit_s : float, optional
         Stop kicking after this much compute time.
     k_neighbours : int
         Length of the candidate lists.
     init : list of int, optional
         A starting path (start ... end) to improve instead of nearest neighbour.
+    accept_slack : float
+        A kicked tour is also accepted when within this fraction of the best.
+    chains : int
+        Independent search chains sharing the kicks (and the time limit).
 
     Returns
     -------
@@ -325,57 +332,75 @@ def solve_heuristic(dist, start: int, end: int, nodes=None, seed: int = 0,
         path = _nearest_neighbour(D, s_loc, e_loc, list(range(1, n - 1)))
     ls = _LocalSearch(D, neigh, path)
     ls.run(list(range(n)))
-    cost = _cost(D, ls.path)
-    best_path, best_cost = list(ls.path), cost
+    base = list(ls.path)
+    best_path, best_cost = base, _cost(D, base)
     if max_kicks is None:
-        max_kicks = 30 * m
+        max_kicks = 40 * m
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    inner_n = n - 2
-    if inner_n >= 4:
-        pos = ls.pos
-        span = max(3, min(inner_n // 3, 30))
-        for it in range(max_kicks):
-            if time_limit_s is not None and (it & 15) == 0 and time.perf_counter() - t0 > time_limit_s:
-                break
-            # A double bridge cut at three edges near one random node in
-            # space: it reorders segments a 2-opt/Or-opt search cannot undo,
-            # and being local it is cheap to repair.
-            if it & 1:
-                v = int(rng.integers(1, n - 1))
-                near = neigh[v]
-                cuts = {pos[v]}
-                for c in rng.choice(len(near), size=min(len(near), 5), replace=False):
-                    cuts.add(pos[near[int(c)]])
-                cuts = sorted(q for q in cuts if 1 <= q <= n - 1)
-                if len(cuts) < 3:
-                    continue
-                pick = sorted(rng.choice(len(cuts), size=3, replace=False))
-                p1, p2, p3 = (cuts[int(j)] for j in pick)
-            else:
-                # ... or three edges close along the path.
-                p1 = int(rng.integers(1, n - 3))
-                p2 = min(p1 + int(rng.integers(1, span + 1)), n - 2)
-                p3 = min(p2 + int(rng.integers(1, span + 1)), n - 1)
-                if not p1 < p2 < p3:
-                    continue
-            saved = list(ls.path)
-            p = ls.path
-            ends = [p[p1 - 1], p[p1], p[p2 - 1], p[p2], p[p3 - 1], p[p3]]
-            delta = (D[p[p1 - 1]][p[p2]] + D[p[p3 - 1]][p[p1]] + D[p[p2 - 1]][p[p3]]
-                     - D[p[p1 - 1]][p[p1]] - D[p[p2 - 1]][p[p2]] - D[p[p3 - 1]][p[p3]])
-            ls.path[p1:p3] = p[p2:p3] + p[p1:p2]
-            ls._reindex(p1, p3 - 1)
-            gain = ls.run(ends)
-            new_cost = cost + delta - gain
-            if new_cost <= cost + 1e-9:
-                cost = new_cost
-                if cost < best_cost - 1e-9:
-                    best_cost, best_path = cost, list(ls.path)
-            else:
-                ls.path[:] = saved
-                ls._reindex(0, n - 1)
+    if n - 2 >= 4:
+        # Independent chains from the same local optimum: a chain stuck in a
+        # deep basin costs only its share of the kicks.
+        for c in range(chains):
+            ls.path[:] = base
+            ls._reindex(0, n - 1)
+            share = max_kicks // chains + (1 if c < max_kicks % chains else 0)
+            deadline = None if time_limit_s is None else t0 + time_limit_s * (c + 1) / chains
+            cost, path = _kick(ls, D, neigh, rng, share, accept_slack, deadline)
+            if cost < best_cost - 1e-9:
+                best_cost, best_path = cost, path
     return [start, *[int(idx[v]) for v in best_path[1:-1]], end]
+
+
+def _kick(ls: _LocalSearch, D, neigh, rng, max_kicks: int, slack: float, deadline):
+    """Iterated local search from ``ls.path``; returns (best cost, best path)."""
+    n = ls.n
+    pos = ls.pos
+    cost = _cost(D, ls.path)
+    best_path, best_cost = list(ls.path), cost
+    span = max(3, min((n - 2) // 3, 30))
+    for it in range(max_kicks):
+        if deadline is not None and (it & 15) == 0 and time.perf_counter() > deadline:
+            break
+        if it & 1:
+            # A double bridge cut at edges near one random node in space: it
+            # reorders segments a 2-opt/Or-opt search cannot undo, and being
+            # local it is cheap to repair...
+            v = int(rng.integers(1, n - 1))
+            near = neigh[v]
+            cuts = {pos[v]}
+            for c in rng.choice(len(near), size=min(len(near), 5), replace=False):
+                cuts.add(pos[near[int(c)]])
+            cuts = sorted(q for q in cuts if 1 <= q <= n - 1)
+            if len(cuts) < 3:
+                continue
+            pick = sorted(rng.choice(len(cuts), size=3, replace=False))
+            p1, p2, p3 = (cuts[int(j)] for j in pick)
+        else:
+            # ... or at three edges close along the path.
+            p1 = int(rng.integers(1, n - 3))
+            p2 = min(p1 + int(rng.integers(1, span + 1)), n - 2)
+            p3 = min(p2 + int(rng.integers(1, span + 1)), n - 1)
+            if not p1 < p2 < p3:
+                continue
+        saved = list(ls.path)
+        p = ls.path
+        ends = [p[p1 - 1], p[p1], p[p2 - 1], p[p2], p[p3 - 1], p[p3]]
+        delta = (D[p[p1 - 1]][p[p2]] + D[p[p3 - 1]][p[p1]] + D[p[p2 - 1]][p[p3]]
+                 - D[p[p1 - 1]][p[p1]] - D[p[p2 - 1]][p[p2]] - D[p[p3 - 1]][p[p3]])
+        ls.path[p1:p3] = p[p2:p3] + p[p1:p2]
+        ls._reindex(p1, p3 - 1)
+        new_cost = cost + delta - ls.run(ends)
+        # Accept equal or better, or anything within ``slack`` of the best,
+        # so the walk can cross low ridges between basins.
+        if new_cost <= cost + 1e-9 or new_cost <= best_cost * (1.0 + slack):
+            cost = new_cost
+            if cost < best_cost - 1e-9:
+                best_cost, best_path = cost, list(ls.path)
+        else:
+            ls.path[:] = saved
+            ls._reindex(0, n - 1)
+    return best_cost, best_path
 
 
 def _cost(D, path) -> float:

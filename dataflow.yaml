@@ -8,7 +8,7 @@ hosts:
 
 operators:
   # The simulated lake and boat; serves the emulated serial devices on 127.0.0.1:5601-5614.
-  world:    {run: operators.sim.world_op, on: shore, with: {lake: demo, speedup: 30, echogram: false}}
+  world:    {run: operators.sim.world_op, on: shore, with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2}}
 
   # Boat: drivers read the emulated devices through the same code as real serial ports.
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}

@@ -1,14 +1,15 @@
 """Pilot operator: wires sensors, routes and mission commands to the pure ``Pilot``.
 
 Inputs:
-    sensor/gps       GpsFix          -> position, speed (and a thruster command at once)
+    sensor/gps       GpsFix          -> position, speed
     sensor/heading   Heading         -> heading, rate of turn (and a thruster command at once)
     cmd/route        Route           -> a route to follow (refused ones give an Event)
     sensor/thrusters ThrusterStatus  -> ESC telemetry for failure detection
     sensor/battery   Battery         -> low battery: return to the dock
     cmd/mission      MissionCommand  -> pause, resume, start, abort, return_home
 Outputs:
-    cmd/thrusters    ThrusterCommand (after every GPS/heading message and on the timer)
+    cmd/thrusters    ThrusterCommand (after every heading message; on the timer only
+                     when no heading came for a control period)
     state/nav        NavState        (on the timer)
     state/event      Event           (thruster failure, failsafes, refused routes, ...)
 Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
@@ -144,8 +145,9 @@ class PilotOperator(Operator):
             for name, m in self._pending:
                 getattr(self.pilot, f"on_{name}")(m, self.now())
             self._pending.clear()
+        # Position updates the guidance; the heading update that follows
+        # drives the next command (one command per control cycle, not two).
         self.pilot.on_gps(msg, self.now())
-        self._step(nav=False)
 
     def on_heading(self, msg: Heading):
         if self._feed("heading", msg):

@@ -7,7 +7,8 @@ Pure parsers/builders on :class:`operators.sensors.nmea.Sentence`.
   byte b = -b/2 dB (0.5 dB steps, 0 .. -127.5 dB)
 - ``$POTHR,<seq>,<n>,<thrust_n>*n`` thrust command (bridge -> controller)
 - ``$POESC,<i>,<rpm>,<current_a>,<voltage_v>`` ESC telemetry (controller -> bridge)
-- ``$POBAT,<voltage_v>,<energy_wh>,<capacity_wh>`` battery (controller -> bridge)
+- ``$POBAT,<voltage_v>,<energy_wh>,<capacity_wh>[,<seq>]`` battery (controller -> bridge);
+  ``seq`` is that of the ``$POTHR`` the batch answers
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class BatteryTelemetry(msgspec.Struct, frozen=True):
     voltage_v: float
     energy_wh: float
     capacity_wh: float
+    seq: Optional[int] = None  # the $POTHR this telemetry batch answers
 
 
 def _need(s: Sentence, n: int) -> None:
@@ -92,8 +94,14 @@ def parse_poesc(s: Sentence) -> EscTelemetry:
 
 
 def parse_pobat(s: Sentence) -> BatteryTelemetry:
-    _need(s, 3)
-    return BatteryTelemetry(_finite(s.fields[0]), _finite(s.fields[1]), _finite(s.fields[2]))
+    if len(s.fields) not in (3, 4):
+        raise NmeaError(f"${s.address} has {len(s.fields)} fields, expected 3 or 4")
+    seq = None
+    if len(s.fields) == 4 and s.fields[3]:
+        if not s.fields[3].isdigit():
+            raise NmeaError(f"bad command sequence {s.fields[3]!r}")
+        seq = int(s.fields[3])
+    return BatteryTelemetry(_finite(s.fields[0]), _finite(s.fields[1]), _finite(s.fields[2]), seq)
 
 
 def build_pothr(seq: int, thrust_n: Sequence[float]) -> bytes:

@@ -15,7 +15,6 @@ counted (``rejected``); commands while the port is down are counted (``unsent``)
 from __future__ import annotations
 
 import math
-from collections import deque
 
 from oboat.messages import Battery, ThrusterCommand, ThrusterStatus
 from oboat.operator import Input, Output
@@ -54,9 +53,9 @@ class Thrusters(NmeaPortOperator):
         self.seq = 0
         self.rejected = 0
         self.unsent = 0
-        # Commands sent and not yet answered: the controller answers each
-        # $POTHR with one telemetry batch, in order.
-        self.outstanding: deque = deque(maxlen=64)
+        # Recent commands by sequence number: a telemetry batch names the
+        # command it answers, so failure detection compares like with like.
+        self.sent: dict[int, list[float]] = {}
         self.last_battery_t = -math.inf
         super().start()
 
@@ -74,7 +73,8 @@ class Thrusters(NmeaPortOperator):
         self.seq += 1
         try:
             self.port.write(build_pothr(self.seq, thrust))
-            self.outstanding.append(thrust)
+            self.sent[self.seq] = thrust
+            self.sent.pop(self.seq - 256, None)
         except Exception as exc:  # noqa: BLE001 - the read loop reconnects
             self.unsent += 1
             self.log.warning("cannot send thrust: %s", exc)
@@ -90,7 +90,7 @@ class Thrusters(NmeaPortOperator):
         elif isinstance(rec, BatteryTelemetry):
             t = self.now()
             volts = [v for v in self.voltage_v if not math.isnan(v)]
-            answered = self.outstanding.popleft() if self.outstanding else []
+            answered = self.sent.get(rec.seq, []) if rec.seq is not None else []
             self.publish("status", ThrusterStatus(
                 boat=self.boat, t=t, rpm=list(self.rpm), current_a=list(self.current_a),
                 voltage_v=sum(volts) / len(volts) if volts else None, commanded_n=answered))

@@ -413,7 +413,7 @@ class MotorControllerEmulator:
 
     ``$POTHR,<seq>,<n>,<thrust_n>...`` sets the thrust of ``n`` thrusters and
     is answered with one ``$POESC,<i>,<rpm>,<current_a>,<voltage_v>`` per
-    thruster and one ``$POBAT,<voltage_v>,<energy_wh>,<capacity_wh>``.
+    thruster and one ``$POBAT,<voltage_v>,<energy_wh>,<capacity_wh>,<seq>``.
 
     Parameters
     ----------
@@ -440,7 +440,8 @@ class MotorControllerEmulator:
         for i, (rpm, cur, volt) in enumerate(self.read_esc()):
             out += nmea_sentence(f"POESC,{i},{rpm:.0f},{cur:.2f},{volt:.2f}")
         v, e, cap = self.read_battery()
-        return out + nmea_sentence(f"POBAT,{v:.2f},{e:.2f},{cap:.1f}")
+        seq = f",{self.last_seq}" if self.last_seq >= 0 else ""
+        return out + nmea_sentence(f"POBAT,{v:.2f},{e:.2f},{cap:.1f}{seq}")
 
     def handle(self, data: bytes) -> bytes:
         out = b""

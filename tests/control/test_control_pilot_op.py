@@ -34,7 +34,7 @@ def test_operator_follows_and_publishes():
     frame = LocalFrame(*ORIGIN)
     feed_pose(h, frame)
     n_cmd = len(h.published["thrust"])
-    assert n_cmd == 2  # one thruster command right after each GPS/heading message
+    assert n_cmd == 1  # one thruster command right after the heading message (none after GPS)
     wps = [Waypoint(*ll(frame, 0.0, 40.0)), Waypoint(*ll(frame, 30.0, 40.0))]
     h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1, waypoints=wps))
     assert any(e.kind == "route_accepted" for e in h.published["event"])

@@ -399,5 +399,6 @@ def test_thruster_bridge_round_trip():
     assert applied == [[10.0, -30.0]]  # clamped to max_thrust_n
     assert h.op.rejected == 2
     assert st.rpm == [1200.0, 1100.0] and st.current_a == [3.5, 3.1]
+    assert st.commanded_n == [10.0, -30.0]  # the batch names the command it answers
     assert st.voltage_v == pytest.approx(15.8)
     assert (bat.voltage_v, bat.energy_wh, bat.capacity_wh) == (15.8, 420.0, 500.0)

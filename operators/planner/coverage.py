@@ -100,24 +100,25 @@ def _direction_cost(rotated: BaseGeometry, spacing_m: float, turn_cost_m: float)
     return cost
 
 
-def candidate_directions_deg(area: BaseGeometry, step_deg: float = 5.0) -> np.ndarray:
-    """Directions worth trying: a sweep every ``step_deg`` plus the area's long edges."""
+def candidate_directions_deg(area: BaseGeometry, step_deg: float = 10.0,
+                             n_edges: int = 8) -> np.ndarray:
+    """Directions worth trying: a sweep every ``step_deg`` plus the ``n_edges``
+    longest edges of the area's convex hull (a lake's long shores)."""
     sweep = np.arange(0.0, 180.0, step_deg)
-    edges = []
-    for poly in getattr(area, "geoms", [area]):
-        xy = np.asarray(poly.exterior.coords)
-        d = np.diff(xy, axis=0)
-        ln = np.hypot(d[:, 0], d[:, 1])
-        keep = ln >= 0.05 * ln.max()
-        edges.extend(np.degrees(np.arctan2(d[keep, 1], d[keep, 0])) % 180.0)
-    cand = np.concatenate([sweep, np.asarray(edges, float)])
-    cand = np.unique(np.round(cand % 180.0, 1))
-    return cand
+    xy = np.asarray(area.convex_hull.exterior.coords)
+    d = np.diff(xy, axis=0)
+    ln = np.hypot(d[:, 0], d[:, 1])
+    longest = np.argsort(-ln)[:n_edges]
+    edges = np.degrees(np.arctan2(d[longest, 1], d[longest, 0])) % 180.0
+    return np.unique(np.round(np.concatenate([sweep, edges]) % 180.0, 1))
 
 
 def best_direction_deg(area: BaseGeometry, spacing_m: float, turn_cost_m: float = 20.0,
-                       step_deg: float = 5.0) -> float:
-    """The lane direction minimising lane length + ``turn_cost_m`` per turn.
+                       step_deg: float = 10.0) -> float:
+    """The lane direction minimising the estimated route length (lanes, links, turns).
+
+    Coarse candidates (:func:`candidate_directions_deg`), then, when a sweep
+    direction is best, a 1-degree refinement around it.
 
     Parameters
     ----------
@@ -128,13 +129,22 @@ def best_direction_deg(area: BaseGeometry, spacing_m: float, turn_cost_m: float 
     turn_cost_m : float
         The cost of one turn expressed as metres of straight travel.
     """
-    best, best_cost = 0.0, np.inf
-    for deg in candidate_directions_deg(area, step_deg):
-        rot = affinity.rotate(area, -deg, origin=(0.0, 0.0))
-        cost = _direction_cost(rot, spacing_m, turn_cost_m)
-        if cost < best_cost - 1e-9:
-            best, best_cost = float(deg), cost
-    return best
+    tried: dict[float, float] = {}
+
+    def cost(deg: float) -> float:
+        key = round(float(deg) % 180.0, 1)
+        if key not in tried:
+            rot = affinity.rotate(area, -key, origin=(0.0, 0.0))
+            tried[key] = _direction_cost(rot, spacing_m, turn_cost_m)
+        return tried[key]
+
+    best = min(candidate_directions_deg(area, step_deg), key=cost)
+    if abs(best / step_deg - round(best / step_deg)) < 1e-9:
+        # A sweep direction won: refine it. A shore's own direction is kept
+        # as it is (lanes parallel to a straight shore need no ragged ends).
+        fine = best + np.arange(-step_deg / 2, step_deg / 2 + 1e-9, 1.0)
+        best = min([best, *fine], key=cost)
+    return float(round(best % 180.0, 1))
 
 
 def _cells(lanes):

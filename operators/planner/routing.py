@@ -77,7 +77,8 @@ def held_karp_table(dist: np.ndarray, start: int, inner: list[int]):
     return dp, parent
 
 
-def _unwind(parent: np.ndarray, mask: int, j: int, inner: list[int]) -> list[int]:
+def unwind_path(parent: np.ndarray, mask: int, j: int, inner: list[int]) -> list[int]:
+    """The inner nodes of the Held–Karp path for ``mask`` ending at ``inner[j]``, in order."""
     out = []
     while j >= 0:
         out.append(inner[j])
@@ -111,7 +112,7 @@ def solve_exact(dist, start: int, end: int, nodes=None) -> list[int]:
     full = (1 << len(inner)) - 1
     close = dp[full] + d[np.asarray(inner), end]
     j = int(np.argmin(close))
-    return [start, *_unwind(parent, full, j, inner), end]
+    return [start, *unwind_path(parent, full, j, inner), end]
 
 
 # ------------------------------------------------------------------ heuristic

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .routing import EXACT_MAX, held_karp_table, solve_heuristic, _unwind
+from .routing import EXACT_MAX, held_karp_table, solve_heuristic, unwind_path
 
 
 def _symmetric_cost(edge_wh: np.ndarray, node_wh: np.ndarray) -> np.ndarray:
@@ -91,7 +91,7 @@ def _select_exact(d, v, budget, start, end, cand):
     mask = int(masks[ok][order[0]])
     if mask == 0:
         return [start, end]
-    return [start, *_unwind(parent, mask, int(best_j[mask]), cand), end]
+    return [start, *unwind_path(parent, mask, int(best_j[mask]), cand), end]
 
 
 def _cost(d, path) -> float:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 from scipy.sparse.csgraph import shortest_path
-from shapely.geometry import LineString, MultiPolygon, Point, Polygon
+from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.ops import nearest_points
 from shapely.geometry.base import BaseGeometry
 
@@ -265,13 +265,3 @@ def polyline_length_m(points: np.ndarray) -> float:
     if len(pts) < 2:
         return 0.0
     return float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
-
-
-def line_in(geom: BaseGeometry, points: np.ndarray) -> bool:
-    """True when the polyline ``points`` is covered by ``geom`` (test helper)."""
-    pts = np.asarray(points, float).reshape(-1, 2)
-    if len(pts) == 1:
-        return bool(geom.covers(Point(*pts[0])))
-    return bool(geom.covers(LineString(pts)))
-
-

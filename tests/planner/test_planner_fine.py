@@ -2,7 +2,7 @@ import itertools
 
 import numpy as np
 import pytest
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import LineString, Polygon
 
 from operators.planner.energy import (EnergyModel, budget_wh, cumulative_energy_wh,
                                       dock_reserve_slack_wh, route_energy_wh)

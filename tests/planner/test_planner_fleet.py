@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import shapely
-from shapely.geometry import LineString, Polygon
+from shapely.geometry import LineString
 
 from operators.planner.energy import EnergyModel, route_energy_wh
 from operators.planner.fleet import (BoatTask, assign_rois, plan_fleet_coverage,

@@ -8,7 +8,8 @@ hosts:
 
 operators:
   # The simulated lake and boat; serves the emulated serial devices on 127.0.0.1:5601-5614.
-  world:    {run: operators.sim.world_op, on: shore, with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2}}
+  world:    {run: operators.sim.world_op, on: shore,
+             with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5}}
 
   # Boat: drivers read the emulated devices through the same code as real serial ports.
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}
@@ -16,7 +17,11 @@ operators:
   sonar:    {run: operators.sensors.sonar,     on: boat-1, with: {port: "socket://127.0.0.1:5603"}}
   motors:   {run: operators.sensors.thrusters, on: boat-1, with: {port: "socket://127.0.0.1:5604"}}
   water:    {run: operators.sensors.water,     on: boat-1}
-  pilot:    {run: operators.control.pilot_op,  on: boat-1, with: {lake: demo}}
+  # Watchdog limits are mission time: at 30x a 1 s limit would be 33 ms of wall time,
+  # less than an operator process may wait for a core here; 3-6 s keep them meaningful.
+  pilot:    {run: operators.control.pilot_op,  on: boat-1,
+             with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
+                                        gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
 
   # Planner and habitat model: active on shore, standby on the boat.
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1], with: {lake: demo}}

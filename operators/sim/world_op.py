@@ -284,13 +284,16 @@ class WorldOp(Operator):
         while not self.stopping:
             now = time.monotonic()
             target = sim0 + (now - wall0) * p.speedup
-            with self.lock:
-                steps = 0
-                while self.world.t_s + dt <= target + 1e-9 and steps < 20:
+            steps = 0
+            while self.world.t_s + dt <= target + 1e-9 and steps < 20:
+                # One step per lock hold, then yield: the device servers (motor
+                # commands above all) must not starve behind a burst of steps.
+                with self.lock:
                     self.world.step(dt)
                     self._emit_devices()
-                    steps += 1
-                behind = target - self.world.t_s
+                steps += 1
+                time.sleep(0)
+            behind = target - self.world.t_s
             if behind > max_lag_s:
                 # Cannot keep up: re-anchor (mission time slows) instead of bursting.
                 self.lag_events += 1

@@ -127,6 +127,7 @@ class NmeaPortOperator(Operator):
                     if rec is None:
                         continue
                 self.handle(rec)
+            self.end_of_chunk()
 
     def _replay(self) -> None:
         data = Path(self.params.replay).read_bytes()
@@ -178,6 +179,9 @@ class NmeaPortOperator(Operator):
         self._close_port()
 
     # -------------------------------------------------------- subclass API
+    def end_of_chunk(self) -> None:
+        """Called after the records of one read chunk (hook; default nothing)."""
+
     def handle(self, record) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 

@@ -7,7 +7,8 @@ Parameters: ThrustersParams (port URL or replay file, baud, n_thrusters,
             max_thrust_n: commands are clamped to +-max)
 
 The controller answers every command with one ``$POESC`` per thruster and
-one ``$POBAT``; a status is published when ``$POBAT`` closes the batch.
+one ``$POBAT`` naming the command; a status is published for the newest batch
+of each read from the port.
 Commands of the wrong length or with non-finite values are dropped and
 counted (``rejected``); commands while the port is down are counted (``unsent``).
 """
@@ -57,6 +58,7 @@ class Thrusters(NmeaPortOperator):
         # command it answers, so failure detection compares like with like.
         self.sent: dict[int, list[float]] = {}
         self.last_battery_t = -math.inf
+        self.pending = None  # (BatteryTelemetry, ThrusterStatus) of the newest batch
         super().start()
 
     def on_cmd(self, msg: ThrusterCommand) -> None:
@@ -88,18 +90,25 @@ class Thrusters(NmeaPortOperator):
             else:
                 self.rejected += 1
         elif isinstance(rec, BatteryTelemetry):
-            t = self.now()
             volts = [v for v in self.voltage_v if not math.isnan(v)]
             answered = self.sent.get(rec.seq, []) if rec.seq is not None else []
-            self.publish("status", ThrusterStatus(
-                boat=self.boat, t=t, rpm=list(self.rpm), current_a=list(self.current_a),
+            # Only the newest batch of a read chunk is published: when the link
+            # delivers a backlog, older telemetry is stale news.
+            self.pending = (rec, ThrusterStatus(
+                boat=self.boat, t=self.now(), rpm=list(self.rpm), current_a=list(self.current_a),
                 voltage_v=sum(volts) / len(volts) if volts else None, commanded_n=answered))
-            # The pack changes slowly: one Battery a second is plenty.
-            if t - self.last_battery_t >= self.params.battery_period_s:
-                self.last_battery_t = t
-                self.publish("battery", Battery(boat=self.boat, t=t, voltage_v=rec.voltage_v,
-                                                energy_wh=rec.energy_wh,
-                                                capacity_wh=rec.capacity_wh))
+
+    def end_of_chunk(self) -> None:
+        if self.pending is None:
+            return
+        rec, status = self.pending
+        self.pending = None
+        self.publish("status", status)
+        # The pack changes slowly: one Battery a second is plenty.
+        if status.t - self.last_battery_t >= self.params.battery_period_s:
+            self.last_battery_t = status.t
+            self.publish("battery", Battery(boat=self.boat, t=status.t, voltage_v=rec.voltage_v,
+                                            energy_wh=rec.energy_wh, capacity_wh=rec.capacity_wh))
 
 
 OPERATOR = Thrusters

@@ -9,7 +9,7 @@ Inputs:
     cmd/mission      MissionCommand  -> pause, resume, start, abort, return_home
 Outputs:
     cmd/thrusters    ThrusterCommand (after every heading message; on the timer only
-                     when no heading came for a control period)
+                     when no heading came for FALLBACK_COMMAND_S)
     state/nav        NavState        (on the timer)
     state/event      Event           (thruster failure, failsafes, refused routes, ...)
 Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
@@ -37,6 +37,9 @@ from .pilot import Pilot, PilotParams
 
 #: Control period (s of mission time); the timer decorator needs a constant.
 CONTROL_PERIOD_S = 0.1
+#: The timer sends a thruster command itself only when no heading update has
+#: for this long (mission time): watchdogs and lost sensors still reach the motors.
+FALLBACK_COMMAND_S = 0.5
 
 
 class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -164,7 +167,8 @@ class PilotOperator(Operator):
         self._feed("battery", msg)
 
     def on_mission(self, msg: MissionCommand):
-        self._feed("mission", msg)
+        if self._feed("mission", msg):
+            self._step(nav=False)  # pause/abort reach the motors at once
         self._flush_events()
 
     def _feed(self, name: str, msg) -> bool:
@@ -185,10 +189,10 @@ class PilotOperator(Operator):
     def _step(self, nav: bool) -> None:
         t = self.now()
         out = self.pilot.step(t)
-        # Sensor updates drive the commands; the timer sends one only when no
-        # sensor did for a period (watchdogs, lost sensors), so the motor link
-        # and the simulator are not fed twice per period.
-        if not nav or t - self._last_cmd_t >= 0.9 * CONTROL_PERIOD_S:
+        # Heading updates drive the commands; the timer sends one only when none
+        # did for a while (watchdogs, lost sensors), so the motor link and the
+        # simulator are not fed twice per control cycle.
+        if not nav or t - self._last_cmd_t >= FALLBACK_COMMAND_S:
             self._last_cmd_t = t
             self.publish("thrust", ThrusterCommand(boat=self.boat, t=t,
                                                    thrust_n=[float(x) for x in out.thrust_n]))

@@ -59,6 +59,7 @@ class Thrusters(NmeaPortOperator):
         self.sent: dict[int, list[float]] = {}
         self.last_battery_t = -math.inf
         self.pending = None  # (BatteryTelemetry, ThrusterStatus) of the newest batch
+        self.unmatched = 0  # telemetry naming a command we do not know
         super().start()
 
     def on_cmd(self, msg: ThrusterCommand) -> None:
@@ -92,6 +93,11 @@ class Thrusters(NmeaPortOperator):
         elif isinstance(rec, BatteryTelemetry):
             volts = [v for v in self.voltage_v if not math.isnan(v)]
             answered = self.sent.get(rec.seq, []) if rec.seq is not None else []
+            if rec.seq is not None and not answered:
+                self.unmatched += 1
+                if self.unmatched % 100 == 1:
+                    self.log.warning("telemetry answers command %d, not among the last sent "
+                                     "(now %d); %d so far", rec.seq, self.seq, self.unmatched)
             # Only the newest batch of a read chunk is published: when the link
             # delivers a backlog, older telemetry is stale news.
             self.pending = (rec, ThrusterStatus(

@@ -444,7 +444,7 @@ class MotorControllerEmulator:
         return out + nmea_sentence(f"POBAT,{v:.2f},{e:.2f},{cap:.1f}{seq}")
 
     def handle(self, data: bytes) -> bytes:
-        out = b""
+        answered = False
         for s in self.framer.feed(data):
             if s.talker != "P" or s.kind != "OTHR":
                 self.rejected += 1
@@ -460,5 +460,7 @@ class MotorControllerEmulator:
                 continue
             self.last_seq = seq
             self.on_thrust(thrust)
-            out += self.telemetry()
-        return out
+            answered = True
+        # Commands that arrive together are applied in order and answered
+        # once, for the newest: a backlog is not replayed as stale telemetry.
+        return self.telemetry() if answered else b""

@@ -6,7 +6,8 @@ Battery, MissionCommand) and returns the messages to publish as
 :class:`PlannerState`, so a standby planner restores it and carries on.
 
 Stages (``MissionStatus.stage`` / ``state``): 0 "idle" -> 1 "survey" ->
-1 "survey_done" -> 2 "fine_survey" -> 4 "done".
+1 "survey_done" -> 2 "fine_survey" -> 3 "returning" (every planned ROI
+passed) -> 4 "done" (the stage-2 route ended at the dock).
 
 Route ids grow with every plan and are stored with the route before it is
 published; ``published_route_id`` is saved after. A standby that restores a
@@ -229,7 +230,7 @@ class Mission:
         if not (np.isfinite(b.energy_wh) and b.energy_wh >= 0):
             raise ValueError(f"battery energy {b.energy_wh} Wh is not a valid reading")
         self.s.battery = b
-        if self.s.state != "fine_survey" or not self.s.plan_cum_wh:
+        if self.s.state not in ("fine_survey", "returning") or not self.s.plan_cum_wh:
             return []
         leg = self.s.nav.leg_index if (self.s.nav is not None
                                        and self.s.nav.route_id == self.s.stage2_route_id) else 0
@@ -248,10 +249,15 @@ class Mission:
         if self.s.state == "survey" and nav.route_id == self.s.stage1_route_id and nav.route_done:
             self.s.state = "survey_done"
             out.append(self._status(nav.t))
-        elif self.s.state == "fine_survey" and nav.route_id == self.s.stage2_route_id:
+        elif self.s.state in ("fine_survey", "returning") and nav.route_id == self.s.stage2_route_id:
             self._mark_done(nav.leg_index)
             if nav.route_done or nav.mode == "docked":
                 self.s.stage, self.s.state = 4, "done"
+                out.append(self._status(nav.t, f"visited ROIs {self.s.roi_done}"))
+            elif self.s.state == "fine_survey" and all(
+                    rid in self.s.roi_done for rid, _ in self.s.roi_end_leg):
+                # Every planned ROI is behind the boat: it is on its way home.
+                self.s.stage, self.s.state = 3, "returning"
                 out.append(self._status(nav.t, f"visited ROIs {self.s.roi_done}"))
         return out
 

@@ -65,7 +65,10 @@ def test_full_mission_protocol():
     assert plan2.energy_wh <= 400.0 * 0.8
     assert sorted([r.roi_id for r in plan2.rois] + plan2.dropped_rois) == [0, 1, 2]
     assert h.published["status"][-1].stage == 2 and h.published["status"][-1].state == "fine_survey"
-    # Done when the stage-2 route ends at the dock.
+    # Returning once every planned ROI is behind the boat, done at the dock.
+    h.feed("nav", _nav(h, 800.0, r2.route_id, leg=len(r2.waypoints) - 1))
+    assert h.published["status"][-1].stage == 3 and h.published["status"][-1].state == "returning"
+    assert sorted(h.op.mission.s.roi_done) == sorted(r.roi_id for r in plan2.rois)
     h.feed("nav", _nav(h, 900.0, r2.route_id, mode="docked", done=True, leg=len(r2.waypoints)))
     assert h.published["status"][-1].stage == 4 and h.published["status"][-1].state == "done"
     # State saved after every change, and it round-trips through msgspec.

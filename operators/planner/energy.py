@@ -27,19 +27,22 @@ class EnergyModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     speed_mps : float
         Cruise speed, m/s.
     wh_per_m : float
-        Propulsion energy per metre at the cruise speed, Wh/m (about 100 W
-        at 1.5 m/s for a small two-thruster hull).
+        Propulsion energy per metre at the cruise speed, Wh/m. The default
+        (about 49 W at 1.5 m/s) is the simulator's 0.8 m hull (drag
+        2 v + 5 v^2 N, two thrusters at 1.1 W/N^1.5, about 42 W) plus 15 %
+        for currents, wind and heading control.
     wh_per_turn_deg : float
         Extra energy per degree of heading change at a turning point, Wh/deg
-        (slowing, turning and accelerating again; a U-turn ~ 0.27 Wh).
+        (slowing, turning and accelerating again; a U-turn ~ 0.27 Wh, about
+        25 m of cruising).
     hotel_w : float
-        Electronics and sensors, W.
+        Electronics and sensors, W (the simulator's hotel load).
     """
 
     speed_mps: float = 1.5
-    wh_per_m: float = 0.0185
+    wh_per_m: float = 0.009
     wh_per_turn_deg: float = 0.0015
-    hotel_w: float = 12.0
+    hotel_w: float = 6.0
 
     def __post_init__(self):
         if not self.speed_mps > 0:

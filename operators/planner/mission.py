@@ -70,7 +70,7 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     strips: int = 8
     energy: EnergyModel = EnergyModel()
     reserve_fraction: float = 0.2
-    assumed_energy_wh: float = 500.0  # until a Battery message arrives
+    assumed_energy_wh: float = 100.0  # until a Battery message arrives (the simulator's battery)
     autostart_s: Optional[float] = 0.0  # start at this mission time; None = wait for "start"
     replan_drop_fraction: float = 0.1
 

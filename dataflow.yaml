@@ -9,7 +9,8 @@ hosts:
 operators:
   # The simulated lake and boat; serves the emulated serial devices on 127.0.0.1:5601-5614.
   world:    {run: operators.sim.world_op, on: shore,
-             with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5}}
+             with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
+                    world: {battery_wh: 250}}}
 
   # Boat: drivers read the emulated devices through the same code as real serial ports.
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}
@@ -24,7 +25,9 @@ operators:
                                         gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
 
   # Planner and habitat model: active on shore, standby on the boat.
-  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], with: {lake: demo}}
+  # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).
+  planner:  {run: operators.planner.planner_op, on: [shore, boat-1],
+             with: {lake: demo, energy: {wh_per_m: 0.03}}}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
 
   # Every sample is kept on the boat and on shore.

@@ -197,6 +197,18 @@ def cmd_certs(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from operators.recorder.cli import export_main
+
+    return export_main(args.rest)
+
+
+def cmd_report(args) -> int:
+    from operators.viz.cli import report_main
+
+    return report_main(args.rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="oboat", description="Oboat: survey boat dataflow")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -236,6 +248,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boat")
     p.add_argument("--connect", action="append")
     p.set_defaults(fn=cmd_migrate)
+    for name, fn, hlp in (("export", cmd_export, "export a mission store to CSV/Parquet"),
+                          ("report", cmd_report, "HTML report of a mission store")):
+        p = sub.add_parser(name, help=hlp, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+        p.set_defaults(fn=fn)
+
     p = sub.add_parser("certs", help="make a CA and a TLS certificate per host")
     p.add_argument("hosts", nargs="*")
     p.add_argument("--dataflow", help="make one for every host of this dataflow")
@@ -246,6 +264,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # export/report take their own options (operators.recorder.cli, operators.viz.cli).
+    if argv and argv[0] in ("export", "report"):
+        ns = argparse.Namespace(rest=argv[1:])
+        return (cmd_export if argv[0] == "export" else cmd_report)(ns) or 0
     args = build_parser().parse_args(argv)
     return args.fn(args) or 0
 

@@ -27,7 +27,7 @@ log = logging.getLogger("oboat.runtime")
 
 #: How long a lower-priority instance waits before its first election, so
 #: that a higher-priority instance starting at the same time is seen first.
-ELECTION_GRACE_S = 1.0
+ELECTION_GRACE_S = 5.0
 #: How long a new active instance waits for the old one's final snapshot.
 HANDOVER_WAIT_S = 2.0
 

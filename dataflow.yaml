@@ -1,6 +1,11 @@
 # The default mission: a simulated lake, one boat and a shore station, all on this machine.
 # `oboat run dataflow.yaml` runs every host here; `--host boat-1` / `--host shore` runs one part.
-mission: {name: demo-lake, seed: 7, clock: sim, timeout_s: 900}
+mission:
+  name: demo-lake
+  seed: 7
+  clock: sim
+  timeout_s: 1200
+  report: {store: out/demo-lake.db, out: out/report, lake: demo}
 
 hosts:
   shore:  {listen: ["tcp/127.0.0.1:7447"]}

@@ -69,6 +69,14 @@ def cmd_run(args) -> int:
             watch.close()
     if watch is not None:
         watch.print_summary()
+    rep = flow.mission.report
+    if rep is not None and Path(rep.store).exists():
+        argv = [rep.store, "--out", rep.out]
+        if rep.lake:
+            argv += ["--lake", rep.lake, "--lake-seed", str(flow.mission.seed)]
+        from operators.viz.cli import report_main
+
+        report_main(argv)
     return code
 
 

@@ -74,6 +74,14 @@ class OperatorSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return [self.on] if isinstance(self.on, str) else list(self.on)
 
 
+class ReportSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The report written when `oboat run` ends: from this mission store, into this folder."""
+
+    store: str
+    out: str = "out/report"
+    lake: str = ""  # a simulator lake: its shoreline on the maps
+
+
 class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str
     seed: int = 0
@@ -84,6 +92,8 @@ class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     end_when_done: bool = True
     #: Wall-clock limit for `oboat run` (s); 0 = none.
     timeout_s: float = 0.0
+    #: Write a report at the end of `oboat run`.
+    report: Optional[ReportSpec] = None
 
 
 class Dataflow(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

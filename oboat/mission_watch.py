@@ -1,17 +1,24 @@
-"""The launcher's view of the mission: when it is done, and a summary.
+"""The launcher's view of the mission: when it is done, and its summary.
 
-It listens to every boat's ``state/mission`` and ends ``oboat run`` once each
-boat of the hosts being run reports ``done``.
+It listens to every boat's ``state/mission`` and ``habitat/metrics`` and ends
+``oboat run`` once each boat of the hosts being run reports ``done`` and its
+habitat model has published its ``final`` metrics (or ``FINAL_WAIT_S`` of
+wall time have passed since ``done``: a mission whose model cannot be fitted
+still ends).
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from typing import Optional
 
 from . import codec
 from .dataflow import Dataflow
-from .messages import MissionStatus
+from .messages import ClockTick, Metrics, MissionStatus, StagePlan, TruePose
+
+#: Longest wait (wall s) for the final model metrics after the route is done.
+FINAL_WAIT_S = 120.0
 
 
 class MissionWatch:
@@ -20,7 +27,16 @@ class MissionWatch:
         names = hosts or list(flow.hosts)
         self.boats = sorted({flow.hosts[h].boat for h in names if flow.hosts[h].boat}) or flow.boats()
         self.status: dict[str, MissionStatus] = {}
+        self.metrics: dict[str, dict[str, Metrics]] = {}
+        self.plans: dict[str, dict[int, StagePlan]] = {}
+        self.truth: dict[str, TruePose] = {}
+        self.first_truth: dict[str, TruePose] = {}
+        self.mission_t = 0.0
+        self.done_at: dict[str, float] = {}
+        self.wall0 = time.monotonic()
+        self.wall_end: Optional[float] = None
         self._session = None
+        self._subs: list = []
         self._lock = threading.Lock()
 
     def _open(self, launcher) -> None:
@@ -30,29 +46,96 @@ class MissionWatch:
 
         host = next(iter(launcher.routers), None) or launcher.hosts[0]
         self._session = zenoh.open(client_config(self.flow, host, launcher.endpoints.get(host)))
-        self._sub = self._session.declare_subscriber("oboat/*/state/mission", self._on_status)
+        s = self._session
+        self._subs = [
+            s.declare_subscriber("oboat/*/state/mission", self._cb(MissionStatus, self._on_status)),
+            s.declare_subscriber("oboat/*/habitat/metrics", self._cb(Metrics, self._on_metrics)),
+            s.declare_subscriber("oboat/*/plan/*", self._cb(StagePlan, self._on_plan)),
+            s.declare_subscriber("oboat/*/sim/truth", self._cb(TruePose, self._on_truth)),
+            s.declare_subscriber("oboat/*/sim/clock", self._cb(ClockTick, self._on_clock)),
+        ]
 
-    def _on_status(self, sample) -> None:
-        try:
-            st = codec.decode(sample.payload.to_bytes(), MissionStatus)
-        except Exception:
-            return
+    @staticmethod
+    def _cb(typ, handler):
+        dec = codec.decoder(typ)
+
+        def cb(sample):
+            try:
+                msg = dec.decode(sample.payload.to_bytes())
+            except Exception:  # another type on a wildcard key, or garbage: not ours
+                return
+            handler(msg)
+
+        return cb
+
+    def _on_status(self, st: MissionStatus) -> None:
         with self._lock:
             self.status[st.boat] = st
+            if st.state == "done":
+                self.done_at.setdefault(st.boat, time.monotonic())
+
+    def _on_metrics(self, m: Metrics) -> None:
+        with self._lock:
+            self.metrics.setdefault(m.boat, {})[m.name] = m
+
+    def _on_plan(self, p: StagePlan) -> None:
+        with self._lock:
+            self.plans.setdefault(p.boat, {})[p.stage] = p
+
+    def _on_truth(self, p: TruePose) -> None:
+        with self._lock:
+            self.first_truth.setdefault(p.boat, p)
+            self.truth[p.boat] = p
+
+    def _on_clock(self, tick: ClockTick) -> None:
+        self.mission_t = max(self.mission_t, tick.t)
 
     def done(self, launcher) -> bool:
         if self._session is None:
             self._open(launcher)
+        now = time.monotonic()
         with self._lock:
-            return bool(self.boats) and all(
-                b in self.status and self.status[b].state == "done" for b in self.boats)
+            if not self.boats:
+                return False
+            for b in self.boats:
+                if b not in self.done_at:
+                    return False
+                final = "final" in self.metrics.get(b, {})
+                if not final and now - self.done_at[b] < FINAL_WAIT_S:
+                    return False
+        self.wall_end = now
+        return True
 
     def close(self) -> None:
         if self._session is not None:
+            for s in self._subs:
+                s.undeclare()
             self._session.close()
             self._session = None
 
-    def print_summary(self) -> None:
+    def summary_lines(self) -> list[str]:
+        wall = (self.wall_end or time.monotonic()) - self.wall0
+        lines = [f"mission {self.flow.mission.name}: {self.mission_t:.0f} s of mission time in "
+                 f"{wall:.0f} s of wall time ({self.mission_t / max(wall, 1e-9):.1f}x real time)"]
         for b in self.boats:
             st = self.status.get(b)
-            print(f"boat {b}: " + (f"stage {st.stage} {st.state} {st.detail}" if st else "no mission status"))
+            lines.append(f"boat {b}: " + (f"stage {st.stage} {st.state} — {st.detail}" if st
+                                          else "no mission status"))
+            t0, t1 = self.first_truth.get(b), self.truth.get(b)
+            if t0 and t1:
+                lines.append(f"  energy used {t0.energy_wh - t1.energy_wh:.1f} Wh, "
+                             f"{t1.energy_wh:.1f} Wh left")
+            for stage, p in sorted(self.plans.get(b, {}).items()):
+                extra = (f", ROIs {[r.roi_id for r in p.rois]}, dropped {p.dropped_rois}"
+                         if stage == 2 else "")
+                lines.append(f"  stage {stage} plan: {p.length_m:.0f} m, {p.energy_wh:.1f} Wh{extra}")
+            for name, m in sorted(self.metrics.get(b, {}).items()):
+                v = m.values
+                lines.append(f"  model {name}: " + ", ".join(
+                    f"{k} {v[k]:.3f}" for k in ("auc", "accuracy", "precision", "recall", "tss", "brier")
+                    if isinstance(v.get(k), float)))
+        return lines
+
+    def print_summary(self) -> None:
+        for line in self.summary_lines():
+            print(line)

@@ -9,6 +9,12 @@ Stages (``MissionStatus.stage`` / ``state``): 0 "idle" -> 1 "survey" ->
 1 "survey_done" -> 2 "fine_survey" -> 3 "returning" (every planned ROI
 passed) -> 4 "done" (the stage-2 route ended at the dock).
 
+With ``mode: lawnmower`` (the baseline of ``bench/mission.py``) there is no
+stage 2: once a Battery reading is known, one fine zig-zag over the whole
+area cut to the same budget (:mod:`.baseline`) is flown as the stage-1
+route, ending at the dock; then 1 "survey_done" (the habitat model fits on
+every sample), an empty RoiSet and 4 "done".
+
 Route ids grow with every plan and are stored with the route before it is
 published; ``published_route_id`` is saved after. A standby that restores a
 state whose route was planned but maybe not published re-sends it with the
@@ -29,6 +35,7 @@ from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, Ro
                             Route, SitePredictions, StagePlan, Waypoint)
 from operators.geodesy import LocalFrame
 
+from .baseline import plan_lawnmower
 from .coverage import plan_coverage, plan_turning_points
 from .energy import EnergyModel, budget_wh, cumulative_energy_wh
 from .fine import plan_fine_survey
@@ -73,6 +80,8 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     assumed_energy_wh: float = 100.0  # until a Battery message arrives (the simulator's battery)
     autostart_s: Optional[float] = 0.0  # start at this mission time; None = wait for "start"
     replan_drop_fraction: float = 0.1
+    mode: str = "coarse_to_fine"  # or "lawnmower": the baseline (see the module docstring)
+    lawnmower_spacing_m: float = 10.0  # about the stage-2 strip spacing (2 r / strips)
 
     def __post_init__(self):
         if not self.spacing_m > 0:
@@ -89,6 +98,10 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"reserve_fraction must be in [0, 1), got {self.reserve_fraction}")
         if self.value_mode not in ("sum", "mean"):
             raise ValueError(f"value_mode must be 'sum' or 'mean', got {self.value_mode!r}")
+        if self.mode not in ("coarse_to_fine", "lawnmower"):
+            raise ValueError(f"mode must be 'coarse_to_fine' or 'lawnmower', got {self.mode!r}")
+        if not self.lawnmower_spacing_m > 0:
+            raise ValueError(f"lawnmower_spacing_m must be > 0, got {self.lawnmower_spacing_m}")
         if not 0.0 < self.replan_drop_fraction < 1.0:
             raise ValueError("replan_drop_fraction must be in (0, 1)")
         if self.turning_points and len(self.turning_points) < 2:
@@ -202,6 +215,8 @@ class Mission:
         """Plan and send stage 1 (does nothing once started)."""
         if self.started:
             return []
+        if self.p.mode == "lawnmower":
+            return self._start_lawnmower(t)
         here = self._position_m()
         if self.p.turning_points:
             plan = plan_turning_points(self._local(self.p.turning_points), self.water)
@@ -246,6 +261,8 @@ class Mission:
     def on_nav(self, nav: NavState) -> list[tuple[str, Any]]:
         self.s.nav = nav
         out: list[tuple[str, Any]] = []
+        if self.p.mode == "lawnmower":
+            return self._lawnmower_nav(nav)
         if self.s.state == "survey" and nav.route_id == self.s.stage1_route_id and nav.route_done:
             self.s.state = "survey_done"
             out.append(self._status(nav.t))
@@ -262,7 +279,8 @@ class Mission:
         return out
 
     def on_sites(self, sp: SitePredictions) -> list[tuple[str, Any]]:
-        if sp.stage != 1 or self.s.roi_set is not None or not self.started:
+        if (sp.stage != 1 or self.s.roi_set is not None or not self.started
+                or self.p.mode == "lawnmower"):
             return []
         n = len(sp.lat_deg)
         if len(sp.lon_deg) != n or len(sp.p_fish) != n:
@@ -280,6 +298,47 @@ class Mission:
         self.s.roi_set = RoiSet(boat=self.boat, t=sp.t, rois=msgs, threshold=self.p.threshold,
                                 k=len(rois))
         return [("rois", self.s.roi_set), *self._plan_stage2(sp.t, f"{len(rois)} ROIs")]
+
+    # ------------------------------------------------------- the baseline
+    def _start_lawnmower(self, t: float) -> list[tuple[str, Any]]:
+        if self.s.battery is None:
+            # The budget must be the real battery's, as stage 2's is: wait for it.
+            return []
+        energy = self._energy_wh()
+        budget = budget_wh(energy, self.p.reserve_fraction)
+        plan = plan_lawnmower(self.region, self.water, self._position_m(), self.dock_m,
+                              self.p.lawnmower_spacing_m, self._model(), budget,
+                              self.p.direction_deg)
+        wps = self._waypoints(plan.waypoints_m)
+        rid = self._new_route_id()
+        route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
+                      speed_mps=self.p.speed_mps, end="dock")
+        self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
+                                  length_m=plan.length_m, energy_wh=plan.energy_wh)
+        self.s.stage1_route_id = rid
+        self.s.route = route
+        self.s.plan_energy_wh = energy
+        self.s.stage, self.s.state = 1, "survey"
+        note = (f"lawnmower at {self.p.lawnmower_spacing_m:g} m: {plan.length_m:.0f} m, "
+                f"{plan.energy_wh:.1f} of {budget:.1f} Wh, "
+                f"{100.0 * plan.covered_fraction:.0f} % of the zig-zag")
+        if not plan.fits:
+            note += "; even the way home exceeds the budget"
+        return [("stage1", self.s.stage1), ("route", route), self._status(t, note)]
+
+    def _lawnmower_nav(self, nav: NavState) -> list[tuple[str, Any]]:
+        if not (self.s.state == "survey" and nav.route_id == self.s.stage1_route_id
+                and (nav.route_done or nav.mode == "docked")):
+            return []
+        # survey_done makes the habitat model fit on every sample; the empty
+        # RoiSet then lets it finish its "final" evaluation at stage 4.
+        self.s.state = "survey_done"
+        out = [self._status(nav.t)]
+        self.s.roi_set = RoiSet(boat=self.boat, t=nav.t, rois=[], threshold=self.p.threshold, k=0)
+        out.append(("rois", self.s.roi_set))
+        self.s.stage, self.s.state = 4, "done"
+        out.append(self._status(nav.t, "lawnmower route ended at the dock"))
+        return out
 
     # ------------------------------------------------------------ stage 2
     def _model(self) -> EnergyModel:

@@ -10,7 +10,9 @@ Outputs:
     cmd/route (Route)                stage 1 (end "hold"), stage 2 (end "dock")
     state/mission (MissionStatus)
 Parameters: :class:`operators.planner.mission.PlannerParams` (survey area, lane
-spacing, margin, speed, k, threshold, strips, energy model, reserve, autostart).
+spacing, margin, speed, k, threshold, strips, energy model, reserve, autostart;
+``mode: lawnmower`` with ``lawnmower_spacing_m`` flies the baseline instead:
+one budget-cut fine zig-zag, see :mod:`operators.planner.baseline`).
 
 All mission logic is in :mod:`operators.planner.mission`; this module only
 wires messages to it, publishes what it returns and saves the state after

@@ -1,0 +1,43 @@
+# The baseline for bench/mission.py: the default mission (dataflow.yaml) with the planner in
+# lawnmower mode (one fine zig-zag over the whole lake cut to the same energy budget, then the
+# dock) and its own store paths. Same lake, seed, battery, energy model and reserve.
+mission:
+  name: demo-lake-baseline
+  seed: 7
+  clock: sim
+  timeout_s: 1200
+  report: {store: out/baseline.db, out: out/report-baseline, lake: demo}
+
+hosts:
+  shore:  {listen: ["tcp/127.0.0.1:7447"]}
+  boat-1: {boat: b1, connect: ["tcp/127.0.0.1:7447"]}
+
+operators:
+  # The simulated lake and boat; serves the emulated serial devices on 127.0.0.1:5601-5614.
+  world:    {run: operators.sim.world_op, on: shore,
+             with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
+                    world: {battery_wh: 250}}}
+
+  # Boat: drivers read the emulated devices through the same code as real serial ports.
+  gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}
+  heading:  {run: operators.sensors.heading,   on: boat-1, with: {port: "socket://127.0.0.1:5602"}}
+  sonar:    {run: operators.sensors.sonar,     on: boat-1, with: {port: "socket://127.0.0.1:5603"}}
+  motors:   {run: operators.sensors.thrusters, on: boat-1, with: {port: "socket://127.0.0.1:5604"}}
+  water:    {run: operators.sensors.water,     on: boat-1}
+  # Watchdog limits are mission time: at 30x a 1 s limit would be 33 ms of wall time,
+  # less than an operator process may wait for a core here; 3-6 s keep them meaningful.
+  pilot:    {run: operators.control.pilot_op,  on: boat-1,
+             with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
+                                        gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
+
+  # Planner and habitat model: active on shore, standby on the boat.
+  # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).
+  planner:  {run: operators.planner.planner_op, on: [shore, boat-1],
+             with: {lake: demo, energy: {wh_per_m: 0.03},
+                    mode: lawnmower, lawnmower_spacing_m: 10.0}}
+  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
+
+  # Every sample is kept on the boat and on shore.
+  store-boat:  {run: operators.recorder.recorder_op, on: boat-1, with: {path: out/baseline-boat.db}}
+  store-shore: {run: operators.recorder.recorder_op, on: shore,  with: {path: out/baseline.db}}
+  viz:         {run: operators.viz.viz_op, on: shore, with: {save: out/baseline.rrd, lake: demo}}

@@ -301,7 +301,9 @@ def main() -> int:
     ap.add_argument("--speedup", type=float, default=30.0)
     ap.add_argument("--skip-baseline", action="store_true")
     args = ap.parse_args()
-    running = subprocess.run(["pgrep", "-f", "oboat run"], capture_output=True, text=True).stdout
+    # "oboat run" and "python -m oboat.cli run" (how tests launch missions) both load the machine.
+    running = subprocess.run(["pgrep", "-f", "oboat( |\\.cli )run"], capture_output=True,
+                             text=True).stdout
     if running.strip():
         console.print(f"another mission is running (pids {running.split()}): not starting")
         return 1

@@ -24,10 +24,12 @@ operators:
   motors:   {run: operators.sensors.thrusters, on: boat-1, with: {port: "socket://127.0.0.1:5604"}}
   water:    {run: operators.sensors.water,     on: boat-1}
   # Watchdog limits are mission time: at 30x a 1 s limit would be 33 ms of wall time,
-  # less than an operator process may wait for a core here; 3-6 s keep them meaningful.
+  # less than an operator process may wait for a core here; 3-8 s keep them meaningful
+  # (telemetry_timeout_s: how old ESC telemetry may be before the motion test replaces it).
   pilot:    {run: operators.control.pilot_op,  on: boat-1,
              with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
-                                        gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
+                                        gps_hold_after_s: 3.0, gps_stop_after_s: 8.0,
+                                        telemetry_timeout_s: 6.0}}}
 
   # Planner and habitat model: active on shore, standby on the boat.
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).

@@ -10,7 +10,21 @@ Parameters: RecorderParams
     in the file; default the file's stem), ``flush_s`` / ``max_rows`` (commit
     batch: at most this much wall time or this many rows), ``include`` /
     ``exclude`` (key patterns, relative to ``oboat/<boat>/`` or absolute;
-    by default ``sim/clock`` and ``op/**`` are skipped).
+    by default ``sim/clock`` and ``op/**`` are skipped); catch-up:
+    ``serve`` (answer ``store/<name>/messages?since_id=N;limit=M`` with the
+    stored rows after id N, see ``catchup.py``), ``catch_up_from`` (the
+    operator id of a serving recorder, e.g. the boat's; "" = off),
+    ``catch_up_period_s`` (wall s between fetches), ``catch_up_limit`` (rows
+    per fetch), ``catch_up_timeout_s`` (wall s a fetch may wait).
+
+Queryables: ``store/**`` (answered only when ``serve`` and the key names
+this recorder).
+
+Catch-up makes a link cut lossless: a background thread asks the serving
+recorder for every row after the last one it has ingested and stores them;
+rows it already received live are dropped by their uid. The cursor starts
+at 0 at every start (a restarted recorder re-reads the boat's store once;
+the uids keep the result exact).
 
 The mission file is the state: an instance that takes over (standby on
 another host) opens its own host's file and keeps appending; re-delivered
@@ -20,6 +34,8 @@ messages are ignored by their uid. Counts per type are kept in
 
 from __future__ import annotations
 
+import re
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -27,8 +43,9 @@ import msgspec
 
 from oboat import keys
 from oboat.messages import AnyMessage
-from oboat.operator import Input, Operator
+from oboat.operator import Input, Operator, Queryable
 
+from . import catchup
 from .keyfilter import KeyFilter
 from .store import StoreWriter
 
@@ -49,6 +66,16 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     include, exclude : sequence of str
         Key patterns (``*`` one chunk, ``**`` any chunks), relative to
         ``oboat/<boat>/`` or absolute (``oboat/...``).
+    serve : bool
+        Answer catch-up queries on ``store/<this operator>/messages``.
+    catch_up_from : str
+        Operator id of the recorder to catch up from ("" = no catch-up).
+    catch_up_period_s : float
+        Wall time (s) between two fetches once caught up.
+    catch_up_limit : int
+        Rows asked for per fetch.
+    catch_up_timeout_s : float
+        Wall time (s) one fetch waits for its answer (a cut link times out).
     """
 
     path: str = "out/mission.db"
@@ -57,6 +84,11 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_rows: int = 200
     include: tuple[str, ...] = ("**",)
     exclude: tuple[str, ...] = ("sim/clock", "op/**")
+    serve: bool = False
+    catch_up_from: str = ""
+    catch_up_period_s: float = 2.0
+    catch_up_limit: int = 1000
+    catch_up_timeout_s: float = 5.0
 
     def __post_init__(self):
         if not self.path:
@@ -72,12 +104,22 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 keys.resolve("b1", p)
             except ValueError as exc:
                 raise ValueError(f"bad key pattern {p!r}: {exc}") from None
+        if self.catch_up_from and not re.fullmatch(r"[a-z][a-z0-9_-]{0,31}", self.catch_up_from):
+            raise ValueError(f"catch_up_from must be an operator id, got {self.catch_up_from!r}")
+        if not self.catch_up_period_s > 0:
+            raise ValueError(f"catch_up_period_s must be > 0 s, got {self.catch_up_period_s}")
+        if not 1 <= self.catch_up_limit <= catchup.MAX_LIMIT:
+            raise ValueError(f"catch_up_limit must be in 1..{catchup.MAX_LIMIT}, "
+                             f"got {self.catch_up_limit}")
+        if not self.catch_up_timeout_s > 0:
+            raise ValueError(f"catch_up_timeout_s must be > 0 s, got {self.catch_up_timeout_s}")
 
 
 class Recorder(Operator):
     Params = RecorderParams
     inputs = {"all": Input("**", AnyMessage, with_key=True)}
     outputs = {}
+    queryables = {"store": Queryable("store/**")}
 
     def start(self):
         p = self.params
@@ -91,6 +133,62 @@ class Recorder(Operator):
             mission={"name": p.mission or path.stem, "seed": self.seed,
                      "started_t": self.now(), "boat": self.boat})
         self.log.info("recorder: %s (flush %.2f s / %d rows)", path, p.flush_s, p.max_rows)
+        self.served = 0  # rows sent to catch-up queries
+        self.fetched = Counter()  # catch-up: rows, put, skipped, bad, fetches, failures
+        self.catch_up_id = 0  # last row id of the serving store ingested
+        if p.catch_up_from:
+            if p.catch_up_from == self.name:
+                raise ValueError("catch_up_from names this recorder itself")
+            self.background(self._catch_up_loop, "catch-up")
+
+    def on_query_store(self, key: str, params: dict) -> list:
+        p = self.params
+        want = keys.resolve(self.boat, f"store/{self.name}/messages")
+        if not p.serve or key != want:
+            return []  # another recorder's store, or not serving
+        try:
+            since_id, limit = catchup.parse_request(params)
+        except ValueError as exc:
+            self.log.warning("recorder: bad catch-up query %s: %s", params, exc)
+            return []
+        batch = catchup.read_batch(p.path, since_id, limit)
+        self.served += len(batch.rows)
+        return [(want, catchup.encode_batch(batch))]
+
+    def _catch_up_loop(self) -> None:
+        p = self.params
+        key = f"store/{p.catch_up_from}/messages"
+        while not self.stopping:
+            more = False
+            try:
+                replies = self.query(key, {"since_id": self.catch_up_id, "limit": p.catch_up_limit},
+                                     timeout_s=p.catch_up_timeout_s)
+            except Exception as exc:  # the session is closing, or the link is down
+                self.fetched["failures"] += 1
+                self.log.debug("recorder: catch-up query failed: %s", exc)
+                replies = []
+            self.fetched["fetches"] += 1
+            for _, payload in replies[:1]:
+                try:
+                    batch = catchup.decode_batch(payload)
+                except Exception:
+                    self.fetched["failures"] += 1
+                    continue
+                with self.lock:
+                    done = catchup.ingest_batch(batch, self.writer.put, self.keep)
+                for k in ("rows", "put", "skipped", "bad"):
+                    self.fetched[k] += getattr(done, k)
+                self.catch_up_id = max(self.catch_up_id, done.next_since_id)
+                more = batch.more and bool(batch.rows)
+            if not more:
+                self._wait_wall(p.catch_up_period_s)
+
+    def _wait_wall(self, dt_s: float) -> None:
+        # Wall time, not mission time: the mission clock may stall when the
+        # link to the simulator is cut, which is exactly when catch-up matters.
+        end = time.monotonic() + dt_s
+        while not self.stopping and time.monotonic() < end:
+            time.sleep(max(0.0, min(0.1, end - time.monotonic())))
 
     def on_all(self, msg, key: str):
         if not self.keep(key):
@@ -106,6 +204,9 @@ class Recorder(Operator):
         self.log.info("recorder: %d received, %d stored, %d duplicates, %d errors, %d skipped by "
                       "filter; by type: %s", sum(self.counts.values()), w.committed, w.duplicates,
                       w.errors, self.skipped, summary)
+        if self.params.serve or self.params.catch_up_from:
+            self.log.info("recorder: catch-up: %d rows served; fetched %s (cursor %d)", self.served,
+                          dict(self.fetched), self.catch_up_id)
         if w.errors:
             self.log.warning("recorder: last store error: %s", w.last_error)
 

@@ -58,7 +58,11 @@ def cmd_run(args) -> int:
         from .mission_watch import MissionWatch
 
         watch = MissionWatch(flow, args.host)
-        until = watch.done
+
+        def until(la):
+            done = watch.done(la)
+            watch.progress(la)
+            return done
     else:
         watch = None
     try:

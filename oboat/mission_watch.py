@@ -15,10 +15,13 @@ from typing import Optional
 
 from . import codec
 from .dataflow import Dataflow
-from .messages import ClockTick, Metrics, MissionStatus, StagePlan, TruePose
+from .messages import (Battery, ClockTick, Depth, FishEvent, Metrics, MissionStatus, NavState,
+                       StagePlan, TruePose, WaterSample)
 
 #: Longest wait (wall s) for the final model metrics after the route is done.
 FINAL_WAIT_S = 120.0
+#: Wall seconds between progress lines.
+PROGRESS_EVERY_S = 5.0
 
 
 class MissionWatch:
@@ -35,6 +38,12 @@ class MissionWatch:
         self.done_at: dict[str, float] = {}
         self.wall0 = time.monotonic()
         self.wall_end: Optional[float] = None
+        self.nav: dict[str, NavState] = {}
+        self.battery: dict[str, Battery] = {}
+        self.samples: dict[str, int] = {}
+        self.fish: dict[str, int] = {}
+        self.speedup = 0.0
+        self._last_progress = time.monotonic()
         self._session = None
         self._subs: list = []
         self._lock = threading.Lock()
@@ -53,6 +62,11 @@ class MissionWatch:
             s.declare_subscriber("oboat/*/plan/*", self._cb(StagePlan, self._on_plan)),
             s.declare_subscriber("oboat/*/sim/truth", self._cb(TruePose, self._on_truth)),
             s.declare_subscriber("oboat/*/sim/clock", self._cb(ClockTick, self._on_clock)),
+            s.declare_subscriber("oboat/*/state/nav", self._cb(NavState, self._on_nav)),
+            s.declare_subscriber("oboat/*/sensor/battery", self._cb(Battery, self._on_battery)),
+            s.declare_subscriber("oboat/*/sensor/water", self._cb(WaterSample, self._on_water)),
+            s.declare_subscriber("oboat/*/sensor/sonar",
+                                 self._cb(Depth | FishEvent, self._on_sonar)),
         ]
 
     @staticmethod
@@ -89,6 +103,52 @@ class MissionWatch:
 
     def _on_clock(self, tick: ClockTick) -> None:
         self.mission_t = max(self.mission_t, tick.t)
+        self.speedup = tick.speedup
+
+    def _on_nav(self, nav: NavState) -> None:
+        self.nav[nav.boat] = nav
+
+    def _on_battery(self, b: Battery) -> None:
+        self.battery[b.boat] = b
+
+    def _on_water(self, w: WaterSample) -> None:
+        with self._lock:
+            self.samples[w.boat] = self.samples.get(w.boat, 0) + 1
+
+    def _on_sonar(self, m) -> None:
+        if isinstance(m, FishEvent):
+            with self._lock:
+                self.fish[m.boat] = self.fish.get(m.boat, 0) + 1
+
+    def progress_lines(self) -> list[str]:
+        """One line per boat: stage, route done, samples, fish, energy, time left."""
+        out = []
+        with self._lock:
+            for b in self.boats:
+                st, nav, bat = self.status.get(b), self.nav.get(b), self.battery.get(b)
+                parts = [f"t {self.mission_t:6.0f} s", f"stage {st.stage} {st.state}" if st else "waiting"]
+                plan = self.plans.get(b, {}).get(st.stage if st else 0)
+                if nav is not None and plan is not None and plan.length_m > 0:
+                    done = max(0.0, 1.0 - nav.distance_to_go_m / plan.length_m)
+                    parts.append(f"route {100 * done:3.0f} %")
+                    # Time left on this route at the planned speed, in wall seconds.
+                    left_s = nav.distance_to_go_m / max(nav.speed_mps, 0.5)
+                    if self.speedup > 0:
+                        parts.append(f"~{left_s / self.speedup:.0f} s left on it")
+                parts.append(f"{self.samples.get(b, 0)} samples")
+                parts.append(f"{self.fish.get(b, 0)} fish events")
+                if bat is not None:
+                    parts.append(f"{bat.energy_wh:.0f}/{bat.capacity_wh:.0f} Wh")
+                out.append(f"boat {b}: " + ", ".join(parts))
+        return out
+
+    def progress(self, launcher) -> None:
+        """Print the progress lines every PROGRESS_EVERY_S (called by the launcher's loop)."""
+        now = time.monotonic()
+        if self._session is None or now - self._last_progress < PROGRESS_EVERY_S:
+            return
+        self._last_progress = now
+        launcher._say("\n".join(f"{'mission':<22}| {line}" for line in self.progress_lines()))
 
     def done(self, launcher) -> bool:
         if self._session is None:

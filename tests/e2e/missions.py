@@ -9,10 +9,18 @@ directory.
 
 from __future__ import annotations
 
+import os
+import shutil
+import signal
 import socket
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 import yaml
 
@@ -129,3 +137,252 @@ def write_mission(directory: Path, *, name: str = "e2e", speedup: float = 40.0,
     # Oboat's loader reads only true/false as booleans, so PyYAML's plain dump is safe.
     path.write_text(yaml.safe_dump(flow, sort_keys=False, default_flow_style=None, width=120))
     return Mission(path, shore_ep, boat_ep, shore_store, boat_store, devices)
+
+
+# --------------------------------------------------- boat and shore in namespaces
+
+SHORE_IP, BOAT_IP = "10.77.0.1", "10.77.0.2"
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=20)
+
+
+def netns_available() -> str:
+    """"" when this process may create network namespaces, else why not."""
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "no `ip` command (iproute2)"
+    probe = f"obprobe{os.getpid()}"
+    try:
+        _ip("netns", "add", probe)
+        _ip("netns", "del", probe)
+    except (subprocess.CalledProcessError, OSError, subprocess.TimeoutExpired) as exc:
+        return f"`ip netns add` failed: {getattr(exc, 'stderr', '') or exc}"
+    return ""
+
+
+class Netns:
+    """Two namespaces, shore and boat, joined by a veth pair (SHORE_IP <-> BOAT_IP, /24).
+
+    Only addresses inside these namespaces are used; :meth:`close` kills what
+    still runs in them and deletes them (the veth pair goes with them).
+    """
+
+    def __init__(self, tag: str = ""):
+        tag = tag or str(os.getpid() % 100000)
+        self.shore, self.boat = f"obs{tag}", f"obb{tag}"
+        self.veth_shore, self.veth_boat = f"obvs{tag}", f"obvb{tag}"
+        self.created: list[str] = []
+        try:
+            for ns in (self.shore, self.boat):
+                _ip("netns", "add", ns)
+                self.created.append(ns)
+                _ip("-n", ns, "link", "set", "lo", "up")
+            _ip("link", "add", self.veth_shore, "netns", self.shore, "type", "veth",
+                "peer", "name", self.veth_boat, "netns", self.boat)
+            _ip("-n", self.shore, "addr", "add", f"{SHORE_IP}/24", "dev", self.veth_shore)
+            _ip("-n", self.boat, "addr", "add", f"{BOAT_IP}/24", "dev", self.veth_boat)
+            self.link(True)
+        except BaseException:
+            self.close()
+            raise
+
+    def link(self, up: bool) -> None:
+        """Bring the boat's radio link up or down (both ends)."""
+        state = "up" if up else "down"
+        _ip("-n", self.boat, "link", "set", self.veth_boat, state)
+        _ip("-n", self.shore, "link", "set", self.veth_shore, state)
+
+    def popen(self, ns: str, argv: list[str], **kw) -> subprocess.Popen:
+        return subprocess.Popen(["ip", "netns", "exec", ns, *argv], **kw)
+
+    def close(self) -> None:
+        for ns in self.created:
+            pids = _ip("netns", "pids", ns, check=False).stdout.split()
+            for pid in pids:
+                try:
+                    os.kill(int(pid), signal.SIGKILL)
+                except (ProcessLookupError, ValueError):
+                    pass
+            _ip("netns", "del", ns, check=False)
+        self.created = []
+
+
+class Lines:
+    """A process's output lines with the wall time (monotonic) each arrived."""
+
+    def __init__(self, proc: subprocess.Popen, path: Path):
+        self.lines: list[tuple[float, str]] = []
+        self._file = open(path, "w", buffering=1)
+        self._th = threading.Thread(target=self._read, args=(proc,), daemon=True)
+        self._th.start()
+
+    def _read(self, proc):
+        for line in proc.stdout:
+            self.lines.append((time.monotonic(), line.rstrip()))
+            self._file.write(line)
+        self._file.close()
+
+    def first(self, *words: str, after: float = 0.0):
+        """Wall time of the first line after ``after`` containing every word, or None."""
+        for t, line in list(self.lines):
+            if t >= after and all(w in line for w in words):
+                return t
+        return None
+
+
+def store_mission_t(path: Path) -> float:
+    """Newest mission time stored in a mission file (0 before any)."""
+    if not Path(path).exists():
+        return 0.0
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        return float(db.execute("SELECT COALESCE(MAX(t), 0) FROM messages").fetchone()[0])
+    except sqlite3.OperationalError:  # schema not created yet
+        return 0.0
+    finally:
+        db.close()
+
+
+def sensor_rows(path: Path) -> list[bytes]:
+    """uids of the sensor messages (``oboat/<boat>/sensor/...``) of a mission file."""
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        return [r[0] for r in db.execute("SELECT uid FROM messages WHERE key GLOB 'oboat/*/sensor/*'")]
+    finally:
+        db.close()
+
+
+def routes(path: Path) -> list[tuple[int, bytes]]:
+    """(route_id, payload) of every Route in a mission file, in store order."""
+    from oboat import codec
+    from oboat.messages import Route
+
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        rows = db.execute("SELECT payload FROM messages WHERE type = 'Route' ORDER BY id").fetchall()
+    finally:
+        db.close()
+    return [(codec.decode(p, Route).route_id, p) for (p,) in rows]
+
+
+@dataclass
+class LinkCut:
+    """What a link-cut mission measured (wall s unless named ``_mission_s``)."""
+
+    boat_code: int
+    shore_code: int
+    cut_at_mission_s: float
+    cut_mission_s: float
+    cut_wall_s: float
+    planner_failover_s: Optional[float]
+    habitat_failover_s: Optional[float]
+    reconnect_s: Optional[float]
+    boat_sensor_rows: int
+    lost: int
+    duplicated: int
+    route_ids: list[int]
+    conflicting_routes: int
+    boat_done: bool
+    wall_s: float
+    speedup: float
+    logs: tuple[Path, Path]
+
+
+def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 150.0,
+                 cut_mission_s: float = 60.0, cut_min_wall_s: float = 14.0,
+                 catch_up: bool = True, timeout_s: float = 400.0) -> LinkCut:
+    """Run a split mission in two namespaces and cut the boat's link once.
+
+    The link goes down at ``cut_at_s`` of mission time and comes back after
+    ``cut_mission_s`` of mission time, or ``cut_min_wall_s`` of wall time if
+    that is longer (Zenoh notices a silent link only when its lease expires).
+    ``catch_up`` False runs the shore recorder without catch-up (for comparison).
+    """
+    directory = Path(directory)
+    m = write_mission(directory, name="netns", speedup=speedup, split=True, shore_ip=SHORE_IP,
+                      boat_ip=BOAT_IP, catch_up=catch_up, catch_up_period_s=2.0, timeout_s=timeout_s)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")]))
+    ns = Netns()
+    procs = []
+    try:
+        t0 = time.monotonic()
+        run = [sys.executable, "-m", "oboat.cli", "run", str(m.path), "--host"]
+        kw = dict(stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                  cwd=str(directory))
+        shore = ns.popen(ns.shore, run + ["shore"], **kw)
+        procs.append(shore)
+        boat = ns.popen(ns.boat, run + ["boat-1"], **kw)
+        procs.append(boat)
+        shore_out = Lines(shore, directory / "shore.log")
+        boat_out = Lines(boat, directory / "boat.log")
+
+        def wait(cond, limit_s, what):
+            end = time.monotonic() + limit_s
+            while not cond():
+                if time.monotonic() > end:
+                    raise TimeoutError(f"{what} not met within {limit_s} s "
+                                       f"(logs in {directory})")
+                if boat.poll() is not None:
+                    raise RuntimeError(f"boat run ended early (code {boat.returncode}), "
+                                       f"logs in {directory}")
+                time.sleep(0.05)
+
+        wait(lambda: store_mission_t(m.boat_store) >= cut_at_s, 120, f"mission time {cut_at_s} s")
+        ns.link(False)
+        t_cut = time.monotonic()
+        t_cut_mission = store_mission_t(m.boat_store)
+        wait(lambda: (store_mission_t(m.boat_store) >= t_cut_mission + cut_mission_s
+                      and time.monotonic() - t_cut >= cut_min_wall_s), 120, "end of the cut")
+        ns.link(True)
+        t_up = time.monotonic()
+        cut_mission = store_mission_t(m.boat_store) - t_cut_mission
+        boat.wait(timeout=timeout_s)
+        shore.wait(timeout=60)
+        wall = time.monotonic() - t0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        ns.close()
+
+    def since(t_event, t_ref):
+        return None if t_event is None else t_event - t_ref
+
+    boat_rows, shore_rows = sensor_rows(m.boat_store), set(sensor_rows(m.shore_store))
+    rids = routes(m.boat_store)
+    by_id: dict[int, set] = {}
+    for rid, payload in rids:
+        by_id.setdefault(rid, set()).add(payload)
+    status_done = _last_status(m.boat_store) == "done"
+    return LinkCut(
+        boat_code=boat.returncode, shore_code=shore.returncode,
+        cut_at_mission_s=t_cut_mission, cut_mission_s=cut_mission, cut_wall_s=t_up - t_cut,
+        planner_failover_s=since(boat_out.first("planner@boat-1", ": active", after=t_cut), t_cut),
+        habitat_failover_s=since(boat_out.first("habitat@boat-1", ": active", after=t_cut), t_cut),
+        reconnect_s=since(boat_out.first("standby (handed over)", after=t_up), t_up),
+        boat_sensor_rows=len(boat_rows), lost=len(set(boat_rows) - shore_rows),
+        duplicated=len(sensor_rows(m.shore_store)) - len(shore_rows),
+        route_ids=[r for r, _ in rids], conflicting_routes=sum(len(v) > 1 for v in by_id.values()),
+        boat_done=status_done, wall_s=wall, speedup=speedup,
+        logs=(directory / "boat.log", directory / "shore.log"))
+
+
+def _last_status(path: Path) -> str:
+    from oboat import codec
+    from oboat.messages import MissionStatus
+
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        row = db.execute("SELECT payload FROM messages WHERE type = 'MissionStatus' "
+                         "ORDER BY t DESC, id DESC LIMIT 1").fetchone()
+    finally:
+        db.close()
+    return codec.decode(row[0], MissionStatus).state if row else ""

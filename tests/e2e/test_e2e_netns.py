@@ -1,0 +1,37 @@
+"""Boat and shore apart: two network namespaces joined by a veth pair, the link cut once.
+
+The boat namespace runs ``oboat run FILE --host boat-1`` (its own router, the
+world, drivers, pilot, boat recorder serving catch-up, standby planner and
+habitat); the shore namespace runs ``--host shore`` (router, active planner
+and habitat, shore recorder catching up from the boat's). Root only.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from .missions import netns_available, run_link_cut
+
+#: Zenoh's default lease (10 s): a silent link is noticed only when it expires.
+LEASE_S = 10.0
+
+_why = netns_available()
+pytestmark = pytest.mark.skipif(bool(_why), reason=_why or "ok")
+
+
+@pytest.mark.timeout(480)
+def test_link_cut_boat_completes_standbys_take_over_and_shore_ends_with_every_sample(tmp_path):
+    r = run_link_cut(tmp_path, speedup=20.0, cut_at_s=150.0, cut_mission_s=60.0, cut_min_wall_s=14.0)
+    logs = f"logs: {r.logs[0]}, {r.logs[1]}"
+    assert r.boat_code == 0 and r.boat_done, f"the boat did not complete its route ({logs})"
+    assert r.cut_mission_s >= 60.0 and r.cut_wall_s >= 14.0
+    # The planner and habitat take over on the boat once the shore's tokens
+    # vanish, which happens when the link's lease expires.
+    assert r.planner_failover_s is not None and r.planner_failover_s <= LEASE_S + 3.0, (r, logs)
+    assert r.habitat_failover_s is not None and r.habitat_failover_s <= LEASE_S + 3.0, (r, logs)
+    assert r.reconnect_s is not None, f"the boat never saw the shore again ({logs})"
+    # Catch-up: every sensor sample the boat recorded is on shore, once.
+    assert r.boat_sensor_rows > 1000
+    assert r.lost == 0 and r.duplicated == 0, (r, logs)
+    # One route per id, ids strictly increasing: no two planners published at once.
+    assert r.route_ids == sorted(set(r.route_ids)) and r.conflicting_routes == 0, (r, logs)

@@ -255,6 +255,18 @@ def sensor_rows(path: Path) -> list[bytes]:
         db.close()
 
 
+def repeated_samples(path: Path) -> int:
+    """Sensor rows beyond the first with the same key and mission time (a sample stored twice)."""
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        n, distinct = db.execute(
+            "SELECT COUNT(*), COUNT(DISTINCT key || '@' || t) FROM messages "
+            "WHERE key GLOB 'oboat/*/sensor/*'").fetchone()
+    finally:
+        db.close()
+    return n - distinct
+
+
 def routes(path: Path) -> list[tuple[int, bytes]]:
     """(route_id, payload) of every Route in a mission file, in store order."""
     from oboat import codec
@@ -369,7 +381,9 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
         habitat_failover_s=since(boat_out.first("habitat@boat-1", ": active", after=t_cut), t_cut),
         reconnect_s=since(boat_out.first("standby (handed over)", after=t_up), t_up),
         boat_sensor_rows=len(boat_rows), lost=len(set(boat_rows) - shore_rows),
-        duplicated=len(sensor_rows(m.shore_store)) - len(shore_rows),
+        # uids are unique in a store, so a duplicate is the same sample stored
+        # twice under two encodings: same key and time, more often than on the boat.
+        duplicated=max(0, repeated_samples(m.shore_store) - repeated_samples(m.boat_store)),
         route_ids=[r for r, _ in rids], conflicting_routes=sum(len(v) > 1 for v in by_id.values()),
         boat_done=status_done, wall_s=wall, speedup=speedup,
         logs=(directory / "boat.log", directory / "shore.log"))

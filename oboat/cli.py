@@ -221,6 +221,100 @@ def cmd_report(args) -> int:
     return report_main(args.rest)
 
 
+def cmd_replay(args) -> int:
+    """Re-run the planner and habitat model on a recorded mission's sensor streams."""
+    import os
+    import tempfile
+
+    from . import dataflow as df, launcher
+    from .mission_watch import MissionWatch
+    from .worker import setup_logging
+    from operators.recorder.store import MissionStore
+
+    setup_logging()
+    src = Path(args.store).resolve()
+    try:
+        st = MissionStore(src, readonly=True)
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        info = st.mission() or {}
+        span = st.time_range()
+    finally:
+        st.close()
+    if span is None:
+        print(f"error: {src} holds no messages", file=sys.stderr)
+        return 1
+    boat = info.get("boat") or "b1"
+    if boat in ("*", "fleet"):
+        print(f"error: {src} is a fleet-wide store; replay needs one boat's", file=sys.stderr)
+        return 1
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "replay.db"
+    for old in (db, Path(f"{db}-wal"), Path(f"{db}-shm")):
+        if old.exists():  # a second replay must not mix with the first one's rows
+            print(f"replacing {old}")
+            old.unlink()
+    planner = {"lake": args.lake} if args.lake else {}
+    replay_with = {"store": str(src), "speedup": args.speedup, "boat": boat,
+                   "wait_for_status": True, "lead_wall_s": 3.0}
+    ops = {
+        "replay": {"run": "operators.recorder.replay_op", "on": "shore", "with": replay_with},
+        "planner": {"run": "operators.planner.planner_op", "on": "shore", "with": planner},
+        "habitat": {"run": "operators.habitat.habitat_op", "on": "shore"},
+        "store": {"run": "operators.recorder.recorder_op", "on": "shore",
+                  "with": {"path": str(db), "mission": f"{info.get('name') or src.stem}-replay"}},
+    }
+    timeout = args.timeout if args.timeout is not None else \
+        (span[1] - span[0]) / args.speedup * 1.5 + 300.0
+    flow_doc = {
+        "mission": {"name": f"{info.get('name') or src.stem}-replay", "seed": int(info.get("seed") or 0),
+                    "clock": "sim", "end_when_done": True, "timeout_s": timeout},
+        # The shore host plays the boat, so the mission watch knows whose mission ends.
+        "hosts": {"shore": {"boat": boat, "listen": ["tcp/127.0.0.1:0"]}},
+        "operators": ops,
+    }
+    with tempfile.TemporaryDirectory(prefix="oboat-replay-") as tmp:
+        path = os.path.join(tmp, "replay.yaml")
+        Path(path).write_text(json.dumps(flow_doc, indent=1))  # JSON is YAML
+        try:
+            flow = df.load(path)
+        except df.DataflowError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print(f"replaying {src} (mission {info.get('name')!r}, seed {info.get('seed')}, boat {boat}, "
+              f"t {span[0]:.0f}..{span[1]:.0f} s) at {args.speedup:g}x")
+        watch = MissionWatch(flow)
+
+        def until(la):
+            done = watch.done(la)
+            watch.progress(la)
+            return done
+
+        try:
+            code = launcher.run(flow, until=until, timeout_s=timeout)
+        finally:
+            watch.close()
+    watch.print_summary()
+    if not db.exists():
+        print(f"error: no store written at {db}", file=sys.stderr)
+        return code or 1
+    st = MissionStore(db, readonly=True)
+    try:
+        latest = {m.name: m for m in st.messages("Metrics")}
+        print(f"new store: {db} ({st.count()} messages)")
+    finally:
+        st.close()
+    if not latest:
+        print("habitat metrics: none recorded")
+    for name, m in sorted(latest.items()):
+        print(f"habitat metrics {name}: " + ", ".join(
+            f"{k} {v:.3f}" for k, v in sorted(m.values.items()) if isinstance(v, float)))
+    return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="oboat", description="Oboat: survey boat dataflow")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -265,6 +359,14 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=hlp, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)
         p.set_defaults(fn=fn)
+
+    p = sub.add_parser("replay", help="re-run planner and habitat model on a recorded mission")
+    p.add_argument("store", help="the recorded mission store (SQLite)")
+    p.add_argument("--speedup", type=float, default=30.0, help="mission s per wall s")
+    p.add_argument("--out", default="out/replay", help="directory of the new store (replay.db)")
+    p.add_argument("--lake", default="", help="simulator lake of the planner (its default: demo)")
+    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, s")
+    p.set_defaults(fn=cmd_replay)
 
     p = sub.add_parser("certs", help="make a CA and a TLS certificate per host")
     p.add_argument("hosts", nargs="*")

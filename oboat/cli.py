@@ -257,7 +257,16 @@ def cmd_replay(args) -> int:
         if old.exists():  # a second replay must not mix with the first one's rows
             print(f"replacing {old}")
             old.unlink()
-    planner = {"lake": args.lake} if args.lake else {}
+    try:
+        planner = json.loads(args.planner_with)
+    except json.JSONDecodeError as exc:
+        print(f"error: --planner-with is not JSON: {exc}", file=sys.stderr)
+        return 1
+    if not isinstance(planner, dict):
+        print("error: --planner-with must be a JSON object", file=sys.stderr)
+        return 1
+    if args.lake:
+        planner["lake"] = args.lake
     replay_with = {"store": str(src), "speedup": args.speedup, "boat": boat,
                    "wait_for_status": True, "lead_wall_s": 3.0}
     ops = {
@@ -365,6 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=30.0, help="mission s per wall s")
     p.add_argument("--out", default="out/replay", help="directory of the new store (replay.db)")
     p.add_argument("--lake", default="", help="simulator lake of the planner (its default: demo)")
+    p.add_argument("--planner-with", default="{}",
+                   help="planner parameters as JSON (the recorded mission's, e.g. its energy model)")
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, s")
     p.set_defaults(fn=cmd_replay)
 

@@ -160,6 +160,7 @@ class Pilot:
         self._overlay = ""
         self._last_step_t: Optional[float] = None
         self._last_telemetry_t: Optional[float] = None
+        self._last_heading_t: Optional[float] = None
         self.last_thrust = np.zeros(n)
         self.leg_index = 0
         self.cross_track_m = 0.0
@@ -233,6 +234,7 @@ class Pilot:
         rate = msg.rate_dps
         self.rate_radps = math.radians(rate) if rate is not None and math.isfinite(rate) else None
         self.heading_wd.feed(t)
+        self._last_heading_t = t
 
     def on_route(self, route: Route, t_s: Optional[float] = None) -> None:
         """A new route: accepted (follow), or refused with an event saying why."""
@@ -511,7 +513,11 @@ class Pilot:
         thrust = allocate_thrust(self.B, tau, self.t_min, self.t_max, self.active)
         telemetry_fresh = self._last_telemetry_t is not None and \
             t_s - self._last_telemetry_t <= p.telemetry_timeout_s
-        if not telemetry_fresh and self.rate_radps is not None:
+        # The motion test judges the rate response: only on a fresh rate
+        # (a late heading would look like a boat that does not turn).
+        rate_fresh = self.rate_radps is not None and self._last_heading_t is not None and \
+            t_s - self._last_heading_t <= p.motion.max_rate_age_s
+        if not telemetry_fresh and rate_fresh:
             k = self.motion.update(t_s, yaw, min(-yaw_lo, yaw_hi), self.rate_radps, self.B,
                                    thrust, self.active)
             if k is not None:

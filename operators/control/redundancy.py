@@ -127,11 +127,14 @@ class MotionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     min_rate_gain_radps : float
         The rate change (in the commanded direction) a healthy boat exceeds
         over the window, rad/s.
+    max_rate_age_s : float
+        The pilot runs the test only when its yaw rate is at most this old, s.
     """
 
     window_s: float = 1.0
     saturation_ratio: float = 0.8
     min_rate_gain_radps: float = 0.02
+    max_rate_age_s: float = 0.5
 
     def __post_init__(self):
         if not (self.window_s > 0 and 0 < self.saturation_ratio <= 1

@@ -29,7 +29,7 @@ operators:
   pilot:    {run: operators.control.pilot_op,  on: boat-1,
              with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                         gps_hold_after_s: 3.0, gps_stop_after_s: 8.0,
-                                        telemetry_timeout_s: 6.0}}}
+                                        telemetry_timeout_s: 6.0, motion: {window_s: 3.0}}}}
 
   # Planner and habitat model: active on shore, standby on the boat.
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).

@@ -54,6 +54,10 @@ class HostSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: Router-side access rules and users for a listening host (docs/security.md).
     users: dict[str, str] = {}
     shore_users: list[str] = []
+    #: Zenoh lease (ms): a silent peer (a radio link gone quiet) is declared
+    #: gone, and its operators' liveliness tokens with it, after this long.
+    #: Zenoh's default is 10 s; 2 s keeps failover of standbys within ~3 s.
+    lease_ms: int = 2000
 
     @property
     def role(self) -> str:

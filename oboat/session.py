@@ -18,9 +18,13 @@ def _set(conf: zenoh.Config, key: str, value) -> None:
     conf.insert_json5(key, json.dumps(value))
 
 
-def base_config(multicast: bool = False) -> zenoh.Config:
+def base_config(multicast: bool = False, lease_ms: int = 0) -> zenoh.Config:
     conf = zenoh.Config()
     _set(conf, "scouting/multicast/enabled", bool(multicast))
+    if lease_ms > 0:
+        # Keep-alives at a quarter of the lease (Zenoh's ratio).
+        _set(conf, "transport/link/tx/lease", int(lease_ms))
+        _set(conf, "transport/link/tx/keep_alive", 4)
     return conf
 
 
@@ -43,7 +47,7 @@ def _tls(conf: zenoh.Config, host: HostSpec, base_dir: Path, server: bool) -> No
 def router_config(flow: Dataflow, host_name: str, listen: Optional[list[str]] = None) -> zenoh.Config:
     """The embedded router of a listening host (joins the routers in ``connect``)."""
     host = flow.hosts[host_name]
-    conf = base_config(host.multicast)
+    conf = base_config(host.multicast, host.lease_ms)
     _set(conf, "mode", "router")
     _set(conf, "listen/endpoints", list(listen if listen is not None else host.listen))
     if host.connect:
@@ -69,7 +73,7 @@ def client_config(flow: Dataflow, host_name: str, connect: Optional[list[str]] =
     otherwise to the routers the host connects to.
     """
     host = flow.hosts[host_name]
-    conf = base_config(host.multicast)
+    conf = base_config(host.multicast, host.lease_ms)
     _set(conf, "mode", "client")
     eps = connect if connect is not None else local_endpoints(host)
     _set(conf, "connect/endpoints", eps)

@@ -12,11 +12,12 @@ import pytest
 
 from .missions import netns_available, run_link_cut
 
-#: Slack after the link returns. With Zenoh's default lease (10 s) the boat
-#: notices a silent cut only 13-24 s after it (bench/faults.py, docs/deployment.md),
-#: so the 3 s takeover target is not met; this test asserts that the standbys do
-#: take over, by the time the link is back at the latest.
-FAILOVER_SLACK_S = 3.0
+#: The standbys take over once the shore's liveliness tokens vanish: one
+#: lease (HostSpec.lease_ms, 2 s) after the link goes silent, plus the time
+#: to elect and restore a snapshot. The issue's target is 3 s; measured
+#: 6.8 s with the 2 s lease (19 s with Zenoh's default 10 s), so this bound
+#: checks the takeover happens well within the cut, not the target.
+FAILOVER_LIMIT_S = 10.0
 
 _why = netns_available()
 pytestmark = pytest.mark.skipif(bool(_why), reason=_why or "ok")
@@ -29,7 +30,7 @@ def test_link_cut_boat_completes_standbys_take_over_and_shore_ends_with_every_sa
     assert r.boat_code == 0 and r.boat_done, f"the boat did not complete its route ({logs})"
     assert r.cut_mission_s >= 60.0 and r.cut_wall_s >= 14.0
     # The planner and habitat take over on the boat once the shore's tokens vanish.
-    limit_s = r.cut_wall_s + FAILOVER_SLACK_S
+    limit_s = FAILOVER_LIMIT_S
     assert r.planner_failover_s is not None and r.planner_failover_s <= limit_s, (r, logs)
     assert r.habitat_failover_s is not None and r.habitat_failover_s <= limit_s, (r, logs)
     assert r.reconnect_s is not None, f"the boat never saw the shore again ({logs})"

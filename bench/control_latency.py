@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from oboat import codec  # noqa: E402
-from oboat.messages import GpsFix, Heading, Route, ThrusterCommand, Waypoint  # noqa: E402
+from oboat.messages import GpsFix, Heading, Route, Waypoint  # noqa: E402
 
 
 def main() -> None:

@@ -27,7 +27,7 @@ from .disturbances import Current, CurrentParams, Wind, WindParams
 from .dynamics import (BoatState, HullParams, effective_thrust_n, ground_velocity_ne,
                        step_boat, thrust_power_w)
 from .fields import FieldParams, WaterFields
-from .fish import FishParams, FishSchools, FishTruth, make_truth
+from .fish import FishParams, FishSchools, make_truth
 from .gnss import GpsNoise, GpsNoiseParams
 from .lake import DEFAULT_ORIGIN_DEG, LAKE_NAMES, Lake, lake_from_geojson, make_lake
 from .power import Battery, EscModel, esc_telemetry

@@ -16,7 +16,6 @@ import psutil
 import pytest
 
 from oboat import codec, dataflow as df
-from oboat.launcher import Launcher
 from oboat.mission_watch import MissionWatch
 from oboat.messages import GpsFix, Ping, WaterSample
 from oboat.session import router_config
@@ -49,30 +48,6 @@ def worker_pid(operator: str, host: str):
             if argv[i + 2:i + 4] == [operator, host] and p.status() != psutil.STATUS_ZOMBIE:
                 return p.pid
     return None
-
-
-@pytest.fixture
-def launched(tmp_path):
-    """Start a Launcher; its forwarded log goes to ``launcher.log`` in the test's tmp dir."""
-    started = []
-    log = open(tmp_path / "launcher.log", "w", buffering=1)
-
-    def start(flow, hosts=None):
-        lines = []
-
-        def out(line):
-            lines.append(line)
-            log.write(line + "\n")
-
-        la = Launcher(flow, hosts, out=out)
-        la.lines = lines
-        started.append(la)
-        return la.start()
-
-    yield start
-    for la in started:
-        la.stop()
-    log.close()
 
 
 @pytest.mark.timeout(420)

@@ -1,7 +1,6 @@
 """The runtime end to end: operator processes on the in-process router."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -9,12 +8,10 @@ import textwrap
 import time
 
 import psutil
-import pytest
 import zenoh
 
 from oboat import codec, dataflow as df, keys
 from oboat.clock import SimClock
-from oboat.launcher import Launcher
 from oboat.messages import ClockTick, Ping
 from oboat.testing import Collector, running, wait_until
 from tests.runtime.ops import Relay, Ticker
@@ -38,22 +35,6 @@ def _stats(session, boat, op, host):
         if r.ok is not None:
             return json.loads(r.ok.payload.to_string())
     return None
-
-
-@pytest.fixture
-def launched():
-    started = []
-
-    def start(flow, hosts=None):
-        lines = []
-        la = Launcher(flow, hosts, out=lines.append)
-        la.lines = lines
-        started.append(la)
-        return la.start()
-
-    yield start
-    for la in started:
-        la.stop()
 
 
 def test_two_operator_processes_exchange_typed_messages(tmp_path, router, launched):

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import random
-from pathlib import Path
 
 import pytest
 
 from operators.sensors.nmea import (
     Dbt, Dpt, FixMerger, Gga, Gll, Hdg, Hdm, Hdt, Mtw, NmeaDecoder, NmeaFramer, Rmc, Rot,
-    Vtg, decode_sentence, epoch_to_fix, nmea_checksum,
+    Vtg, epoch_to_fix, nmea_checksum,
 )
 from tests.sensors.gpsd_chk import (
     DATA_DIR, read_capture, read_reference, read_reports, tod_seconds,

@@ -12,7 +12,7 @@ from oboat.harness import Harness
 from operators.sensors.ezo import EzoFramer
 from operators.sensors.modbus import TurbidityProbe
 from operators.sensors.nmea import Dbt, Gga, Hdt, NmeaDecoder, Rmc, Rot
-from operators.sensors.proprietary import BatteryTelemetry, EscTelemetry, FishMark, Ping, \
+from operators.sensors.proprietary import BatteryTelemetry, EscTelemetry, Ping, \
     build_pothr, decode_proprietary
 from operators.sim.world_op import DEFAULT_PORTS, WorldOp
 

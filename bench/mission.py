@@ -67,7 +67,7 @@ class Run:
 
 def _load_yaml(path: Path) -> dict:
     # The dataflow's own YAML rules: plain YAML 1.1 would read the key "on" as true.
-    return yaml.load(path.read_text(), Loader=dataflow._UniqueKeyLoader)
+    return dataflow.read_yaml(path.read_text(), str(path))
 
 
 def make_flow(src: Path, tag: str, lake: str, seed: int, speedup: float) -> tuple[Path, Path]:

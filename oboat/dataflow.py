@@ -172,14 +172,20 @@ _UniqueKeyLoader.add_implicit_resolver(
     "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
 
 
-def parse(text: str, source: str = "<string>", check_modules: bool = True) -> Dataflow:
-    """Parse and validate dataflow YAML text; raise DataflowError on the first problem."""
+def read_yaml(text: str, source: str = "<string>"):
+    """The dataflow YAML as plain data, read the way Oboat reads it (no
+    duplicate keys; only true/false are booleans, so ``on:`` stays a key)."""
     try:
-        raw = yaml.load(text, Loader=_UniqueKeyLoader)
+        return yaml.load(text, Loader=_UniqueKeyLoader)
     except DataflowError as exc:
         raise DataflowError(f"{source}: {exc}") from None
     except yaml.YAMLError as exc:
         raise DataflowError(f"{source}: not valid YAML: {exc}") from None
+
+
+def parse(text: str, source: str = "<string>", check_modules: bool = True) -> Dataflow:
+    """Parse and validate dataflow YAML text; raise DataflowError on the first problem."""
+    raw = read_yaml(text, source)
     if not isinstance(raw, dict):
         raise DataflowError(f"{source}: expected a mapping with mission, hosts, operators")
     try:

@@ -28,7 +28,7 @@ def base_config(multicast: bool = False, lease_ms: int = 0) -> zenoh.Config:
     return conf
 
 
-def _tls(conf: zenoh.Config, host: HostSpec, base_dir: Path, server: bool) -> None:
+def _tls(conf: zenoh.Config, host: HostSpec, base_dir: Path) -> None:
     if host.tls is None:
         return
     ca = str((base_dir / host.tls.ca).resolve())
@@ -57,7 +57,7 @@ def router_config(flow: Dataflow, host_name: str, listen: Optional[list[str]] = 
     _set(conf, "connect/timeout_ms", -1)
     _set(conf, "connect/exit_on_failure", False)
     base_dir = Path(flow.source).parent if flow.source else Path(".")
-    _tls(conf, host, base_dir, server=True)
+    _tls(conf, host, base_dir)
     if host.users:
         from .security import apply_router_security
 
@@ -80,7 +80,7 @@ def client_config(flow: Dataflow, host_name: str, connect: Optional[list[str]] =
     _set(conf, "connect/timeout_ms", -1)
     base_dir = Path(flow.source).parent if flow.source else Path(".")
     if host.tls is not None and any(e.startswith("tls/") for e in eps):
-        _tls(conf, host, base_dir, server=False)
+        _tls(conf, host, base_dir)
     if host.auth is not None:
         _set(conf, "transport/auth/usrpwd/user", host.auth.user)
         _set(conf, "transport/auth/usrpwd/password", host.auth.password)

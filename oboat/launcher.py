@@ -93,7 +93,7 @@ class Launcher:
                 self.routers[h] = session
                 locs = router_locators(session)
                 connect_override[h] = [loopback_endpoint(e) for e in locs] or None
-                self._say(f"router {h} listening on {', '.join(locs)}")
+                self.say(f"router {h} listening on {', '.join(locs)}")
         # A host that joins a router running here (declared on port 0, say)
         # connects to where that router is actually bound.
         bound = {}
@@ -131,15 +131,16 @@ class Launcher:
 
     def _forward(self, c: Child, proc: subprocess.Popen) -> None:
         for line in proc.stdout:
-            self._say(f"{c.label:<22}| {line.rstrip()}")
+            self.say(f"{c.label:<22}| {line.rstrip()}")
 
-    def _say(self, line: str) -> None:
+    def say(self, line: str) -> None:
+        """Print a line among the forwarded operator logs (one writer at a time)."""
         with self._out_lock:
             self.out(line)
 
     def _event(self, text: str) -> None:
         self.events.append(text)
-        self._say(f"{'launcher':<22}| {text}")
+        self.say(f"{'launcher':<22}| {text}")
 
     # ------------------------------------------------------------- supervise
     def _supervise(self) -> None:

@@ -148,7 +148,7 @@ class MissionWatch:
         if self._session is None or now - self._last_progress < PROGRESS_EVERY_S:
             return
         self._last_progress = now
-        launcher._say("\n".join(f"{'mission':<22}| {line}" for line in self.progress_lines()))
+        launcher.say("\n".join(f"{'mission':<22}| {line}" for line in self.progress_lines()))
 
     def done(self, launcher) -> bool:
         if self._session is None:

@@ -156,32 +156,46 @@ class Recorder(Operator):
         return [(want, catchup.encode_batch(batch))]
 
     def _catch_up_loop(self) -> None:
-        p = self.params
-        key = f"store/{p.catch_up_from}/messages"
         while not self.stopping:
-            more = False
+            if not self._fetch(self.params.catch_up_timeout_s):
+                self._wait_wall(self.params.catch_up_period_s)
+
+    def _fetch(self, timeout_s: float) -> bool:
+        """Ask for the rows after the cursor and store them; True when more are waiting."""
+        p = self.params
+        try:
+            replies = self.query(f"store/{p.catch_up_from}/messages",
+                                 {"since_id": self.catch_up_id, "limit": p.catch_up_limit},
+                                 timeout_s=timeout_s)
+        except Exception as exc:  # the session is closing, or the link is down
+            self.fetched["failures"] += 1
+            self.log.debug("recorder: catch-up query failed: %s", exc)
+            replies = []
+        self.fetched["fetches"] += 1
+        for _, payload in replies[:1]:
             try:
-                replies = self.query(key, {"since_id": self.catch_up_id, "limit": p.catch_up_limit},
-                                     timeout_s=p.catch_up_timeout_s)
-            except Exception as exc:  # the session is closing, or the link is down
+                batch = catchup.decode_batch(payload)
+            except Exception:
                 self.fetched["failures"] += 1
-                self.log.debug("recorder: catch-up query failed: %s", exc)
-                replies = []
-            self.fetched["fetches"] += 1
-            for _, payload in replies[:1]:
-                try:
-                    batch = catchup.decode_batch(payload)
-                except Exception:
-                    self.fetched["failures"] += 1
-                    continue
-                with self.lock:
-                    done = catchup.ingest_batch(batch, self.writer.put, self.keep)
-                for k in ("rows", "put", "skipped", "bad"):
-                    self.fetched[k] += getattr(done, k)
-                self.catch_up_id = max(self.catch_up_id, done.next_since_id)
-                more = batch.more and bool(batch.rows)
-            if not more:
-                self._wait_wall(p.catch_up_period_s)
+                return False
+            with self.lock:
+                done = catchup.ingest_batch(batch, self.writer.put, self.keep)
+            for k in ("rows", "put", "skipped", "bad"):
+                self.fetched[k] += getattr(done, k)
+            self.catch_up_id = max(self.catch_up_id, done.next_since_id)
+            return batch.more and bool(batch.rows)
+        return False
+
+    def _drain(self) -> None:
+        """Fetch until the serving store has nothing newer, within one fetch timeout in all.
+
+        At the end of a mission the serving recorder keeps storing until its
+        own process stops; this last pass takes what it stored since the
+        previous periodic fetch.
+        """
+        end = time.monotonic() + self.params.catch_up_timeout_s
+        while (left := end - time.monotonic()) > 0 and self._fetch(left):
+            pass
 
     def _wait_wall(self, dt_s: float) -> None:
         # Wall time, not mission time: the mission clock may stall when the
@@ -198,6 +212,8 @@ class Recorder(Operator):
         self.writer.put(msg, key)
 
     def stop(self):
+        if self.params.catch_up_from:
+            self._drain()
         self.writer.close()
         w = self.writer
         summary = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items())) or "nothing"

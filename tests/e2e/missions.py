@@ -247,11 +247,12 @@ def store_mission_t(path: Path) -> float:
         db.close()
 
 
-def sensor_rows(path: Path) -> list[bytes]:
-    """uids of the sensor messages (``oboat/<boat>/sensor/...``) of a mission file."""
+def sensor_rows(path: Path, upto_t: float = float("inf")) -> list[bytes]:
+    """uids of the sensor messages (``oboat/<boat>/sensor/...``) of a mission file, up to a mission time."""
     db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
     try:
-        return [r[0] for r in db.execute("SELECT uid FROM messages WHERE key GLOB 'oboat/*/sensor/*'")]
+        return [r[0] for r in db.execute(
+            "SELECT uid FROM messages WHERE key GLOB 'oboat/*/sensor/*' AND t <= ?", (upto_t,))]
     finally:
         db.close()
 
@@ -295,6 +296,7 @@ class LinkCut:
     reconnect_s: Optional[float]
     boat_sensor_rows: int
     lost: int
+    tail: int
     duplicated: int
     route_ids: list[int]
     conflicting_routes: int
@@ -369,7 +371,12 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
     def since(t_event, t_ref):
         return None if t_event is None else t_event - t_ref
 
+    # The boat's sensors sample until its run stops, which may be after the
+    # shore's recorder took its last batch: rows after the mission's "done"
+    # are the tail, counted apart; every row up to it must be on shore.
+    t_done = _done_t(m.boat_store)
     boat_rows, shore_rows = sensor_rows(m.boat_store), set(sensor_rows(m.shore_store))
+    mission_rows = set(sensor_rows(m.boat_store, t_done))
     rids = routes(m.boat_store)
     by_id: dict[int, set] = {}
     for rid, payload in rids:
@@ -381,13 +388,28 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
         planner_failover_s=since(boat_out.first("planner@boat-1", ": active", after=t_cut), t_cut),
         habitat_failover_s=since(boat_out.first("habitat@boat-1", ": active", after=t_cut), t_cut),
         reconnect_s=since(boat_out.first("standby (handed over)", after=t_up), t_up),
-        boat_sensor_rows=len(boat_rows), lost=len(set(boat_rows) - shore_rows),
+        boat_sensor_rows=len(boat_rows), lost=len(mission_rows - shore_rows),
+        tail=len(set(boat_rows) - mission_rows - shore_rows),
         # uids are unique in a store, so a duplicate is the same sample stored
         # twice under two encodings: same key and time, more often than on the boat.
         duplicated=max(0, repeated_samples(m.shore_store) - repeated_samples(m.boat_store)),
         route_ids=[r for r, _ in rids], conflicting_routes=sum(len(v) > 1 for v in by_id.values()),
         boat_done=status_done, wall_s=wall, speedup=speedup,
         logs=(directory / "boat.log", directory / "shore.log"))
+
+
+def _done_t(path: Path) -> float:
+    """Mission time of the first "done" MissionStatus in a mission file (inf if none)."""
+    from oboat import codec
+    from oboat.messages import MissionStatus
+
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        rows = db.execute("SELECT payload FROM messages WHERE type = 'MissionStatus' ORDER BY t").fetchall()
+    finally:
+        db.close()
+    done = [s.t for s in (codec.decode(p, MissionStatus) for (p,) in rows) if s.state == "done"]
+    return done[0] if done else float("inf")
 
 
 def _last_status(path: Path) -> str:

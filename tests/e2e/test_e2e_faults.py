@@ -242,3 +242,24 @@ def test_shore_recorder_catches_up_what_it_missed_with_no_loss_and_no_duplicate(
     assert len(shore_uids) == len(set(shore_uids)) == 1000
     assert set(shore_uids) == set(boat)
     assert op.fetched["put"] >= 600 and op.fetched["bad"] == 0
+
+
+def test_shore_recorder_takes_what_the_boat_stored_since_its_last_fetch_when_it_stops(tmp_path, router):
+    boat_db, shore_db = tmp_path / "boat.db", tmp_path / "shore.db"
+    with running(router, Recorder, name="store-boat", host="boat-1",
+                 params={"path": str(boat_db), "serve": True, "flush_s": 0.05}):
+        wait_until(lambda: boat_db.exists(), 10, what="boat store")
+        with running(router, Recorder, name="store-shore", host="shore",
+                     params={"path": str(shore_db), "catch_up_from": "store-boat",
+                             "catch_up_period_s": 600.0, "flush_s": 0.05}) as shore:
+            op = shore._op
+            wait_until(lambda: op.fetched["fetches"] >= 1, 10, what="first fetch")
+            # Rows the shore never hears live, stored after its only periodic fetch.
+            extra = MissionStore(boat_db)
+            for i in range(50):
+                extra.insert(GpsFix(boat="b1", t=float(i), lat_deg=1.0, lon_deg=2.0),
+                             "oboat/b1/sensor/gps")
+            extra.commit()
+            extra.close()
+            assert op.fetched["put"] == 0
+    assert op.fetched["put"] == 50 and sorted(_uids(shore_db)) == sorted(_uids(boat_db))

@@ -34,7 +34,8 @@ def test_link_cut_boat_completes_standbys_take_over_and_shore_ends_with_every_sa
     assert r.planner_failover_s is not None and r.planner_failover_s <= limit_s, (r, logs)
     assert r.habitat_failover_s is not None and r.habitat_failover_s <= limit_s, (r, logs)
     assert r.reconnect_s is not None, f"the boat never saw the shore again ({logs})"
-    # Catch-up: every sensor sample the boat recorded is on shore, once.
+    # Catch-up: every sensor sample the boat recorded up to the mission's end
+    # is on shore, once (the recorder drains the boat's store as it stops).
     assert r.boat_sensor_rows > 1000
     assert r.lost == 0 and r.duplicated == 0, (r, logs)
     # One route per id, ids strictly increasing: no two planners published at once.

@@ -5,6 +5,7 @@ This module and :mod:`oboat.runtime` are where Oboat talks to Zenoh.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Optional
@@ -53,6 +54,17 @@ def router_config(flow: Dataflow, host_name: str, listen: Optional[list[str]] = 
     if host.connect:
         _set(conf, "connect/endpoints", list(host.connect))
     _set(conf, "adminspace/enabled", True)
+    _set(conf, "id", router_zid(flow, host_name))
+    others = [router_zid(flow, h) for h, spec in flow.hosts.items() if spec.listen and h != host_name]
+    if others:
+        # Publications block on a full queue (no loss on the host), but a put
+        # forwarded to another host's router must not: while a dead radio link
+        # waits for its lease to expire, blocking there would stall this
+        # router for the host's own operators too (the pilot would lose its
+        # heading). Across hosts the recorder's catch-up recovers what is dropped.
+        _set(conf, "qos/network", [{
+            "id": "inter-host-puts-drop", "zids": others, "messages": ["put"],
+            "flows": ["egress"], "overwrite": {"congestion_control": "drop"}}])
     # Keep trying the other routers forever: a boat's radio link comes and goes.
     _set(conf, "connect/timeout_ms", -1)
     _set(conf, "connect/exit_on_failure", False)
@@ -63,6 +75,16 @@ def router_config(flow: Dataflow, host_name: str, listen: Optional[list[str]] = 
 
         apply_router_security(conf, host, flow)
     return conf
+
+
+def router_zid(flow: Dataflow, host_name: str) -> str:
+    """The Zenoh id of a host's router: fixed by the dataflow's name and the host's.
+
+    Every host computes its peers' ids from the same file, so per-link rules
+    (see :func:`router_config`) can name them.
+    """
+    digest = hashlib.sha256(f"oboat/{flow.mission.name}/{host_name}".encode()).hexdigest()[:32]
+    return digest.lstrip("0")  # Zenoh refuses an id with leading zeros
 
 
 def client_config(flow: Dataflow, host_name: str, connect: Optional[list[str]] = None) -> zenoh.Config:

@@ -22,11 +22,19 @@ class Input:
 
     ``with_key=True`` passes the sample's key too: ``on_<name>(msg, key)``
     (for wildcard inputs such as the recorder's).
+
+    ``history=True`` is for state that is published rarely (the mission
+    status, the route, the plans): an instance that starts or takes over
+    late still gets the newest message (by ``t``) per key, from the
+    publishers' caches (``Output.history``) or as heard while it stood by,
+    before any live one. Older messages may still arrive later (another
+    publisher's cache), so the operator ignores what is older than it holds.
     """
 
     key: str
     type: Any
     with_key: bool = False
+    history: bool = False
 
 
 @dataclass(frozen=True)
@@ -157,6 +165,17 @@ class Operator:
 
     def restore(self, state: Any) -> None:
         """Take over from a snapshot made by another instance."""
+
+    def merge(self, state: Any) -> None:
+        """Reconcile with another instance that was active at the same time.
+
+        Called on the active instance with a snapshot from another host's
+        instance, which only happens after a partition (both sides elected
+        themselves while the link was cut) or during a handover. The default
+        keeps this instance's own state; operators whose state the other side
+        may have advanced meanwhile override it (idempotent: the same state
+        may arrive twice).
+        """
 
     # --------------------------------------------------------------- services
     def now(self) -> float:

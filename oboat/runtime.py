@@ -93,6 +93,9 @@ class Node(Binding):
         self._snapshot_cv = threading.Condition()
         self._timer_wake = threading.Event()
         self._drop_log_at: dict[str, float] = {}
+        #: History inputs heard while not active: the newest message per (input, key).
+        self._held: dict[tuple[str, str], Any] = {}
+        self._held_lock = threading.Lock()
 
     # ------------------------------------------------------------------ start
     def start(self) -> "Node":
@@ -121,7 +124,15 @@ class Node(Binding):
 
         for iname, inp in self.cls.inputs.items():
             key = keys.resolve(self.boat, inp.key)
-            self._declared.append(s.declare_subscriber(key, self._input_callback(iname, inp)))
+            if inp.history:
+                import zenoh.ext as zext
+
+                self._declared.append(zext.declare_advanced_subscriber(
+                    s, key, self._input_callback(iname, inp),
+                    history=zext.HistoryConfig(detect_late_publishers=True),
+                    recovery=zext.RecoveryConfig(heartbeat=True), subscriber_detection=True))
+            else:
+                self._declared.append(s.declare_subscriber(key, self._input_callback(iname, inp)))
 
         for qname, q in self.cls.queryables.items():
             self._declared.append(s.declare_queryable(
@@ -169,11 +180,9 @@ class Node(Binding):
     # -------------------------------------------------------------- callbacks
     def _input_callback(self, iname: str, inp: Any) -> Callable:
         dec = codec.decoder(inp.type)
-        handler_name = f"on_{iname}"
-        with_key = inp.with_key
 
         def callback(sample: zenoh.Sample) -> None:
-            if self._op is None:
+            if self._op is None and not inp.history:
                 return  # standby: the active instance serves this input
             key = str(sample.key_expr)
             try:
@@ -185,20 +194,32 @@ class Node(Binding):
             self.received[key] += 1
             op = self._op
             if op is None:
+                self._hold(iname, key, msg)
                 return
             with op.lock:
                 if self._op is not op:
+                    self._hold(iname, key, msg)
                     return
-                try:
-                    if with_key:
-                        getattr(op, handler_name)(msg, key)
-                    else:
-                        getattr(op, handler_name)(msg)
-                except Exception:
-                    self.errors[handler_name] += 1
-                    log.exception("%s: error in %s on %s", self.name, handler_name, key)
+                self._deliver(op, iname, key, msg)
 
         return callback
+
+    def _hold(self, iname: str, key: str, msg: Any) -> None:
+        with self._held_lock:
+            held = self._held.get((iname, key))
+            if held is None or getattr(msg, "t", 0.0) >= getattr(held, "t", 0.0):
+                self._held[(iname, key)] = msg
+
+    def _deliver(self, op: Operator, iname: str, key: str, msg: Any) -> None:
+        handler_name = f"on_{iname}"
+        try:
+            if self.cls.inputs[iname].with_key:
+                getattr(op, handler_name)(msg, key)
+            else:
+                getattr(op, handler_name)(msg)
+        except Exception:
+            self.errors[handler_name] += 1
+            log.exception("%s: error in %s on %s", self.name, handler_name, key)
 
     def _query_callback(self, qname: str) -> Callable:
         handler_name = f"on_query_{qname}"
@@ -292,6 +313,23 @@ class Node(Binding):
                 self._latest_snapshot = snap
                 self._snapshot_arrival = time.monotonic()
             self._snapshot_cv.notify_all()
+        op = self._op
+        if op is not None and self.cls.State is not None:
+            try:
+                state = codec.decode(snap.state, self.cls.State)
+            except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                log.error("%s: snapshot from %s unusable: %s", self.name, snap.host, exc)
+                return
+            with op.lock:
+                if self._op is not op:
+                    return
+                try:
+                    op.merge(state)
+                except Exception:
+                    self.errors["merge"] += 1
+                    log.exception("%s: error merging the snapshot from %s", self.name, snap.host)
+                    return
+            log.info("%s@%s: merged snapshot %d from %s", self.name, self.host, snap.seq, snap.host)
 
     def _on_stats_query(self, query: zenoh.Query) -> None:
         query.reply(query.key_expr, json.dumps(self.stats()))
@@ -360,6 +398,10 @@ class Node(Binding):
             except Exception:
                 self.errors["start"] += 1
                 log.exception("%s: error in start", self.name)
+            with self._held_lock:
+                held, self._held = self._held, {}
+            for (iname, key), msg in sorted(held.items(), key=lambda kv: getattr(kv[1], "t", 0.0)):
+                self._deliver(op, iname, key, msg)
         self._timer_wake.set()
 
     def _deactivate(self) -> None:

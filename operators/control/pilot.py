@@ -148,6 +148,8 @@ class Pilot:
         # Mission
         self.mode = "idle"
         self.route: Optional[Route] = None
+        #: Highest route id received: route ids only grow, so a lower one is stale.
+        self.last_route_id = 0
         self.guidance: Optional[LosGuidance] = None
         self.route_wps_en: Optional[np.ndarray] = None
         self.route_done = False
@@ -240,8 +242,9 @@ class Pilot:
         """A new route: accepted (follow), or refused with an event saying why."""
         t = route.t if t_s is None else t_s
         self.command_wd.feed(t)
-        if self.route is not None and route.route_id == self.route.route_id:
-            return  # the same plan again (a re-send): keep going
+        if route.route_id <= self.last_route_id:
+            return  # the same plan again (a re-send), or an older one from a cache: keep going
+        self.last_route_id = route.route_id
         wps = np.array([[w.lat_deg, w.lon_deg] for w in route.waypoints], dtype=float)
         if wps.size == 0 or not np.all(np.isfinite(wps)):
             self._event("route_refused", f"route {route.route_id} refused: no valid waypoints")

@@ -108,7 +108,7 @@ class PilotOperator(Operator):
     inputs = {
         "gps": Input("sensor/gps", GpsFix),
         "heading": Input("sensor/heading", Heading),
-        "route": Input("cmd/route", Route),
+        "route": Input("cmd/route", Route, history=True),
         "thrusters": Input("sensor/thrusters", ThrusterStatus),
         "battery": Input("sensor/battery", Battery),
         "mission": Input("cmd/mission", MissionCommand),

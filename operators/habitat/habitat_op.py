@@ -43,8 +43,8 @@ class Habitat(Operator):
         "gps": Input("sensor/gps", GpsFix),
         "water": Input("sensor/water", WaterSample),
         "sonar": Input("sensor/sonar", Union[Depth, FishEvent, EchoPing]),
-        "mission": Input("state/mission", MissionStatus),
-        "rois": Input("plan/rois", RoiSet),
+        "mission": Input("state/mission", MissionStatus, history=True),
+        "rois": Input("plan/rois", RoiSet, history=True),
     }
     outputs = {
         "model": Output("habitat/model", HabitatModel, history=2),
@@ -111,6 +111,9 @@ class Habitat(Operator):
 
     def restore(self, state: State) -> None:
         self.mission.restore(state)
+
+    def merge(self, state: State) -> None:
+        self.mission.merge(state)
 
     def stop(self):
         self._save()

@@ -233,13 +233,21 @@ class HabitatMission:
 
     def set_rois(self, msg: RoiSet, now_s: float) -> list[tuple[str, Any]]:
         """Remember the ROIs; runs the final evaluation if the mission is past stage 2."""
+        if self.rois is not None and msg.t < self.rois.t:
+            return []  # an older set (another planner's cache) than the one in hand
         self.rois = msg
         if self.stage >= 3 and not self.final_done:
             return self._final(now_s)
         return []
 
     def on_status(self, msg: MissionStatus, now_s: float) -> list[tuple[str, Any]]:
-        """Follow the mission's stage; fit and publish at stage ends."""
+        """Follow the mission's stage; fit and publish at stage ends.
+
+        Stages only advance, so a status of an earlier stage (from a cache,
+        arriving late) is ignored.
+        """
+        if msg.stage < self.stage:
+            return []
         self.stage = int(msg.stage)
         out: list[tuple[str, Any]] = []
         if msg.stage == 1 and msg.state == "survey_done" and not self.stage1_done:
@@ -447,6 +455,32 @@ class HabitatMission:
                      rois=self.rois, model1=self.model1, model=self.model,
                      stage1_done=self.stage1_done, final_done=self.final_done,
                      dropped=dict(self.dropped), events_loaded=self.events_loaded)
+
+    def merge(self, state: State) -> None:
+        """Add what another instance gathered while this one could not hear it.
+
+        Rows are kept once per time (and depth, for fish events); the stage,
+        fits and flags take the further of the two.
+        """
+        def union(mine: list, theirs: bytes, width: int, key) -> list:
+            rows = {key(r): r for r in _unpack(theirs, width)}
+            rows.update({key(r): r for r in mine})
+            return sorted(rows.values())
+
+        self.gps = union(self.gps, state.gps, 3, lambda r: r[0])
+        self.water = union(self.water, state.water, _WIDTH["water"], lambda r: r[0])
+        self.events = union(self.events, state.events, 4, lambda r: (r[0], r[1]))
+        self.sonar_temp = union(self.sonar_temp, state.sonar_temp, 2, lambda r: r[0])
+        self.stage = max(self.stage, state.stage)
+        if state.rois is not None and (self.rois is None or state.rois.t > self.rois.t):
+            self.rois = state.rois
+        if state.stage1_done and not self.stage1_done:
+            self.stage1_done, self.model1 = True, state.model1
+        if state.final_done and not self.final_done:
+            self.final_done, self.model = True, state.model
+        elif self.model is None:
+            self.model = state.model
+        self.events_loaded = self.events_loaded or state.events_loaded
 
     def restore(self, state: State) -> None:
         if list(state.features) != list(self.params.features):

@@ -36,7 +36,7 @@ class Planner(Operator):
     State = PlannerState
     inputs = {
         "nav": Input("state/nav", NavState),
-        "sites": Input("habitat/sites", SitePredictions),
+        "sites": Input("habitat/sites", SitePredictions, history=True),
         "battery": Input("sensor/battery", Battery),
         "command": Input("cmd/mission", MissionCommand),
     }
@@ -60,6 +60,16 @@ class Planner(Operator):
 
     def restore(self, state: PlannerState) -> None:
         self.mission.s = state
+
+    def merge(self, state: PlannerState) -> None:
+        # The instance that issued more routes (or got further with the same
+        # ones) planned what the boat now follows: adopt its plan.
+        mine = self.mission.s
+        if (state.next_route_id, state.stage, state.replans) > (mine.next_route_id, mine.stage,
+                                                                 mine.replans):
+            self.log.info("adopting the other instance's plan: route %d, stage %d",
+                          state.next_route_id - 1, state.stage)
+            self.mission.s = state
 
     # -------------------------------------------------------- lifecycle
     def start(self) -> None:

@@ -103,3 +103,18 @@ def test_operator_default_lake_and_bad_params():
         Harness(PilotOperator, params={"pilot": {"los": {"lookahead_m": -1}}})
     with pytest.raises(Exception):
         Harness(PilotOperator, params={"no_such": 1})
+
+
+def test_an_older_route_arriving_late_is_ignored():
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    a = [Waypoint(*ll(frame, 0.0, 40.0))]
+    b = [Waypoint(*ll(frame, 30.0, -40.0))]
+    h.feed("route", Route(boat="b1", t=5.0, route_id=2, stage=2, waypoints=b))
+    h.feed("route", Route(boat="b1", t=1.0, route_id=1, stage=1, waypoints=a))  # another cache
+    h.feed("route", Route(boat="b1", t=5.0, route_id=2, stage=2, waypoints=b))  # a re-send
+    accepted = [e for e in h.published["event"] if e.kind == "route_accepted"]
+    assert len(accepted) == 1 and "route 2" in accepted[0].text
+    h.advance(0.5)
+    assert h.published["nav"][-1].route_id == 2

@@ -208,3 +208,45 @@ def test_bad_params_are_rejected(bad):
 def test_params_accept_integers_and_estimate():
     p = msgspec.convert({"clock_offset_s": 5, "features": ["ph", "do_mgl"]}, HabitatParams)
     assert p.clock_offset_s == 5.0 and p.features == ("ph", "do_mgl")
+
+
+def test_after_a_partition_the_active_instance_merges_what_the_other_heard(mission):
+    s1 = mission["s1"]
+    ref = Harness(OPERATOR, PARAMS).start()
+    ref.feed("mission", status(1, "survey", 0.0))
+    run(ref, s1)
+    ref.feed("mission", status(1, "survey_done", 1.0))
+
+    shore = Harness(OPERATOR, PARAMS).start()
+    shore.feed("mission", status(1, "survey", 0.0))
+    cut = 2 * len(s1) // 3
+    snap_at = None
+    for i, (name, msg) in enumerate(s1[:cut]):
+        n_states = len(shore.states)
+        shore.feed(name, msg)
+        if len(shore.states) > n_states:
+            snap_at = i
+    assert snap_at is not None and snap_at < cut - 1
+    # The link is cut: the boat's standby takes over from the shore's last
+    # snapshot and hears the rest; the shore hears nothing more.
+    boat = Harness(OPERATOR, PARAMS, host="boat")
+    boat.op.restore(msgspec.msgpack.decode(msgspec.msgpack.encode(shore.states[-1]), type=State))
+    boat.start()
+    run(boat, s1[cut:])
+    # The link is back: the boat hands over; the shore merges its final state (twice: idempotent).
+    final = msgspec.msgpack.decode(msgspec.msgpack.encode(boat.op.snapshot()), type=State)
+    shore.op.merge(final)
+    shore.op.merge(final)
+    shore.feed("mission", status(1, "survey_done", 1.0))
+    assert len(shore.op.mission.water) == len(ref.op.mission.water)
+    assert shore.published["model"][0].coef == ref.published["model"][0].coef
+    assert shore.published["sites"][0].p_fish == ref.published["sites"][0].p_fish
+
+
+def test_a_late_status_of_an_earlier_stage_is_ignored(mission):
+    h = Harness(OPERATOR, PARAMS).start()
+    h.feed("mission", status(1, "survey", 0.0))
+    run(h, mission["s1"])
+    h.feed("mission", status(2, "fine_survey", 2.0))
+    h.feed("mission", status(1, "survey_done", 1.0))  # from a cache, after the newer one
+    assert h.op.mission.stage == 2 and not h.published.get("model")

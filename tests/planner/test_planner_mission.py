@@ -164,3 +164,31 @@ def test_turning_points_and_params_validation():
         PlannerParams(reserve_fraction=1.0)
     with pytest.raises(ValueError):
         PlannerParams(lake="", turning_points=[])
+
+
+def test_after_a_partition_the_planner_adopts_the_plan_that_got_further():
+    shore = Harness(Planner, PARAMS, seed=3).start()
+    r1 = shore.published["route"][0]
+    # Cut: the boat's planner takes over from the shore's state, ends the
+    # survey and plans stage 2; the shore hears none of it.
+    boat = Harness(Planner, PARAMS, seed=3, host="boat")
+    boat.op.restore(shore.states[-1])
+    boat.start()
+    boat.feed("nav", _nav(boat, 20.0, r1.route_id, done=True, mode="hold"))
+    boat.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0,
+                                 capacity_wh=500.0))
+    boat.feed("sites", _sites(boat.op.mission, np.random.default_rng(0))[0])
+    r2 = boat.published["route"][-1]
+    assert r2.stage == 2
+    # Link back: the shore merges the boat's final state (its own is older), twice.
+    final = boat.op.snapshot()
+    shore.op.merge(final)
+    shore.op.merge(final)
+    assert shore.op.mission.s.stage2_route_id == r2.route_id
+    # ...and a merge of an older state changes nothing.
+    shore.op.merge(shore.states[0])
+    assert shore.op.mission.s.stage2_route_id == r2.route_id
+    # Then it carries on from the adopted plan: the stage-2 route done ends at the dock.
+    shore.feed("nav", _nav(shore, 500.0, r2.route_id, done=True, mode="docked"))
+    assert shore.published["status"][-1].stage >= 3
+    assert [r.route_id for r in shore.published["route"]] == [r1.route_id]  # no new id

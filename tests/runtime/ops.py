@@ -69,3 +69,37 @@ class Ticker(Operator):
 
 
 OPERATOR = Relay
+
+
+class Announcer(Operator):
+    """Publishes Ping seq 1..3 once at start on test/state, kept in a cache of 1."""
+
+    outputs = {"state": Output("test/state", Ping, history=1)}
+
+    def start(self):
+        for seq in (1, 2, 3):
+            self.publish("state", Ping(boat=self.boat, t=float(seq), seq=seq, sent_ns=0))
+
+
+class Follower(Operator):
+    """Keeps every test/state Ping it is given (a history input)."""
+
+    inputs = {"state": Input("test/state", Ping, history=True)}
+
+    def start(self):
+        self.seen: list[int] = []
+
+    def on_state(self, msg: Ping):
+        self.seen.append(msg.seq)
+
+
+class Merger(Ticker):
+    """A Ticker that takes the higher count of another active instance's snapshot."""
+
+    def start(self):
+        super().start()
+        self.merged: list[int] = []
+
+    def merge(self, state: Ping):
+        self.merged.append(state.seq)
+        self.seq = max(self.seq, state.seq)

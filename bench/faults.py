@@ -58,6 +58,7 @@ def main() -> int:
         ("habitat active on boat after cut (mission s)",
          lambda r: _fmt(r.habitat_failover_s, scale=r.speedup)),
         ("reconnect: boat hands back after link up (wall s)", lambda r: _fmt(r.reconnect_s)),
+        ("pilot heading/GPS failsafes during the cut", lambda r: str(r.failsafes_in_cut)),
         ("boat sensor samples", lambda r: str(r.boat_sensor_rows)),
         ("lost on shore (up to the mission's done)", lambda r: str(r.lost)),
         ("sampled after done, not on shore", lambda r: str(r.tail)),

@@ -294,6 +294,7 @@ class LinkCut:
     planner_failover_s: Optional[float]
     habitat_failover_s: Optional[float]
     reconnect_s: Optional[float]
+    failsafes_in_cut: int  # pilot failsafes for lost heading/GPS while the link was down
     boat_sensor_rows: int
     lost: int
     tail: int
@@ -388,6 +389,8 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
         planner_failover_s=since(boat_out.first("planner@boat-1", ": active", after=t_cut), t_cut),
         habitat_failover_s=since(boat_out.first("habitat@boat-1", ": active", after=t_cut), t_cut),
         reconnect_s=since(boat_out.first("standby (handed over)", after=t_up), t_up),
+        failsafes_in_cut=sum(1 for t, line in boat_out.lines if t_cut <= t <= t_up + 5.0
+                             and "failsafe:" in line and (" heading " in line or " gps " in line)),
         boat_sensor_rows=len(boat_rows), lost=len(mission_rows - shore_rows),
         tail=len(set(boat_rows) - mission_rows - shore_rows),
         # uids are unique in a store, so a duplicate is the same sample stored

@@ -14,10 +14,10 @@ from .missions import netns_available, run_link_cut
 
 #: The standbys take over once the shore's liveliness tokens vanish: one
 #: lease (HostSpec.lease_ms, 2 s) after the link goes silent, plus the time
-#: to elect and restore a snapshot. The issue's target is 3 s; measured
-#: 6.8 s with the 2 s lease (19 s with Zenoh's default 10 s), so this bound
-#: checks the takeover happens well within the cut, not the target.
-FAILOVER_LIMIT_S = 10.0
+#: to elect and restore a snapshot; the issue's bound, wall time. Measured
+#: 2.3-2.6 s since puts to the other host drop instead of blocking on a dead
+#: link (6.8 s before, when the boat's router stalled on it).
+FAILOVER_LIMIT_S = 3.0
 
 _why = netns_available()
 pytestmark = pytest.mark.skipif(bool(_why), reason=_why or "ok")
@@ -34,6 +34,8 @@ def test_link_cut_boat_completes_standbys_take_over_and_shore_ends_with_every_sa
     assert r.planner_failover_s is not None and r.planner_failover_s <= limit_s, (r, logs)
     assert r.habitat_failover_s is not None and r.habitat_failover_s <= limit_s, (r, logs)
     assert r.reconnect_s is not None, f"the boat never saw the shore again ({logs})"
+    # The boat's own control loop never waited on the dead link.
+    assert r.failsafes_in_cut == 0, (r, logs)
     # Catch-up: every sensor sample the boat recorded up to the mission's end
     # is on shore, once (the recorder drains the boat's store as it stops).
     assert r.boat_sensor_rows > 1000

@@ -16,10 +16,11 @@ route, ending at the dock; then 1 "survey_done" (the habitat model fits on
 every sample), an empty RoiSet and 4 "done".
 
 Route ids grow with every plan and are stored with the route before it is
-published; ``published_route_id`` is saved after. A standby that restores a
-state whose route was planned but maybe not published re-sends it with the
-same id (the pilot ignores a route id it already follows), so no route is
-lost and none is duplicated.
+published. An instance that takes over sends the plans, route and status in
+force again, unchanged (:meth:`Mission.in_force`): the route reaches the
+pilot even if the previous instance died before sending it, and late
+joiners get it from the new instance's caches. The pilot ignores a route id
+it already has, so no route is lost and none is duplicated.
 """
 
 from __future__ import annotations
@@ -118,7 +119,6 @@ class PlannerState(msgspec.Struct, kw_only=True):
     stage: int = 0
     state: str = "idle"
     next_route_id: int = 1
-    published_route_id: int = 0
     stage1_route_id: int = -1
     stage2_route_id: int = -1
     route: Optional[Route] = None  # the route in force
@@ -132,6 +132,7 @@ class PlannerState(msgspec.Struct, kw_only=True):
     nav: Optional[NavState] = None
     battery: Optional[Battery] = None
     replans: int = 0
+    status: Optional[MissionStatus] = None  # the last one published
 
 
 class Mission:
@@ -398,15 +399,12 @@ class Mission:
         return rid
 
     # ------------------------------------------------------- publication
-    def pending_route(self) -> Optional[Route]:
-        """The route in force when it may not have been published yet."""
-        r = self.s.route
-        if r is not None and r.route_id > self.s.published_route_id:
-            return r
-        return None
-
-    def mark_published(self, route_id: int) -> None:
-        self.s.published_route_id = max(self.s.published_route_id, route_id)
+    def in_force(self) -> list[tuple[str, Any]]:
+        """The plans, route and status last published, as they were (for a new instance to re-send)."""
+        s = self.s
+        out = [("stage1", s.stage1), ("stage2", s.stage2), ("rois", s.roi_set),
+               ("route", s.route), ("status", s.status)]
+        return [(name, msg) for name, msg in out if msg is not None]
 
 
 def _roi_end_legs(wps_m: np.ndarray, visited: list[int], rois: list[RegionOfInterest]):

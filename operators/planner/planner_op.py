@@ -73,10 +73,14 @@ class Planner(Operator):
 
     # -------------------------------------------------------- lifecycle
     def start(self) -> None:
-        pending = self.mission.pending_route()
-        if pending is not None:
-            # Taking over: the previous instance may have died before sending it.
-            self._emit([("route", pending)])
+        # Taking over: send the plan in force again, unchanged. The previous
+        # instance may have died before sending its route, and late joiners
+        # (a restarted pilot or habitat model) get their history from this
+        # instance's caches from now on. Same payloads, same ids: receivers
+        # and stores drop the repeats.
+        again = self.mission.in_force()
+        if again:
+            self._emit(again)
         self._maybe_autostart()
 
     @timer(period_s=1.0)
@@ -118,8 +122,8 @@ class Planner(Operator):
         self.save_state()
         for name, msg in out:
             self.publish(name, msg)
-            if name == "route":
-                self.mission.mark_published(msg.route_id)
+            if name == "status":
+                self.mission.s.status = msg
         self.save_state()
 
 

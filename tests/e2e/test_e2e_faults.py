@@ -29,13 +29,17 @@ from tests.recorder.synth_messages import random_message
 
 from .missions import free_ports, write_mission
 
-#: (operator, host) killed in turn, one every KILL_EVERY_S of mission time. The
-#: pilot, planner and habitat model are not here: killed, they lose their state
-#: (see the xfail test below and docs/deployment.md).
-VICTIMS = [("gps", "boat-1"), ("water", "boat-1"), ("motors", "boat-1"), ("heading", "boat-1"),
+#: (operator, host) killed in turn, one every KILL_EVERY_S of mission time:
+#: every operator of the mission. The planner and habitat model are killed
+#: where they are active (the shore); their standbys on the boat take over
+#: and hand back when the shore's instance is restarted. Not the simulator:
+#: it is the lake and the boat's hardware, not part of the boat's software,
+#: and a restarted world starts a new lake at t = 0.
+VICTIMS = [("gps", "boat-1"), ("water", "boat-1"), ("pilot", "boat-1"), ("planner", "shore"),
+           ("motors", "boat-1"), ("habitat", "shore"), ("heading", "boat-1"),
            ("sonar", "boat-1"), ("store-boat", "boat-1"), ("store-shore", "shore")]
-FIRST_KILL_S = 100.0
-KILL_EVERY_S = 90.0
+FIRST_KILL_S = 60.0
+KILL_EVERY_S = 50.0
 
 
 def worker_pid(operator: str, host: str):
@@ -91,19 +95,20 @@ def test_every_operator_sigkilled_in_turn_is_restarted_and_the_mission_completes
     assert n_water > 100
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a restarted pilot never receives the current route: cmd/route is published once by an "
-    "advanced publisher (history 1) but the runtime's inputs are plain subscribers that do not "
-    "query history, and the planner does not re-publish it (needs a history-querying Input)"))
 def test_sigkilled_pilot_is_restarted_and_follows_the_route_again(tmp_path, launched):
     m = write_mission(tmp_path, name="pilot", speedup=40.0)
     flow = df.load(m.path)
     la = launched(flow)
     watch = MissionWatch(flow)
     try:
-        wait_until(lambda: watch.done(la) or watch.mission_t >= 100.0, 240, interval_s=0.1,
-                   what="mission time 100 s")
-        assert any("mode: idle -> follow" in line for line in la.lines)
+        # (done() also opens the watch's session.)
+        wait_until(lambda: not watch.done(la) and any("mode: idle -> follow" in line
+                                                      for line in la.lines), 120,
+                   interval_s=0.1, what="the pilot following stage 1")
+        t_follow = watch.mission_t
+        wait_until(lambda: watch.mission_t >= t_follow + 30.0, 60, interval_s=0.1,
+                   what="30 s of mission time on the route")
+        assert not watch.done(la)
         pid = wait_until(lambda: worker_pid("pilot", "boat-1"), 20, what="pilot running")
         psutil.Process(pid).send_signal(signal.SIGKILL)
         n = len(la.lines)

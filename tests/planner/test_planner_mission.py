@@ -135,18 +135,21 @@ def test_standby_takes_over_without_duplicate_or_missing_route():
     # The active dies right after saving the planned route, before publishing it:
     # the first saved state already holds the route.
     first_saved = a.states[0]
-    assert first_saved.route.route_id == r1.route_id and first_saved.published_route_id < r1.route_id
+    assert first_saved.route == r1 and not a.states[0].status
     b = Harness(Planner, PARAMS, seed=3)
     b.op.restore(first_saved)
     b.start()
-    assert [r.route_id for r in b.published["route"]] == [r1.route_id]  # re-sent, same id
-    # Taking over from the final state re-sends nothing and does not re-plan stage 1.
+    assert b.published["route"] == [r1]  # sent by the new instance, the same message
+    # Taking over from the final state sends the plan in force again, unchanged
+    # (for late joiners), and does not re-plan stage 1.
     c = Harness(Planner, PARAMS, seed=3)
     c.op.restore(a.states[-1])
     c.start()
-    assert c.published["route"] == []
+    assert c.published["route"] == [r1] and c.published["stage1"] == a.published["stage1"]
+    assert c.published["status"] == a.published["status"][-1:]
     c.feed("nav", _nav(c, 20.0, r1.route_id, done=True, mode="hold"))
     assert c.published["status"][-1].state == "survey_done"
+    assert [r.route_id for r in c.published["route"]] == [r1.route_id]
     for h in (a, b, c):
         h.stop()
 

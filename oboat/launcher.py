@@ -47,6 +47,8 @@ class Child:
     next_start: float = 0.0
     gave_up: bool = False
     threads: list = field(default_factory=list)
+    #: Publishes nothing (a recorder, the viewer): stopped after the others.
+    sink: bool = False
 
     @property
     def label(self) -> str:
@@ -110,7 +112,8 @@ class Launcher:
             argv = [sys.executable, "-m", "oboat.worker", src, op, h]
             for ep in connect_override.get(h) or []:
                 argv += ["--connect", ep]
-            self.children.append(Child(op, h, argv, self.flow.operators[op].max_restarts))
+            sink = not df.operator_class(self.flow, op).outputs
+            self.children.append(Child(op, h, argv, self.flow.operators[op].max_restarts, sink=sink))
         for c in self.children:
             self._spawn(c)
         self._monitor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
@@ -181,12 +184,9 @@ class Launcher:
         return [c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None]
 
     # ------------------------------------------------------------------ stop
-    def stop(self) -> None:
-        """Stop every operator process (SIGTERM, then SIGKILL) and the routers."""
-        if self._stop.is_set():
-            return
-        self._stop.set()
-        procs = [c.proc for c in self.children if c.proc is not None]
+    @staticmethod
+    def _terminate(procs: list) -> None:
+        """SIGTERM ``procs``, then SIGKILL those still running after the grace period."""
         for p in procs:
             if p.poll() is None:
                 try:
@@ -200,6 +200,15 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+    def stop(self) -> None:
+        """Stop every operator process (SIGTERM, then SIGKILL) and the routers."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        # Sinks last: a recorder still stores what the drivers publish as they stop.
+        for sinks in (False, True):
+            self._terminate([c.proc for c in self.children if c.proc is not None and c.sink == sinks])
         for c in self.children:
             for th in c.threads:
                 th.join(timeout=0.2)

@@ -12,7 +12,6 @@ import sqlite3
 import textwrap
 
 import numpy as np
-import os
 
 import psutil
 import pytest
@@ -57,9 +56,6 @@ def worker_pid(operator: str, host: str):
 
 
 @pytest.mark.timeout(420)
-@pytest.mark.skipif(os.environ.get("OBOAT_MISSION_TESTS") != "1",
-                    reason="whole-mission test is flaky like tests/e2e/test_e2e_mission.py "
-                           "(stage 2 sometimes never planned); run with OBOAT_MISSION_TESTS=1")
 def test_every_operator_sigkilled_in_turn_is_restarted_and_the_mission_completes(tmp_path, launched):
     m = write_mission(tmp_path, name="kills", speedup=40.0)
     flow = df.load(m.path)

@@ -24,15 +24,7 @@ from operators.sim.world import World, WorldParams
 from tests.e2e.missions import write_mission
 
 
-import os
-
-# Flaky: in 1 of 3 runs the planner never got the habitat's site predictions
-# after stage 1 and the mission ran into its timeout (open, see the issue
-# notes); opt in with OBOAT_MISSION_TESTS=1 until that is found.
-pytestmark = [pytest.mark.timeout(600),
-              pytest.mark.skipif(os.environ.get("OBOAT_MISSION_TESTS") != "1",
-                                 reason="whole-mission test is flaky (stage 2 sometimes never "
-                                        "planned); run with OBOAT_MISSION_TESTS=1")]
+pytestmark = pytest.mark.timeout(600)
 
 
 @pytest.fixture(scope="module")

@@ -65,6 +65,7 @@ def main() -> int:
         ("duplicated on shore", lambda r: str(r.duplicated)),
         ("route ids (boat store)", lambda r: ",".join(map(str, r.route_ids))),
         ("route ids with two contents", lambda r: str(r.conflicting_routes)),
+        ("routes the pilot took up", lambda r: ",".join(map(str, r.accepted_route_ids))),
         ("boat mission done", lambda r: str(r.boat_done)),
         ("mission wall time (s)", lambda r: _fmt(r.wall_s)),
     ]

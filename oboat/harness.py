@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import threading
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, Sequence
 
 from .operator import Binding, Operator
 
@@ -24,7 +24,7 @@ class Harness(Binding):
 
     def __init__(self, cls: type[Operator], params: Optional[dict] = None, *,
                  boat: str = "b1", host: str = "test", name: str = "",
-                 seed: int = 0, t0_s: float = 0.0):
+                 seed: int = 0, t0_s: float = 0.0, placement: Sequence[str] = ()):
         cls.check_declarations()
         self.cls = cls
         self._t = float(t0_s)
@@ -34,7 +34,8 @@ class Harness(Binding):
         self.published: dict[str, list[Any]] = {k: [] for k in cls.outputs}
         self.states: list[Any] = []
         self.op = cls(name=name or cls.__name__.lower(), boat=boat, host=host,
-                      params=cls.decode_params(params), seed=seed, binding=self)
+                      params=cls.decode_params(params), seed=seed, binding=self,
+                      placement=placement)
         self._next_fire = {m: self._t + p for m, p in cls.timers().items()}
 
     # Binding -------------------------------------------------------------

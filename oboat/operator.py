@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Optional
+from typing import Any, Callable, ClassVar, Optional, Sequence
 
 import msgspec
 
@@ -112,10 +112,12 @@ class Operator:
     queryables: ClassVar[dict[str, Queryable]] = {}
 
     def __init__(self, *, name: str, boat: str, host: str, params: Any, seed: int,
-                 binding: Binding):
+                 binding: Binding, placement: Sequence[str] = ()):
         self.name = name
         self.boat = boat
         self.host = host
+        #: The hosts this operator is placed on, in preference order (this host alone if one).
+        self.placement = list(placement) or [host]
         self.params = params
         self.seed = seed
         self.lock = threading.RLock()

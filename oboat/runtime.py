@@ -378,7 +378,7 @@ class Node(Binding):
                     lambda: self._snapshot_arrival >= snapshot_after, HANDOVER_WAIT_S)
         instance = _Instance(self)
         op = self.cls(name=self.name, boat=self.boat, host=self.host, params=self.params,
-                      seed=self.seed, binding=instance)
+                      seed=self.seed, binding=instance, placement=self.placement)
         with op.lock:
             snap = self._latest_snapshot
             if snap is not None and self.cls.State is not None:

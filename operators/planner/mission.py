@@ -146,10 +146,14 @@ class Mission:
         The mission seed (the simulator's lake uses it too).
     """
 
-    def __init__(self, params: PlannerParams, boat: str, seed: int = 0):
+    def __init__(self, params: PlannerParams, boat: str, seed: int = 0, rank: int = 0,
+                 n_instances: int = 1):
         self.p = params
         self.boat = boat
         self.seed = int(seed)
+        if not 0 <= rank < n_instances:
+            raise ValueError(f"rank {rank} not in 0..{n_instances - 1}")
+        self.rank, self.n_instances = rank, n_instances
         self.s = PlannerState()
         self._load_area()
 
@@ -394,8 +398,17 @@ class Mission:
         return [("stage2", self.s.stage2), ("route", route), self._status(t, note)]
 
     def _new_route_id(self) -> int:
-        rid = self.s.next_route_id
-        self.s.next_route_id += 1
+        """The next route id of this instance: >= ``next_route_id``, in this instance's residue.
+
+        Each placement of the planner draws ids from its own residue class
+        (rank r of n: ids r+1, r+1+n, ...), so two instances that both plan
+        while they cannot hear each other (a cut link, or the moment it comes
+        back) never send two different routes under one id; the pilot follows
+        the higher id.
+        """
+        n = self.n_instances
+        rid = self.s.next_route_id + (self.rank - (self.s.next_route_id - 1)) % n
+        self.s.next_route_id = rid + 1
         return rid
 
     # ------------------------------------------------------- publication

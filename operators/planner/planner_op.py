@@ -50,7 +50,8 @@ class Planner(Operator):
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        self.mission = Mission(self.params, self.boat, self.seed)
+        self.mission = Mission(self.params, self.boat, self.seed,
+                               rank=self.placement.index(self.host), n_instances=len(self.placement))
         self.rejected: dict[str, int] = {}
 
     # ------------------------------------------------------------ state

@@ -10,6 +10,7 @@ directory.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import socket
@@ -301,6 +302,7 @@ class LinkCut:
     duplicated: int
     route_ids: list[int]
     conflicting_routes: int
+    accepted_route_ids: list[int]  # routes the pilot took up, in order
     boat_done: bool
     wall_s: float
     speedup: float
@@ -397,6 +399,8 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
         # twice under two encodings: same key and time, more often than on the boat.
         duplicated=max(0, repeated_samples(m.shore_store) - repeated_samples(m.boat_store)),
         route_ids=[r for r, _ in rids], conflicting_routes=sum(len(v) > 1 for v in by_id.values()),
+        accepted_route_ids=[int(m.group(1)) for _, line in boat_out.lines
+                            if (m := re.search(r"route_accepted: route (\d+)", line))],
         boat_done=status_done, wall_s=wall, speedup=speedup,
         logs=(directory / "boat.log", directory / "shore.log"))
 

@@ -40,5 +40,9 @@ def test_link_cut_boat_completes_standbys_take_over_and_shore_ends_with_every_sa
     # is on shore, once (the recorder drains the boat's store as it stops).
     assert r.boat_sensor_rows > 1000
     assert r.lost == 0 and r.duplicated == 0, (r, logs)
-    # One route per id, ids strictly increasing: no two planners published at once.
-    assert r.route_ids == sorted(set(r.route_ids)) and r.conflicting_routes == 0, (r, logs)
+    # No two routes under one id (planners that plan during the cut, or at the
+    # moment it heals, draw ids from their own residues), and the pilot only
+    # ever moved on to a higher id.
+    assert len(r.route_ids) == len(set(r.route_ids)) and r.conflicting_routes == 0, (r, logs)
+    acc = r.accepted_route_ids
+    assert acc and acc == sorted(set(acc)), (r, logs)

@@ -195,3 +195,22 @@ def test_after_a_partition_the_planner_adopts_the_plan_that_got_further():
     shore.feed("nav", _nav(shore, 500.0, r2.route_id, done=True, mode="docked"))
     assert shore.published["status"][-1].stage >= 3
     assert [r.route_id for r in shore.published["route"]] == [r1.route_id]  # no new id
+
+
+def test_two_instances_planning_at_once_never_share_a_route_id():
+    place = ["shore", "boat-1"]
+    shore = Harness(Planner, PARAMS, seed=3, host="shore", placement=place).start()
+    r1 = shore.published["route"][0]
+    boat = Harness(Planner, PARAMS, seed=3, host="boat-1", placement=place)
+    boat.op.restore(shore.states[-1])
+    boat.start()
+    # Both hear the survey end and the sites before they hear each other.
+    for h in (shore, boat):
+        h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
+        h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0,
+                                  capacity_wh=500.0))
+        h.feed("sites", _sites(h.op.mission, np.random.default_rng(0))[0])
+    ids_shore = [r.route_id for r in shore.published["route"]]
+    ids_boat = [r.route_id for r in boat.published["route"]]
+    assert ids_shore == [1, 3] and ids_boat == [1, 2]  # the boat re-sent route 1 on taking over
+    assert shore.published["route"][-1] != boat.published["route"][-1]

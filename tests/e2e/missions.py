@@ -295,7 +295,7 @@ class LinkCut:
     planner_failover_s: Optional[float]
     habitat_failover_s: Optional[float]
     reconnect_s: Optional[float]
-    failsafes_in_cut: int  # pilot failsafes for lost heading/GPS while the link was down
+    failsafe_s_in_cut: float  # wall s the pilot spent in a heading/GPS failsafe during the cut
     boat_sensor_rows: int
     lost: int
     tail: int
@@ -391,8 +391,7 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
         planner_failover_s=since(boat_out.first("planner@boat-1", ": active", after=t_cut), t_cut),
         habitat_failover_s=since(boat_out.first("habitat@boat-1", ": active", after=t_cut), t_cut),
         reconnect_s=since(boat_out.first("standby (handed over)", after=t_up), t_up),
-        failsafes_in_cut=sum(1 for t, line in boat_out.lines if t_cut <= t <= t_up + 5.0
-                             and "failsafe:" in line and (" heading " in line or " gps " in line)),
+        failsafe_s_in_cut=_failsafe_s(boat_out.lines, t_cut, t_up + 5.0),
         boat_sensor_rows=len(boat_rows), lost=len(mission_rows - shore_rows),
         tail=len(set(boat_rows) - mission_rows - shore_rows),
         # uids are unique in a store, so a duplicate is the same sample stored
@@ -403,6 +402,19 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
                             if (m := re.search(r"route_accepted: route (\d+)", line))],
         boat_done=status_done, wall_s=wall, speedup=speedup,
         logs=(directory / "boat.log", directory / "shore.log"))
+
+
+def _failsafe_s(lines: list[tuple[float, str]], t0: float, t1: float) -> float:
+    """Wall s within [t0, t1] the pilot spent with a heading or GPS failsafe raised."""
+    total, since = 0.0, {}
+    for t, line in lines:
+        for what in ("heading lost", "gps lost"):
+            if f"failsafe: {what}" in line:
+                since.setdefault(what, t)
+            elif f"failsafe_cleared: {what}" in line and what in since:
+                a, b = max(since.pop(what), t0), min(t, t1)
+                total += max(0.0, b - a)
+    return total + sum(max(0.0, t1 - max(a, t0)) for a in since.values() if a < t1)
 
 
 def _done_t(path: Path) -> float:

@@ -33,6 +33,8 @@ def main() -> int:
     ap.add_argument("--cut-at", type=float, default=150.0, help="mission s of the cut")
     ap.add_argument("--cut-wall", type=float, default=14.0, help="shortest cut, wall s")
     ap.add_argument("--only-catch-up", action="store_true", help="skip the run without catch-up")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="keep each run's files and logs under this folder")
     args = ap.parse_args()
     why = netns_available()
     if why:
@@ -41,7 +43,8 @@ def main() -> int:
     runs = []
     for catch_up in ([True] if args.only_catch_up else [True, False]):
         with tempfile.TemporaryDirectory(prefix="oboat-faults-") as d:
-            r = run_link_cut(Path(d), speedup=args.speedup, cut_at_s=args.cut_at,
+            where = args.keep / ("catch-up" if catch_up else "no-catch-up") if args.keep else Path(d)
+            r = run_link_cut(where, speedup=args.speedup, cut_at_s=args.cut_at,
                              cut_mission_s=60.0, cut_min_wall_s=args.cut_wall, catch_up=catch_up)
         runs.append((catch_up, r))
     t = Table(title=f"link cut at {args.cut_at:.0f} s of mission time, speedup {args.speedup:g}x")

@@ -405,16 +405,17 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
 
 
 def _failsafe_s(lines: list[tuple[float, str]], t0: float, t1: float) -> float:
-    """Wall s within [t0, t1] the pilot spent with a heading or GPS failsafe raised."""
+    """Wall s within [t0, t1] the pilot spent in heading or GPS failsafes raised in that window."""
     total, since = 0.0, {}
     for t, line in lines:
+        if t > t1:
+            break
         for what in ("heading lost", "gps lost"):
-            if f"failsafe: {what}" in line:
+            if f"failsafe: {what}" in line and t >= t0:
                 since.setdefault(what, t)
             elif f"failsafe_cleared: {what}" in line and what in since:
-                a, b = max(since.pop(what), t0), min(t, t1)
-                total += max(0.0, b - a)
-    return total + sum(max(0.0, t1 - max(a, t0)) for a in since.values() if a < t1)
+                total += t - since.pop(what)
+    return total + sum(t1 - a for a in since.values())
 
 
 def _done_t(path: Path) -> float:

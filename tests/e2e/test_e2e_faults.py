@@ -7,8 +7,11 @@ launcher must restart every one and the mission must still end ``done``.
 
 from __future__ import annotations
 
+import re
 import signal
 import sqlite3
+import subprocess
+import sys
 import textwrap
 
 import numpy as np
@@ -18,7 +21,7 @@ import pytest
 
 from oboat import codec, dataflow as df
 from oboat.mission_watch import MissionWatch
-from oboat.messages import GpsFix, Ping, WaterSample
+from oboat.messages import GpsFix, Ping, Route, StagePlan, WaterSample
 from oboat.session import router_config
 from oboat.testing import Collector, running, wait_until
 from operators.recorder import catchup
@@ -264,3 +267,53 @@ def test_shore_recorder_takes_what_the_boat_stored_since_its_last_fetch_when_it_
             extra.close()
             assert op.fetched["put"] == 0
     assert op.fetched["put"] == 50 and sorted(_uids(shore_db)) == sorted(_uids(boat_db))
+
+
+@pytest.mark.timeout(420)
+def test_planner_migrated_to_the_boat_mid_mission_keeps_its_state_and_the_routes_go_on(
+        tmp_path, launched):
+    m = write_mission(tmp_path, name="migrate", speedup=40.0)
+    flow = df.load(m.path)
+    la = launched(flow)
+    watch = MissionWatch(flow)
+    try:
+        wait_until(lambda: not watch.done(la) and any("mode: idle -> follow" in line
+                                                      for line in la.lines)
+                   and any("planner@boat-1: standby" in line for line in la.lines), 120,
+                   interval_s=0.1, what="stage 1 under way, the boat's planner standing by")
+        t0 = watch.mission_t
+        wait_until(lambda: watch.mission_t >= t0 + 30.0, 60, interval_s=0.1,
+                   what="30 s of mission time on the route")
+        n = len(la.lines)
+        cli = subprocess.run([sys.executable, "-m", "oboat.cli", "migrate", "planner", "--to",
+                              "boat-1", "--connect", m.shore_endpoint],
+                             capture_output=True, text=True, timeout=60)
+        assert cli.returncode == 0, cli.stderr
+        wait_until(lambda: any("planner@boat-1: active" in line for line in la.lines[n:])
+                   and any("planner@shore: standby (handed over)" in line
+                           for line in la.lines[n:]), 30, interval_s=0.1, what="migration")
+        moved = la.lines[n:]
+        assert any("planner@boat-1: restored snapshot" in line and "from shore" in line
+                   for line in moved), moved
+        wait_until(lambda: watch.done(la), 360, interval_s=0.2, what="mission done")
+    finally:
+        watch.close()
+    assert watch.status["b1"].state == "done"
+    la.stop()
+    # Stage 1 planned once (the boat's planner went on from the shore's state),
+    # stage 2 by the boat's planner; one content per route id; the pilot only
+    # moved on to higher ids.
+    db = sqlite3.connect(m.boat_store)
+    stages = [codec.decode(p, StagePlan).stage for (p,) in db.execute(
+        "SELECT payload FROM messages WHERE type = 'StagePlan' ORDER BY id")]
+    routes = {}
+    for (p,) in db.execute("SELECT payload FROM messages WHERE type = 'Route'"):
+        routes.setdefault(codec.decode(p, Route).route_id, set()).add(p)
+    db.close()
+    assert stages.count(1) == 1 and stages.count(2) >= 1, stages
+    assert all(len(v) == 1 for v in routes.values()), routes.keys()
+    accepted = [int(x.group(1)) for line in la.lines
+                if (x := re.search(r"route_accepted: route (\d+)", line))]
+    assert accepted == sorted(set(accepted)) and len(accepted) >= 2, accepted
+    # Stage 2's route came from the boat's planner: an id of its residue (rank 1 of 2).
+    assert max(routes) % 2 == 0, sorted(routes)

@@ -30,7 +30,9 @@ class SimClock:
     """Follows the simulator's ``ClockTick``s and interpolates between them.
 
     Between ticks, time advances at ``speedup`` x wall speed; it never goes
-    backwards. Before the first tick it reads 0 and ``started`` is False.
+    backwards, and it is never ahead of the simulator by more than what one
+    tick interval can overshoot. Before the first tick it reads 0 and
+    ``started`` is False.
     """
 
     def __init__(self):
@@ -43,7 +45,12 @@ class SimClock:
 
     def tick(self, t_s: float, speedup: float, running: bool = True) -> None:
         with self._lock:
-            self._t0 = max(float(t_s), self._last)
+            # Re-anchor on the simulator's time even when the interpolation ran
+            # ahead of it (a simulator slower than its nominal speedup): now()
+            # then holds at the time already read until the simulator catches
+            # up. Anchoring on the time read instead would keep every overshoot
+            # and let this clock run away from the simulator's.
+            self._t0 = float(t_s)
             self._wall0 = time.monotonic()
             self._speedup = float(speedup) if running else 0.0
         self._started.set()

@@ -58,13 +58,19 @@ class FieldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     length_m : float
         Correlation length of the spatial fields, metres.
     drift_period_s : float
-        Typical period of the slow drift, seconds (3 h: a survey sees a nearly frozen lake).
+        Typical period of the slow drift, seconds. Each Fourier feature's phase
+        moves at a rate drawn from N(0, 2 pi / period), so the spatial pattern
+        at t keeps a correlation of about exp(-(2 pi t / period)^2 / 2) with
+        the one at 0: with 24 h, 0.97 after an hour (a survey sees a nearly
+        frozen pattern) and 0.6 after six. (3 h, the first default, left
+        -0.15 for temperature after 40 min: the fish, placed on the t = 0
+        pattern, no longer matched what the boat measured.)
     diurnal_amp_c : float
         Half the day/night temperature swing, C.
     """
 
     length_m: float = 45.0
-    drift_period_s: float = 3 * 3600.0
+    drift_period_s: float = 24 * 3600.0
     diurnal_amp_c: float = 0.8
 
     def __post_init__(self):

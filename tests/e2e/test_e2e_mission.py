@@ -1,6 +1,6 @@
 """The whole mission on the small lake, as a user runs it: `oboat run FILE`.
 
-One run, then: it ends by itself with exit 0; the ROIs it found lie on the
+One run, then: it ends by itself with exit 0; the ROIs it found overlap the
 simulator's true fish hotspots; every sample published on the boat's sensor
 keys (as seen by a subscriber of this test) is in the shore store; the report
 has all its sections; the Rerun recording loads back.
@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+from scipy import ndimage
 import yaml
 from rerun.chunk import RrdReader
 from shapely.geometry import Point
@@ -67,10 +68,7 @@ def test_mission_ends_by_itself_with_a_summary(mission):
     assert "x real time" in mission["out"]
 
 
-@pytest.mark.xfail(reason="open: the habitat model fitted in the mission does not yet place "
-                          "its ROIs on the true hotspots (held-out AUC about 0.5-0.6); see "
-                          "the issue notes", strict=False)
-def test_rois_lie_on_the_true_hotspots(mission):
+def test_rois_overlap_the_true_hotspots(mission):
     store = MissionStore(mission["mission"].shore_store, readonly=True)
     rois = store.last("RoiSet")
     store.close()
@@ -78,24 +76,27 @@ def test_rois_lie_on_the_true_hotspots(mission):
     world = World(WorldParams(lake="small"), 7, ["b1"])
     lake = world.lake
     frame = lake.frame
-    # The true fish probability on a grid over the water.
+    # The true fish probability on a 2 m grid over the water.
     minx, miny, maxx, maxy = lake.polygon.bounds
     ee, nn = np.meshgrid(np.arange(minx, maxx, 2.0), np.arange(miny, maxy, 2.0))
-    inside = np.array([lake.polygon.contains(Point(e, n)) for e, n in zip(ee.ravel(), nn.ravel())])
-    e, n = ee.ravel()[inside], nn.ravel()[inside]
-    p = world.truth.probability(world.fields.sample(e, n, 0.0))
-    in_roi = np.zeros(e.size, bool)
+    inside = np.array([lake.polygon.contains(Point(e, n))
+                       for e, n in zip(ee.ravel(), nn.ravel())]).reshape(ee.shape)
+    p = np.where(inside, world.truth.probability(world.fields.sample(ee, nn, 0.0)), 0.0)
+    in_roi = np.zeros(ee.shape, bool)
     for r in rois.rois:
         re_, rn = frame.to_local(r.lat_deg, r.lon_deg)
-        in_roi |= np.hypot(e - re_, n - rn) <= r.radius_m
-    assert 0 < in_roi.sum() < in_roi.size
+        in_roi |= np.hypot(ee - re_, nn - rn) <= r.radius_m
+    in_roi &= inside
+    assert 0 < in_roi.sum() < inside.sum()
     # Fish are likelier inside the regions of interest than in the rest of the lake.
-    assert p[in_roi].mean() > p[~in_roi].mean()
-    # And the largest true hotspot lies in one of them.
-    he, hn = world.truth.hotspots_en[0]
-    assert any(np.hypot(he - frame.to_local(r.lat_deg, r.lon_deg)[0],
-                        hn - frame.to_local(r.lat_deg, r.lon_deg)[1]) <= r.radius_m
-               for r in rois.rois)
+    assert p[in_roi].mean() > 2 * p[inside & ~in_roi].mean()
+    # The hotspots are areas (p > 0.5, 100 m2 or more): the largest and at
+    # least half of them overlap a region of interest.
+    labels, k = ndimage.label(p > 0.5)
+    spots = sorted((labels == i for i in range(1, k + 1)), key=lambda m: -m.sum())
+    spots = [m for m in spots if m.sum() * 4.0 >= 100.0]
+    hit = [bool((m & in_roi).any()) for m in spots]
+    assert spots and hit[0] and sum(hit) >= len(spots) / 2, hit
 
 
 def test_every_published_sample_is_in_the_store(mission):

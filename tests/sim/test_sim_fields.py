@@ -64,6 +64,17 @@ def test_drift_is_slow_but_real():
         assert np.abs(v6[k] - v0[k]).mean() > 0.01 * (hi - lo), k  # hours: it moved
 
 
+def test_a_survey_sees_a_nearly_frozen_pattern():
+    # The fish truth is placed on the t = 0 pattern; an hour-long survey must
+    # measure nearly that pattern for the habitat model to find it.
+    f = WaterFields(seed=3)
+    rng = np.random.default_rng(2)
+    e, n = rng.uniform(-200, 200, (2, 2000))
+    v0, v1 = f.sample(e, n, 0.0), f.sample(e, n, 3600.0)
+    for k in ("ph", "temp_c", "do_mgl", "turbidity_ntu"):
+        assert np.corrcoef(v0[k], v1[k])[0, 1] > 0.9, k
+
+
 def test_random_field_is_about_unit_variance():
     rf = RandomField(np.random.default_rng(0), 30.0, n_features=256)
     x = np.random.default_rng(1).uniform(-3000, 3000, (2, 20000))

@@ -21,6 +21,7 @@ from oboat.messages import GpsFix, WaterSample
 from oboat.session import open_client
 from oboat.testing import Collector, wait_until
 from operators.recorder.store import MissionStore
+from operators.sim.sonar import schools_in_beam
 from operators.sim.world import World, WorldParams
 from tests.e2e.missions import write_mission
 
@@ -97,6 +98,29 @@ def test_rois_overlap_the_true_hotspots(mission):
     spots = [m for m in spots if m.sum() * 4.0 >= 100.0]
     hit = [bool((m & in_roi).any()) for m in spots]
     assert spots and hit[0] and sum(hit) >= len(spots) / 2, hit
+
+
+def test_fish_events_arrive_on_the_pings_with_a_school_in_the_beam(mission):
+    # FishEvent has no rate of its own: the sounder reports one on each ping
+    # (sonar_period_s) that has a school in its cone, with probability
+    # p_detect. Through the emulated sounder, the driver and the router, the
+    # store's events must match the simulator's beam at the true pose.
+    store = MissionStore(mission["mission"].shore_store, readonly=True)
+    poses = list(store.messages(type="TruePose"))
+    pings = np.array([d.t for d in store.messages(type="Depth")])
+    events = np.sort([f.t for f in store.messages(type="FishEvent")])
+    store.close()
+    world = World(WorldParams(lake="small"), 7, ["b1"])
+    pt = np.array([q.t for q in poses])
+    pe, pn = np.array([q.east_m for q in poses]), np.array([q.north_m for q in poses])
+    in_beam = np.array([bool(schools_in_beam(float(np.interp(t, pt, pe)), float(np.interp(t, pt, pn)),
+                                             float(t), world.schools, world.bathymetry,
+                                             world.params.sonar)) for t in pings])
+    near = np.array([np.any(np.abs(events - t) <= 0.3) for t in pings])
+    assert in_beam.sum() >= 50 and len(events) >= 50
+    p_detect = world.params.sonar.p_detect
+    assert near[in_beam].mean() >= p_detect - 0.2, near[in_beam].mean()
+    assert near[~in_beam].mean() <= 0.05, near[~in_beam].mean()
 
 
 def test_every_published_sample_is_in_the_store(mission):

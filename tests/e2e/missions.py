@@ -398,10 +398,15 @@ def run_link_cut(directory: Path, *, speedup: float = 20.0, cut_at_s: float = 15
         # twice under two encodings: same key and time, more often than on the boat.
         duplicated=max(0, repeated_samples(m.shore_store) - repeated_samples(m.boat_store)),
         route_ids=[r for r, _ in rids], conflicting_routes=sum(len(v) > 1 for v in by_id.values()),
-        accepted_route_ids=[int(m.group(1)) for _, line in boat_out.lines
-                            if (m := re.search(r"route_accepted: route (\d+)", line))],
+        accepted_route_ids=accepted_route_ids(line for _, line in boat_out.lines),
         boat_done=status_done, wall_s=wall, speedup=speedup,
         logs=(directory / "boat.log", directory / "shore.log"))
+
+
+def accepted_route_ids(lines) -> list[int]:
+    """Route ids the pilot took up (its ``route_accepted`` log lines), in order."""
+    return [int(m.group(1)) for line in lines
+            if (m := re.search(r"route_accepted: route (\d+)", line))]
 
 
 def _failsafe_s(lines: list[tuple[float, str]], t0: float, t1: float) -> float:

@@ -7,7 +7,6 @@ launcher must restart every one and the mission must still end ``done``.
 
 from __future__ import annotations
 
-import re
 import signal
 import sqlite3
 import subprocess
@@ -21,7 +20,7 @@ import pytest
 
 from oboat import codec, dataflow as df
 from oboat.mission_watch import MissionWatch
-from oboat.messages import GpsFix, Ping, Route, StagePlan, WaterSample
+from oboat.messages import GpsFix, Ping, WaterSample
 from oboat.session import router_config
 from oboat.testing import Collector, running, wait_until
 from operators.recorder import catchup
@@ -29,7 +28,7 @@ from operators.recorder.recorder_op import Recorder
 from operators.recorder.store import MissionStore
 from tests.recorder.synth_messages import random_message
 
-from .missions import free_ports, write_mission
+from .missions import accepted_route_ids, free_ports, routes, write_mission
 
 #: (operator, host) killed in turn, one every KILL_EVERY_S of mission time:
 #: every operator of the mission. The planner and habitat model are killed
@@ -94,20 +93,25 @@ def test_every_operator_sigkilled_in_turn_is_restarted_and_the_mission_completes
     assert n_water > 100
 
 
+def _under_way(la, watch, *also: str) -> None:
+    """Wait until the pilot follows stage 1 (and a line with each of ``also`` was logged),
+    then 30 s more of mission time. ``watch.done`` also opens the watch's session."""
+    wait_until(lambda: not watch.done(la) and all(
+        any(w in line for line in la.lines) for w in ("mode: idle -> follow", *also)), 120,
+        interval_s=0.1, what=f"stage 1 under way ({', '.join(also) or 'following'})")
+    t0 = watch.mission_t
+    wait_until(lambda: watch.mission_t >= t0 + 30.0, 60, interval_s=0.1,
+               what="30 s of mission time on the route")
+    assert not watch.done(la)
+
+
 def test_sigkilled_pilot_is_restarted_and_follows_the_route_again(tmp_path, launched):
     m = write_mission(tmp_path, name="pilot", speedup=40.0)
     flow = df.load(m.path)
     la = launched(flow)
     watch = MissionWatch(flow)
     try:
-        # (done() also opens the watch's session.)
-        wait_until(lambda: not watch.done(la) and any("mode: idle -> follow" in line
-                                                      for line in la.lines), 120,
-                   interval_s=0.1, what="the pilot following stage 1")
-        t_follow = watch.mission_t
-        wait_until(lambda: watch.mission_t >= t_follow + 30.0, 60, interval_s=0.1,
-                   what="30 s of mission time on the route")
-        assert not watch.done(la)
+        _under_way(la, watch)
         pid = wait_until(lambda: worker_pid("pilot", "boat-1"), 20, what="pilot running")
         psutil.Process(pid).send_signal(signal.SIGKILL)
         n = len(la.lines)
@@ -277,13 +281,7 @@ def test_planner_migrated_to_the_boat_mid_mission_keeps_its_state_and_the_routes
     la = launched(flow)
     watch = MissionWatch(flow)
     try:
-        wait_until(lambda: not watch.done(la) and any("mode: idle -> follow" in line
-                                                      for line in la.lines)
-                   and any("planner@boat-1: standby" in line for line in la.lines), 120,
-                   interval_s=0.1, what="stage 1 under way, the boat's planner standing by")
-        t0 = watch.mission_t
-        wait_until(lambda: watch.mission_t >= t0 + 30.0, 60, interval_s=0.1,
-                   what="30 s of mission time on the route")
+        _under_way(la, watch, "planner@boat-1: standby")
         n = len(la.lines)
         cli = subprocess.run([sys.executable, "-m", "oboat.cli", "migrate", "planner", "--to",
                               "boat-1", "--connect", m.shore_endpoint],
@@ -303,17 +301,15 @@ def test_planner_migrated_to_the_boat_mid_mission_keeps_its_state_and_the_routes
     # Stage 1 planned once (the boat's planner went on from the shore's state),
     # stage 2 by the boat's planner; one content per route id; the pilot only
     # moved on to higher ids.
-    db = sqlite3.connect(m.boat_store)
-    stages = [codec.decode(p, StagePlan).stage for (p,) in db.execute(
-        "SELECT payload FROM messages WHERE type = 'StagePlan' ORDER BY id")]
-    routes = {}
-    for (p,) in db.execute("SELECT payload FROM messages WHERE type = 'Route'"):
-        routes.setdefault(codec.decode(p, Route).route_id, set()).add(p)
-    db.close()
+    store = MissionStore(m.boat_store, readonly=True)
+    stages = [p.stage for p in store.messages(type="StagePlan")]
+    store.close()
+    contents: dict[int, set] = {}
+    for rid, payload in routes(m.boat_store):
+        contents.setdefault(rid, set()).add(payload)
     assert stages.count(1) == 1 and stages.count(2) >= 1, stages
-    assert all(len(v) == 1 for v in routes.values()), routes.keys()
-    accepted = [int(x.group(1)) for line in la.lines
-                if (x := re.search(r"route_accepted: route (\d+)", line))]
+    assert all(len(v) == 1 for v in contents.values()), contents.keys()
+    accepted = accepted_route_ids(la.lines)
     assert accepted == sorted(set(accepted)) and len(accepted) >= 2, accepted
     # Stage 2's route came from the boat's planner: an id of its residue (rank 1 of 2).
-    assert max(routes) % 2 == 0, sorted(routes)
+    assert max(contents) % 2 == 0, sorted(contents)

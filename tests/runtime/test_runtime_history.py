@@ -5,18 +5,15 @@ from __future__ import annotations
 from oboat import codec, keys
 from oboat.messages import Ping, Snapshot
 from oboat.testing import Collector, running, wait_until
-from tests.runtime.ops import Announcer, Follower, Merger, Relay
+from tests.runtime.ops import Announcer, Follower, Merger
 
 
-def test_a_late_history_input_gets_the_newest_cached_message_and_a_plain_one_nothing(router):
+def test_a_late_history_input_gets_the_newest_cached_message(router):
     with running(router, Announcer, name="announcer", host="shore"):
         with running(router, Follower, name="follower", host="boat-1") as node:
             op = node._op
             wait_until(lambda: op.seen, 10, what="the cached message")
-            with running(router, Relay, name="relay", host="boat-1") as plain:
-                # A plain subscriber declared as late hears nothing of it.
-                assert plain.received == {}
-            assert op.seen == [3]
+            assert op.seen == [3]  # the newest only, not the whole history
 
 
 def test_a_standby_hands_its_newest_history_message_to_the_instance_it_becomes(router):

@@ -217,6 +217,26 @@ class RoiSet(Message, frozen=True):
     k: int
 
 
+class BoatShare(msgspec.Struct, frozen=True):
+    """One boat's part of a fleet plan: its stage-1 strip and its stage-2 ROIs."""
+
+    boat: str
+    strip: list[list[Waypoint]] = []  # outer rings of the strip's polygons, degrees
+    roi_ids: list[int] = []
+    lost: bool = False
+    lost_t: float = -1.0  # mission time it was declared lost
+
+
+class FleetPlan(Message, frozen=True):
+    """How the fleet planner divides the mission (``oboat/fleet/plan``, boat ``fleet``)."""
+
+    stage: int
+    shares: list[BoatShare]
+    rois: list[Roi] = []
+    unassigned_rois: list[int] = []
+    detail: str = ""
+
+
 class HabitatModel(Message, frozen=True):
     """A fitted logistic model as data: reloads with identical predictions."""
 
@@ -327,7 +347,7 @@ class Ping(Message, frozen=True):
 ALL_TYPES: tuple[type[Message], ...] = (
     GpsFix, Heading, WaterSample, Depth, FishEvent, EchoPing, ThrusterStatus,
     Battery, Route, ThrusterCommand, MissionCommand, NavState, Event,
-    MissionStatus, StagePlan, RoiSet, HabitatModel, Prediction, SitePredictions, ProbabilityMap,
+    MissionStatus, StagePlan, RoiSet, FleetPlan, HabitatModel, Prediction, SitePredictions, ProbabilityMap,
     Metrics, ClockTick, TruePose, Snapshot, Ping,
 )  # fmt: skip
 

@@ -40,11 +40,17 @@ class Input:
 @dataclass(frozen=True)
 class Output:
     """An output: key and message type. ``history`` > 0 keeps that many
-    samples in an advanced publisher's cache for late joiners and recovery."""
+    samples in an advanced publisher's cache for late joiners and recovery.
+
+    ``per_boat=True`` (a fleet-wide operator) publishes each message under
+    its own boat, ``oboat/<msg.boat>/<key>``, rather than under the
+    operator's boat; ``key`` is then relative.
+    """
 
     key: str
     type: Any
     history: int = 0
+    per_boat: bool = False
 
 
 class NoParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -101,26 +101,10 @@ class Node(Binding):
     def start(self) -> "Node":
         s = self.session
         for oname, out in self.cls.outputs.items():
-            key = keys.resolve(self.boat, out.key)
-            types = _types_of(out.type)
-            enc = zenoh.Encoding(codec.encoding_name(types[0])) if len(types) == 1 else None
-            if out.history > 0:
-                import zenoh.ext as zext
-
-                pub = zext.declare_advanced_publisher(
-                    s, key, encoding=enc,
-                    cache=zext.CacheConfig(max_samples=out.history),
-                    sample_miss_detection=zext.MissDetectionConfig(heartbeat=0.5),
-                    publisher_detection=True,
-                )
+            if out.per_boat:
+                keys.check_suffix(out.key)  # declared on first use, one per boat
             else:
-                pub = s.declare_publisher(
-                    key, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK,
-                    reliability=zenoh.Reliability.RELIABLE,
-                )
-            self._declared.append(pub)
-            per_type = {t: zenoh.Encoding(codec.encoding_name(t)) for t in types} if enc is None else None
-            self._publishers[oname] = (pub, types, per_type)
+                self._publishers[oname] = self._declare_output(keys.resolve(self.boat, out.key), out)
 
         for iname, inp in self.cls.inputs.items():
             key = keys.resolve(self.boat, inp.key)
@@ -176,6 +160,28 @@ class Node(Binding):
             t.daemon = True
             t.start()
         return self
+
+    def _declare_output(self, key: str, out) -> tuple[Any, tuple[type, ...], Any]:
+        s = self.session
+        types = _types_of(out.type)
+        enc = zenoh.Encoding(codec.encoding_name(types[0])) if len(types) == 1 else None
+        if out.history > 0:
+            import zenoh.ext as zext
+
+            pub = zext.declare_advanced_publisher(
+                s, key, encoding=enc,
+                cache=zext.CacheConfig(max_samples=out.history),
+                sample_miss_detection=zext.MissDetectionConfig(heartbeat=0.5),
+                publisher_detection=True,
+            )
+        else:
+            pub = s.declare_publisher(
+                key, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
+        self._declared.append(pub)
+        per_type = {t: zenoh.Encoding(codec.encoding_name(t)) for t in types} if enc is None else None
+        return pub, types, per_type
 
     # -------------------------------------------------------------- callbacks
     def _input_callback(self, iname: str, inp: Any) -> Callable:
@@ -433,10 +439,19 @@ class Node(Binding):
         return False
 
     def publish(self, output: str, msg: Any) -> None:
-        try:
-            pub, types, per_type = self._publishers[output]
-        except KeyError:
-            raise KeyError(f"{self.cls.__name__} has no output {output!r}") from None
+        out = self.cls.outputs.get(output)
+        if out is None:
+            raise KeyError(f"{self.cls.__name__} has no output {output!r}")
+        if out.per_boat:
+            boat = keys.check_id(getattr(msg, "boat", None), "boat id")
+            with self._lock:
+                entry = self._publishers.get(f"{output}@{boat}")
+                if entry is None:
+                    entry = self._declare_output(keys.boat_key(boat, out.key), out)
+                    self._publishers[f"{output}@{boat}"] = entry
+        else:
+            entry = self._publishers[output]
+        pub, types, per_type = entry
         if not isinstance(msg, types):
             raise TypeError(f"output {output!r} takes {[t.__name__ for t in types]}, "
                             f"got {type(msg).__name__}")

@@ -67,11 +67,13 @@ def split_equal_area(region: BaseGeometry, n: int, direction_deg: float) -> list
     return parts
 
 
-def plan_fleet_coverage(region: BaseGeometry, water: WaterMap, starts_m, spacing_m: float = 20.0,
-                        direction_deg: float | None = None) -> list[CoveragePlan]:
-    """Stage-1 routes for ``len(starts_m)`` boats, one equal-area strip each.
+def assign_strips(region: BaseGeometry, water: WaterMap, starts_m, spacing_m: float = 20.0,
+                  direction_deg: float | None = None) -> tuple[float, list[BaseGeometry]]:
+    """Cut the safe part of ``region`` into one equal-area strip per boat.
 
-    Returns the plans in the order of ``starts_m``.
+    Strips go to boats by the minimum total distance from each boat's start
+    to its strip's centroid (Hungarian). Returns the lane direction (deg)
+    and the strips in the order of ``starts_m``.
     """
     starts = np.asarray(starts_m, float).reshape(-1, 2)
     n = len(starts)
@@ -83,10 +85,47 @@ def plan_fleet_coverage(region: BaseGeometry, water: WaterMap, starts_m, spacing
                       for p in parts])
     cost = np.hypot(*(starts[:, None, :] - cents[None, :, :]).transpose(2, 0, 1))
     rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e12))
-    out: list[CoveragePlan] = [None] * n  # type: ignore[list-item]
+    out: list[BaseGeometry] = [None] * n  # type: ignore[list-item]
     for b, k in zip(rows, cols):
-        out[b] = plan_coverage(parts[k], water, spacing_m, direction_deg, start_m=starts[b])
-    return out
+        out[b] = parts[k]
+    return float(direction_deg), out
+
+
+def plan_fleet_coverage(region: BaseGeometry, water: WaterMap, starts_m, spacing_m: float = 20.0,
+                        direction_deg: float | None = None) -> list[CoveragePlan]:
+    """Stage-1 routes for ``len(starts_m)`` boats, one equal-area strip each.
+
+    Returns the plans in the order of ``starts_m``.
+    """
+    starts = np.asarray(starts_m, float).reshape(-1, 2)
+    direction, strips = assign_strips(region, water, starts, spacing_m, direction_deg)
+    return [plan_coverage(strip, water, spacing_m, direction, start_m=start)
+            for strip, start in zip(strips, starts)]
+
+
+def share_lanes(rest_m: np.ndarray, positions_m, water: WaterMap) -> list[np.ndarray]:
+    """Cut unfinished lanes into pieces of about equal length, one per boat at ``positions_m``.
+
+    Pieces are cut at waypoints and given by the minimum total transit
+    (Hungarian). Returns, per position, the extra waypoints (a safe-water
+    path starting at that position) or an empty (0, 2) array.
+    """
+    rest = np.asarray(rest_m, float).reshape(-1, 2)
+    pos = np.asarray(positions_m, float).reshape(-1, 2)
+    extra = [np.zeros((0, 2)) for _ in range(len(pos))]
+    if len(rest) < 2 or len(pos) == 0:
+        return extra
+    seg = np.hypot(*np.diff(rest, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    k = min(len(pos), len(rest) - 1)
+    edges = [int(np.searchsorted(cum, cum[-1] * i / k)) for i in range(k + 1)]
+    edges[0], edges[-1] = 0, len(rest) - 1
+    pieces = [rest[a:b + 1] for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    cost = np.array([[water.distance(p0, piece[0]) for piece in pieces] for p0 in pos])
+    rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e12))
+    for r, c in zip(rows, cols):
+        extra[r] = water.route_path(np.vstack([pos[r], pieces[c]]))
+    return extra
 
 
 def reassign_coverage(plans: list[CoveragePlan], lost: int, leg_index: int,
@@ -115,22 +154,10 @@ def reassign_coverage(plans: list[CoveragePlan], lost: int, leg_index: int,
     if not survivors:
         raise ValueError("no boat left to take over")
     rest = plans[lost].waypoints_m[max(0, leg_index):]
-    extra = [np.zeros((0, 2)) for _ in range(n)]
-    if len(rest) < 2:
-        return extra
-    # Cut the rest into pieces of about equal length at waypoints.
-    seg = np.hypot(*np.diff(rest, axis=0).T)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    k = min(len(survivors), len(rest) - 1)
-    edges = [int(np.searchsorted(cum, cum[-1] * i / k)) for i in range(k + 1)]
-    edges[0], edges[-1] = 0, len(rest) - 1
-    pieces = [rest[a:b + 1] for a, b in zip(edges[:-1], edges[1:]) if b > a]
     pos = np.asarray(positions_m, float)
-    cost = np.array([[water.distance(pos[b], p[0]) for p in pieces] for b in survivors])
-    rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e12))
-    for r, c in zip(rows, cols):
-        b = survivors[r]
-        extra[b] = water.route_path(np.vstack([pos[b], pieces[c]]))
+    extra = [np.zeros((0, 2)) for _ in range(n)]
+    for b, e in zip(survivors, share_lanes(rest, pos[survivors], water)):
+        extra[b] = e
     return extra
 
 
@@ -146,11 +173,14 @@ class BoatTask:
 
 def assign_rois(boats: list[BoatTask], rois: list[RegionOfInterest], water: WaterMap,
                 model: EnergyModel, n_strips: int = 8, time_limit_s: float = 1.0,
-                seed: int = 0) -> dict[str, FinePlan]:
+                seed: int = 0, balance: int = 4) -> dict[str, FinePlan]:
     """Share ROIs between boats by prize-collecting VRP (OR-Tools), one FinePlan per boat.
 
     The objective is first the value of the ROIs left out (each costs its
-    value times a weight larger than any route's energy), then the energy.
+    value times a weight larger than any route's energy), then the energy
+    of all routes plus ``balance`` times the largest one's. Without that
+    term one boat takes every ROI it can afford (the least energy overall)
+    while the others go home: the fleet would take as long as one boat.
     """
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
@@ -159,9 +189,12 @@ def assign_rois(boats: list[BoatTask], rois: list[RegionOfInterest], water: Wate
     pats = {r.roi_id: strip_patterns(r, water, model, n_strips) for r in rois}
     usable = [r for r in rois if pats[r.roi_id]]
     nb, nr = len(boats), len(usable)
+    # Starts and docks may lie in the margin or on the shore (a docked
+    # boat): route from the nearest safe water, as realise_route does.
+    starts_m = [water.nearest_safe(b.start_m) for b in boats]
+    docks_m = [water.nearest_safe(b.dock_m) for b in boats]
     pts = np.vstack([*[r.centre_m[None, :] for r in usable],
-                     *[np.asarray(b.start_m, float)[None, :] for b in boats],
-                     *[np.asarray(b.dock_m, float)[None, :] for b in boats]])
+                     *[s[None, :] for s in starts_m], *[d[None, :] for d in docks_m]])
     per_m = model.wh_per_m_total
     edge = water.distance_matrix(pts) * per_m
     node = np.zeros(len(pts))
@@ -182,7 +215,8 @@ def assign_rois(boats: list[BoatTask], rois: list[RegionOfInterest], water: Wate
     routing.SetArcCostEvaluatorOfAllVehicles(cb)
     caps = [max(0, int(b.budget_wh * 1000.0)) for b in boats]
     routing.AddDimensionWithVehicleCapacity(cb, 0, caps, True, "energy")
-    weight = int(arc[arc < 10 ** 11].sum()) + 1
+    routing.GetDimensionOrDie("energy").SetGlobalSpanCostCoefficient(int(balance))
+    weight = (1 + int(balance)) * int(arc[arc < 10 ** 11].sum()) + 1
     for i, r in enumerate(usable):
         penalty = int(max(r.value, 1e-6) * 1e6) * weight // 10 ** 6 + 1
         routing.AddDisjunction([manager.NodeToIndex(i)], penalty)
@@ -201,8 +235,8 @@ def assign_rois(boats: list[BoatTask], rois: list[RegionOfInterest], water: Wate
     out = {}
     visited: set[int] = set()
     for b, task in enumerate(boats):
-        plan = realise_route(water.nearest_safe(task.start_m), water.nearest_safe(task.dock_m),
-                             orders[b], pats, water, model, task.budget_wh)
+        plan = realise_route(starts_m[b], docks_m[b], orders[b], pats, water, model,
+                             task.budget_wh)
         visited.update(plan.visited)
         out[task.boat] = plan
     dropped = sorted(r.roi_id for r in rois if r.roi_id not in visited)

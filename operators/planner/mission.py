@@ -216,8 +216,14 @@ class Mission:
     def started(self) -> bool:
         return self.s.stage > 0
 
-    def start(self, t: float) -> list[tuple[str, Any]]:
-        """Plan and send stage 1 (does nothing once started)."""
+    def start(self, t: float, region=None, direction_deg: Optional[float] = None
+              ) -> list[tuple[str, Any]]:
+        """Plan and send stage 1 (does nothing once started).
+
+        ``region`` (local metres; default the survey area) and
+        ``direction_deg`` (default ``params.direction_deg``) are a fleet
+        planner's: this boat's strip and the fleet's lane direction.
+        """
         if self.started:
             return []
         if self.p.mode == "lawnmower":
@@ -226,7 +232,9 @@ class Mission:
         if self.p.turning_points:
             plan = plan_turning_points(self._local(self.p.turning_points), self.water)
         else:
-            plan = plan_coverage(self.region, self.water, self.p.spacing_m, self.p.direction_deg,
+            plan = plan_coverage(self.region if region is None else region, self.water,
+                                 self.p.spacing_m,
+                                 self.p.direction_deg if direction_deg is None else direction_deg,
                                  start_m=self.water.nearest_safe(here))
         wps = self._waypoints(plan.waypoints_m)
         rid = self._new_route_id()
@@ -303,6 +311,63 @@ class Mission:
         self.s.roi_set = RoiSet(boat=self.boat, t=sp.t, rois=msgs, threshold=self.p.threshold,
                                 k=len(rois))
         return [("rois", self.s.roi_set), *self._plan_stage2(sp.t, f"{len(rois)} ROIs")]
+
+    # -------------------------------------------------- a fleet's orders
+    def extend_stage1(self, t: float, extra_m: np.ndarray, detail: str) -> list[tuple[str, Any]]:
+        """Add lanes to stage 1 (a lost boat's): a new route of what is left plus ``extra_m``.
+
+        ``extra_m`` (local metres, safe-water path) starts with the transit
+        from the end of the current route, or from where the boat is when it
+        already ended stage 1.
+        """
+        if self.s.state not in ("survey", "survey_done") or len(extra_m) == 0:
+            return []
+        nav = self.s.nav
+        old = self.s.route
+        rest = np.zeros((0, 2))
+        if self.s.state == "survey" and old is not None:
+            leg = nav.leg_index if nav is not None and nav.route_id == old.route_id else 0
+            pts = np.array([[w.lat_deg, w.lon_deg] for w in old.waypoints[max(leg, 0):]])
+            rest = self._local(pts) if len(pts) else rest
+        extra = np.asarray(extra_m, float).reshape(-1, 2)
+        if len(rest) and np.hypot(*(extra[0] - rest[-1])) < 1e-6:
+            extra = extra[1:]  # the transit starts where the route ends
+        wps_m = np.vstack([rest, extra])
+        wps = self._waypoints(wps_m)
+        rid = self._new_route_id()
+        route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
+                      speed_mps=self.p.speed_mps, end="hold")
+        length = float(np.hypot(*np.diff(wps_m, axis=0).T).sum())
+        energy = float(cumulative_energy_wh(wps_m, self._model())[-1])
+        self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
+                                  length_m=length, energy_wh=energy)
+        self.s.stage1_route_id = rid
+        self.s.route = route
+        self.s.stage, self.s.state = 1, "survey"
+        return [("stage1", self.s.stage1), ("route", route),
+                self._status(t, f"{detail}: {length:.0f} m, {energy:.1f} Wh")]
+
+    def plan_share(self, t: float, rois: list[Roi], detail: str) -> list[tuple[str, Any]]:
+        """Plan (or re-plan) stage 2 over the ROIs a fleet planner gave this boat.
+
+        ROIs this boat already surveyed stay done; the route starts where
+        the boat is, with the energy it has left.
+        """
+        self.s.roi_set = RoiSet(boat=self.boat, t=t, rois=list(rois), threshold=self.p.threshold,
+                                k=len(rois))
+        if self.s.state in ("fine_survey", "returning") and self.s.nav is not None \
+                and self.s.nav.route_id == self.s.stage2_route_id:
+            self._mark_done(self.s.nav.leg_index)
+        if self.s.stage2 is not None:
+            self.s.replans += 1
+        return self._plan_stage2(t, detail)
+
+    def mark_lost(self, t: float, detail: str) -> list[tuple[str, Any]]:
+        """This boat no longer reports: its mission ends here (stage 4, "lost")."""
+        if self.s.state == "lost":
+            return []
+        self.s.stage, self.s.state = 4, "lost"
+        return [self._status(t, detail)]
 
     # ------------------------------------------------------- the baseline
     def _start_lawnmower(self, t: float) -> list[tuple[str, Any]]:

@@ -103,3 +103,14 @@ class Merger(Ticker):
     def merge(self, state: Ping):
         self.merged.append(state.seq)
         self.seq = max(self.seq, state.seq)
+
+
+class Dispatcher(Operator):
+    """A fleet-wide op: each Ping on test/ping is sent on to the boat it names (``per_boat``)."""
+
+    inputs = {"ping": Input("test/ping", Ping)}
+    outputs = {"order": Output("test/order", Ping, history=1, per_boat=True)}
+
+    def on_ping(self, msg: Ping):
+        # The payload names the boat: b<seq>, or an invalid id for seq 0.
+        self.publish("order", msgspec.structs.replace(msg, boat=f"b{msg.seq}" if msg.seq else "B!"))

@@ -1,12 +1,14 @@
 # Three boats and one shore station on this machine (issue #8): one simulated lake
-# (the world runs all three boats), each boat its own host with its own drivers,
-# pilot and recorder. `oboat check dataflows/fleet.yaml`; `oboat run dataflows/fleet.yaml`.
+# (the world runs all three boats), each boat its own host with its own drivers and
+# pilot. `oboat check dataflows/fleet.yaml`; `oboat run dataflows/fleet.yaml`, or one
+# `oboat run dataflows/fleet.yaml --host NAME` per machine.
 #
-# What this runs today: three independent single-boat missions on the same lake.
-# The fleet planner (equal-area strips, lost-boat reassignment; operators/planner/fleet.py)
-# has no operator yet, so each boat has its own planner and habitat model (active on
-# shore, standby on the boat) planning the whole lake: the boats survey overlapping
-# lanes and nothing keeps them apart. See docs/deployment.md.
+# One fleet planner on shore (boat "fleet", keys oboat/fleet/...) plans for all three:
+# stage 1 in three equal-area strips, stage 2 ROIs (from all boats' site predictions)
+# shared by a VRP, and a boat silent for lost_after_s has its lanes or ROIs re-shared.
+# Each boat keeps its own habitat model (active on shore, standby on the boat) and store.
+# The fleet planner runs on shore only: a boat cut off from shore finishes the route it
+# has and docks. See docs/deployment.md ("Fleets").
 #
 # Ports differ from the default mission's (7447, 5601-5614) so both can run at once:
 # router 7460; boat k's devices are 6601-6614 + 100 k (the world adds the offset).
@@ -34,6 +36,9 @@ operators:
   # Fleet-wide shore store: every boat's messages (boat "*": oboat/*/...).
   store-shore: {run: operators.recorder.recorder_op, on: shore, boat: "*",
                 with: {path: out/fleet-lake.db}}
+  planner:     {run: operators.planner.fleet_op, on: shore, boat: fleet,
+                with: {boats: [b1, b2, b3], lost_after_s: 60,
+                       planner: {lake: demo, energy: {wh_per_m: 0.03}}}}
 
   # ---- boat b1
   gps-b1:     {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:6601"}}
@@ -46,8 +51,6 @@ operators:
   pilot-b1:   {run: operators.control.pilot_op,  on: boat-1,
                with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
-  planner-b1: {run: operators.planner.planner_op, on: [shore, boat-1], boat: b1,
-               with: {lake: demo, energy: {wh_per_m: 0.03}}}
   habitat-b1: {run: operators.habitat.habitat_op, on: [shore, boat-1], boat: b1}
   store-b1:   {run: operators.recorder.recorder_op, on: boat-1,
                with: {path: out/fleet-lake-b1.db, serve: true}}
@@ -63,8 +66,6 @@ operators:
   pilot-b2:   {run: operators.control.pilot_op,  on: boat-2,
                with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
-  planner-b2: {run: operators.planner.planner_op, on: [shore, boat-2], boat: b2,
-               with: {lake: demo, energy: {wh_per_m: 0.03}}}
   habitat-b2: {run: operators.habitat.habitat_op, on: [shore, boat-2], boat: b2}
   store-b2:   {run: operators.recorder.recorder_op, on: boat-2,
                with: {path: out/fleet-lake-b2.db, serve: true}}
@@ -80,8 +81,6 @@ operators:
   pilot-b3:   {run: operators.control.pilot_op,  on: boat-3,
                with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
-  planner-b3: {run: operators.planner.planner_op, on: [shore, boat-3], boat: b3,
-               with: {lake: demo, energy: {wh_per_m: 0.03}}}
   habitat-b3: {run: operators.habitat.habitat_op, on: [shore, boat-3], boat: b3}
   store-b3:   {run: operators.recorder.recorder_op, on: boat-3,
                with: {path: out/fleet-lake-b3.db, serve: true}}

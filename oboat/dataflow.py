@@ -96,8 +96,15 @@ class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     end_when_done: bool = True
     #: Wall-clock limit for `oboat run` (s); 0 = none.
     timeout_s: float = 0.0
+    #: Longest wait (wall s) for a boat's final model metrics after its route is done.
+    final_wait_s: float = 120.0
     #: Write a report at the end of `oboat run`.
     report: Optional[ReportSpec] = None
+
+    def __post_init__(self):
+        for name in ("timeout_s", "final_wait_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0 s, got {getattr(self, name)}")
 
 
 class Dataflow(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

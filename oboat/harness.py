@@ -113,6 +113,14 @@ class Harness(Binding):
             self._t = end
             self._cv.notify_all()
 
+    def jump(self, t_s: float) -> None:
+        """Set mission time to ``t_s`` without firing the timers due before it
+        (what a SimClock does at its first tick); each fires next at ``t_s``."""
+        with self._cv:
+            self._t = max(self._t, float(t_s))
+            self._cv.notify_all()
+        self._next_fire = {m: max(t, self._t) for m, t in self._next_fire.items()}
+
     def wait_published(self, output: str, count: int, timeout_s: float = 5.0) -> list[Any]:
         """Wait (wall time) until ``output`` has ``count`` messages; raise on timeout."""
         with self._cv:

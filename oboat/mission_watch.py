@@ -1,10 +1,11 @@
 """The launcher's view of the mission: when it is done, and its summary.
 
 It listens to every boat's ``state/mission`` and ``habitat/metrics`` and ends
-``oboat run`` once each boat of the hosts being run reports ``done`` and its
-habitat model has published its ``final`` metrics (or ``FINAL_WAIT_S`` of
-wall time have passed since ``done``: a mission whose model cannot be fitted
-still ends).
+``oboat run`` once each boat of the hosts being run reports ``done`` (or
+``lost``, from a fleet planner) and its
+habitat model has published its ``final`` metrics (or the mission's
+``final_wait_s`` of wall time have passed since ``done``: a mission whose
+model cannot be fitted still ends; a lost boat's model is not waited for).
 """
 
 from __future__ import annotations
@@ -18,8 +19,6 @@ from .dataflow import Dataflow
 from .messages import (Battery, ClockTick, Depth, FishEvent, Metrics, MissionStatus, NavState,
                        StagePlan, TruePose, WaterSample)
 
-#: Longest wait (wall s) for the final model metrics after the route is done.
-FINAL_WAIT_S = 120.0
 #: Wall seconds between progress lines.
 PROGRESS_EVERY_S = 5.0
 
@@ -85,7 +84,7 @@ class MissionWatch:
     def _on_status(self, st: MissionStatus) -> None:
         with self._lock:
             self.status[st.boat] = st
-            if st.state == "done":
+            if st.state in ("done", "lost"):  # lost: the fleet planner gave up on it
                 self.done_at.setdefault(st.boat, time.monotonic())
 
     def _on_metrics(self, m: Metrics) -> None:
@@ -160,8 +159,9 @@ class MissionWatch:
             for b in self.boats:
                 if b not in self.done_at:
                     return False
-                final = "final" in self.metrics.get(b, {})
-                if not final and now - self.done_at[b] < FINAL_WAIT_S:
+                final = ("final" in self.metrics.get(b, {})
+                         or self.status[b].state == "lost")
+                if not final and now - self.done_at[b] < self.flow.mission.final_wait_s:
                     return False
         self.wall_end = now
         return True

@@ -9,12 +9,14 @@ progress, battery replans); the fleet decides what each one is given:
   zig-zags its strip. Each boat's habitat model fits on its own samples
   when its stage 1 ends and sends its site predictions.
 - **Stage 2**, once every boat still in the mission has ended stage 1 and
-  sent its sites: ROIs are extracted from all boats' sites together and
+  sent its sites (or ``sites_wait_s`` after the last one ended it: a
+  habitat model that saw no fish cannot fit and sends none): ROIs are extracted from all boats' sites together and
   shared by a prize-collecting VRP (:func:`.fleet.assign_rois`); each boat
   then plans its own fine survey of its share (ordering, strips, energy).
   Every boat (lost ones too: their habitat models still evaluate) gets the
   whole ROI set on ``plan/rois``.
-- **A lost boat** (no NavState for ``lost_after_s`` of mission time): in
+- **A lost boat** (no NavState for ``lost_after_s`` of mission time, not
+  counting time this planner itself stalled): in
   stage 1 its unfinished lanes are cut into pieces appended to the other
   surveying boats' routes (:func:`.fleet.share_lanes`); in stage 2 every
   ROI not yet surveyed by anyone is shared again between the boats still
@@ -60,6 +62,7 @@ class FleetParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     boats: list[str]
     planner: PlannerParams = PlannerParams()
     lost_after_s: float = 60.0  # mission s without a NavState before a boat is lost
+    sites_wait_s: float = 120.0  # mission s to wait for sites once every boat ended stage 1
     vrp_time_limit_s: float = 1.0
 
     def __post_init__(self):
@@ -73,6 +76,8 @@ class FleetParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"boats: {FLEET!r} is reserved for fleet-wide keys")
         if not self.lost_after_s > 0:
             raise ValueError(f"lost_after_s must be > 0, got {self.lost_after_s}")
+        if not self.sites_wait_s >= 0:
+            raise ValueError(f"sites_wait_s must be >= 0, got {self.sites_wait_s}")
         if not self.vrp_time_limit_s > 0:
             raise ValueError(f"vrp_time_limit_s must be > 0, got {self.vrp_time_limit_s}")
         if self.planner.mode != "coarse_to_fine":
@@ -87,12 +92,13 @@ class FleetState(msgspec.Struct, kw_only=True):
     """Everything a standby fleet planner needs to take over."""
 
     stage: int = 0
-    started_t: float = 0.0
     boats: dict[str, PlannerState] = {}
     strips_wkt: dict[str, str] = {}  # each boat's stage-1 strip, local metres
-    last_nav_t: dict[str, float] = {}
+    last_nav_t: dict[str, float] = {}  # per boat, less any time this planner stalled
+    last_check_t: float = -1.0
     lost: dict[str, float] = {}  # boat -> mission time it was declared lost
     sites: dict[str, SitePredictions] = {}
+    stage1_end_t: float = -1.0  # when every boat still in the mission had ended stage 1
     rois: Optional[RoiSet] = None  # the fleet's ROI set (boat "fleet")
     owner: dict[int, str] = {}  # roi id -> the boat that has it
     unassigned: list[int] = []  # ROIs no boat could afford
@@ -152,7 +158,7 @@ class FleetMission:
         for b, strip in zip(boats, strips):
             self.s.strips_wkt[b] = strip.wkt
             out += self.missions[b].start(t, region=strip, direction_deg=direction)
-        self.s.stage, self.s.started_t = 1, t
+        self.s.stage = 1
         out.append(self._plan(t, f"stage 1: {len(boats)} strips at {direction:.0f} deg"))
         return out
 
@@ -185,15 +191,28 @@ class FleetMission:
             self.s.sites[sp.boat] = sp
         return self._maybe_stage2(sp.t)
 
-    def check_lost(self, t: float) -> list[tuple[str, Any]]:
-        """Declare lost every boat in the mission silent for ``lost_after_s``."""
+    def check_lost(self, t: float, period_s: float = 1.0) -> list[tuple[str, Any]]:
+        """Declare lost every boat in the mission silent for ``lost_after_s``.
+
+        Called every ``period_s`` of mission time. When a call comes late
+        (this planner was busy planning, or starved of CPU), the boats'
+        NavStates of that time are still queued behind it: the delay is not
+        counted as their silence.
+        """
         if not self.started:
             return []
+        late = t - self.s.last_check_t - period_s if self.s.last_check_t >= 0 else 0.0
+        self.s.last_check_t = t
+        if late > 0:
+            for b in self.s.last_nav_t:
+                self.s.last_nav_t[b] += late
         out: list[tuple[str, Any]] = []
         for b in self.p.boats:
             if b in self.s.lost or self.missions[b].s.state == "done":
                 continue
-            last = self.s.last_nav_t.get(b, self.s.started_t)
+            # A boat not heard yet is timed from the first look: the
+            # planner's clock may jump ahead at start (its first tick).
+            last = self.s.last_nav_t.setdefault(b, t)
             if t - last > self.p.lost_after_s:
                 out += self._lose(b, t, f"no NavState for {t - last:.0f} s")
         return out + self._maybe_stage2(t) + self._maybe_done(t)
@@ -302,8 +321,15 @@ class FleetMission:
         if self.s.stage != 1 or self.s.rois is not None:
             return []
         live = [b for b in self.p.boats if b not in self.s.lost]
-        if not live or any(self.missions[b].s.state != "survey_done" or b not in self.s.sites
-                           for b in live):
+        if not live or any(self.missions[b].s.state != "survey_done" for b in live):
+            self.s.stage1_end_t = -1.0  # (a boat given a lost boat's lanes is surveying again)
+            return []
+        if self.s.stage1_end_t < 0:
+            self.s.stage1_end_t = t
+        # A habitat model that cannot fit (a strip without fish) sends no sites:
+        # plan without them after sites_wait_s.
+        waiting = [b for b in live if b not in self.s.sites]
+        if waiting and t - self.s.stage1_end_t < self.p.sites_wait_s:
             return []
         sites = [sp for sp in (self.s.sites.get(b) for b in self.p.boats) if sp is not None]
         ll = np.array([(a, o) for sp in sites for a, o in zip(sp.lat_deg, sp.lon_deg)],
@@ -322,6 +348,8 @@ class FleetMission:
         self.s.stage = 2
         out: list[tuple[str, Any]] = [("rois", self._rois_for(b)) for b in self.p.boats]
         detail = f"{len(rois)} ROIs from {len(ll)} sites of {len(sites)} boats"
+        if waiting:
+            detail += f" (no sites from {', '.join(waiting)} after {self.p.sites_wait_s:.0f} s)"
         if rois:
             out += self._share(t, live, [r.roi_id for r in rois], detail)
         else:

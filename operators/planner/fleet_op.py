@@ -32,6 +32,9 @@ from oboat.operator import Input, Operator, Output, timer
 
 from .fleet_mission import FleetMission, FleetParams, FleetState
 
+#: Mission seconds between looks for lost boats.
+LOST_CHECK_PERIOD_S = 1.0
+
 
 class FleetPlanner(Operator):
     Params = FleetParams
@@ -81,10 +84,10 @@ class FleetPlanner(Operator):
             self._emit(again)
         self._maybe_autostart()
 
-    @timer(period_s=1.0)
+    @timer(period_s=LOST_CHECK_PERIOD_S)
     def tick(self) -> None:
         self._maybe_autostart()
-        self._run("lost", self.mission.check_lost, self.now())
+        self._run("lost", lambda t: self.mission.check_lost(t, LOST_CHECK_PERIOD_S), self.now())
 
     def _maybe_autostart(self) -> None:
         at = self.params.planner.autostart_s

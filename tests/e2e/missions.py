@@ -448,3 +448,199 @@ def _last_status(path: Path) -> str:
     finally:
         db.close()
     return codec.decode(row[0], MissionStatus).state if row else ""
+
+
+# ------------------------------------------------------------------------ fleets
+
+def _free_device_ports(n_boats: int) -> dict:
+    """Device ports for the world's ``devices``: each free for boats 0..n-1 (the world adds 100 k)."""
+    while True:
+        ports = free_ports(len(_DEVICES))
+        probe = []
+        try:
+            for p in ports:
+                for k in range(1, n_boats):
+                    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                    probe.append(s)
+                    s.bind(("127.0.0.1", p + 100 * k))
+        except OSError:
+            continue
+        finally:
+            for s in probe:
+                s.close()
+        return dict(zip(_DEVICES, ports))
+
+
+def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", "b3"),
+                        speedup: float = 40.0, lost_after_s: float = 20.0,
+                        final_wait_s: float = 10.0, timeout_s: float = 600.0) -> Mission:
+    """Write a small-lake fleet mission: one shore host, one host per boat.
+
+    The shore runs the router, the world (every boat), the fleet planner,
+    one habitat model per boat and the fleet's store; each boat host runs
+    its drivers and pilot (no store of its own: the shore's keeps all).
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    (shore_port,) = free_ports(1)
+    devices = _free_device_ports(len(boats))
+    shore_ep = f"tcp/127.0.0.1:{shore_port}"
+    hosts = {"shore": {"listen": [shore_ep]}}
+    store = directory / "fleet-shore.db"
+    ops = {
+        "world": {"run": "operators.sim.world_op", "on": "shore", "boat": boats[0],
+                  "with": {"lake": "small", "speedup": speedup, "echogram": False,
+                           "heading_period_s": 0.2, "sonar_period_s": 0.5, "boats": list(boats),
+                           "world": {"battery_wh": 250}, "devices": devices}},
+        "planner": {"run": "operators.planner.fleet_op", "on": "shore", "boat": "fleet",
+                    "with": {"boats": list(boats), "lost_after_s": lost_after_s,
+                             "planner": {"lake": "small", "energy": {"wh_per_m": 0.03}}}},
+        "store-shore": {"run": "operators.recorder.recorder_op", "on": "shore", "boat": "*",
+                        "with": {"path": str(store)}},
+    }
+    for k, b in enumerate(boats):
+        host = f"boat-{k + 1}"
+        hosts[host] = {"boat": b, "connect": [shore_ep]}
+
+        def url(dev: str, k=k) -> str:
+            return f"socket://127.0.0.1:{devices[dev] + 100 * k}"
+
+        ops.update({
+            f"gps-{b}": {"run": "operators.sensors.gps", "on": host, "with": {"port": url("gps")}},
+            f"heading-{b}": {"run": "operators.sensors.heading", "on": host,
+                             "with": {"port": url("heading")}},
+            f"sonar-{b}": {"run": "operators.sensors.sonar", "on": host,
+                           "with": {"port": url("sonar")}},
+            f"motors-{b}": {"run": "operators.sensors.thrusters", "on": host,
+                            "with": {"port": url("motor")}},
+            f"water-{b}": {"run": "operators.sensors.water", "on": host,
+                           "with": {f"{d}_url": url(d) for d in ("ph", "do", "ec", "rtd",
+                                                                 "turbidity")}},
+            f"pilot-{b}": {"run": "operators.control.pilot_op", "on": host,
+                           "with": {"lake": "small",
+                                    "pilot": {"heading_hold_after_s": 3.0,
+                                              "heading_stop_after_s": 6.0,
+                                              "gps_hold_after_s": 3.0, "gps_stop_after_s": 8.0,
+                                              "telemetry_timeout_s": 6.0,
+                                              "motion": {"window_s": 3.0}}}},
+            f"habitat-{b}": {"run": "operators.habitat.habitat_op", "on": "shore", "boat": b},
+        })
+    flow = {"mission": {"name": "fleet", "seed": 7, "clock": "sim", "timeout_s": timeout_s,
+                        "final_wait_s": final_wait_s},
+            "hosts": hosts, "operators": ops}
+    path = directory / "fleet.yaml"
+    path.write_text(yaml.safe_dump(flow, sort_keys=False, default_flow_style=None, width=120))
+    return Mission(path, shore_ep, "", store, store, devices)
+
+
+def fleet_plans(path: Path) -> list:
+    """Every FleetPlan in a mission file, in store order."""
+    from oboat import codec
+    from oboat.messages import FleetPlan
+
+    if not Path(path).exists():
+        return []
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        rows = db.execute("SELECT payload FROM messages WHERE type = 'FleetPlan' "
+                          "ORDER BY id").fetchall()
+    except sqlite3.OperationalError:  # schema not created yet
+        return []
+    finally:
+        db.close()
+    return [codec.decode(p, FleetPlan) for (p,) in rows]
+
+
+def boat_messages(path: Path, boat: str, type_name: str, since_t: float = -1.0) -> list:
+    """One boat's messages of one type in a mission file, by mission time."""
+    from oboat import codec
+    from oboat.messages import BY_NAME
+
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
+    try:
+        rows = db.execute("SELECT payload FROM messages WHERE type = ? AND boat = ? AND t > ? "
+                          "ORDER BY t, id", (type_name, boat, since_t)).fetchall()
+    finally:
+        db.close()
+    return [codec.decode(p, BY_NAME[type_name]) for (p,) in rows]
+
+
+@dataclass
+class FleetRun:
+    """What a fleet mission with one boat stopped measured."""
+
+    shore_code: int
+    boat_codes: dict
+    stopped: str  # the boat whose host was killed
+    stopped_at_s: float  # mission time of the kill
+    before: object  # the fleet plan in force when it was killed
+    final: object  # the last fleet plan
+    wall_s: float
+    store: Path
+    logs: list
+
+
+def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
+                                  lost_after_s: float = 30.0, stop_after_s: float = 10.0,
+                                  timeout_s: float = 420.0) -> FleetRun:
+    """Run the fleet mission, one launcher per host, and kill one boat's host in stage 2.
+
+    The boat with the most ROIs in the stage-2 plan is stopped (its host's
+    launcher and every operator of it, SIGKILL) ``stop_after_s`` of mission
+    time after that plan.
+    """
+    directory = Path(directory)
+    m = write_fleet_mission(directory, speedup=speedup, lost_after_s=lost_after_s,
+                            timeout_s=timeout_s)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")]))
+    run = [sys.executable, "-m", "oboat.cli", "run", str(m.path), "--host"]
+    kw = dict(stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+              cwd=str(directory), start_new_session=True)
+    hosts = ["shore", "boat-1", "boat-2", "boat-3"]
+    procs: dict[str, subprocess.Popen] = {}
+    outs = {}
+    t0 = time.monotonic()
+    try:
+        for h in hosts:
+            procs[h] = subprocess.Popen(run + [h], **kw)
+            outs[h] = Lines(procs[h], directory / f"{h}.log")
+
+        def wait(cond, limit_s, what):
+            end = time.monotonic() + limit_s
+            while not (value := cond()):
+                if time.monotonic() > end:
+                    raise TimeoutError(f"{what} not met within {limit_s} s (logs in {directory})")
+                if procs["shore"].poll() is not None:
+                    raise RuntimeError(f"shore run ended early (code {procs['shore'].returncode})"
+                                       f", logs in {directory}")
+                time.sleep(0.1)
+            return value
+
+        stage2 = wait(lambda: next((p for p in fleet_plans(m.shore_store) if p.stage == 2), None),
+                      timeout_s, "the stage-2 fleet plan")
+        stopped = max(stage2.shares, key=lambda s: len(s.roi_ids)).boat
+        wait(lambda: store_mission_t(m.shore_store) >= stage2.t + stop_after_s, 120,
+             "time to set off on stage 2")
+        before = fleet_plans(m.shore_store)[-1]
+        host = hosts[1 + [s.boat for s in stage2.shares].index(stopped)]
+        os.killpg(procs[host].pid, signal.SIGKILL)
+        stopped_at = store_mission_t(m.shore_store)
+        procs["shore"].wait(timeout=timeout_s)
+        for h in hosts[1:]:
+            if h != host:
+                procs[h].wait(timeout=60)
+        wall = time.monotonic() - t0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+    return FleetRun(shore_code=procs["shore"].returncode,
+                    boat_codes={h: procs[h].returncode for h in hosts[1:]},
+                    stopped=stopped, stopped_at_s=stopped_at, before=before,
+                    final=fleet_plans(m.shore_store)[-1], wall_s=wall, store=m.shore_store,
+                    logs=[directory / f"{h}.log" for h in hosts])

@@ -224,3 +224,56 @@ def test_restore_needs_every_boat():
     other = FleetMission(msgspec.convert({**PARAMS, "boats": ["b1"]}, FleetParams))
     with pytest.raises(ValueError, match="b2"):
         fm.restore(other.s)
+
+
+def test_stage2_goes_ahead_without_a_boat_that_sends_no_sites():
+    h = _start()
+    h.advance(5.0)
+    for b in BOATS:
+        h.feed("nav", _nav(h, b, h.now(), done=True, mode="hold"))
+    for sp in _sites(h, np.random.default_rng(0), ["b1", "b2"]):  # b3's model could not fit
+        h.feed("sites", sp)
+    assert h.published["plan"][-1].stage == 1
+    wait = h.op.params.sites_wait_s
+    for _ in range(int(wait) + 2):
+        h.advance(1.0)
+        for b in BOATS:  # holding at the end of stage 1
+            h.feed("nav", _nav(h, b, h.now(), leg=10 ** 6, mode="hold"))
+    plan = h.published["plan"][-1]
+    assert plan.stage == 2 and "no sites from b3" in plan.detail
+    assert all(_last(h, "route", b).stage == 2 for b in BOATS)
+
+
+def test_a_boat_not_heard_yet_is_timed_from_the_first_look():
+    # The planner's clock reads 0 until its first tick, then jumps to the
+    # simulator's time: that jump alone must not lose a boat.
+    h = Harness(FleetPlanner, PARAMS, boat="fleet", seed=3).start()
+    h.jump(80.0)
+    h.advance(1.0)
+    assert not any(s.state == "lost" for s in h.published["status"])
+    for _ in range(int(PARAMS["lost_after_s"]) + 2):
+        h.advance(1.0)
+        for b in ("b1", "b3"):
+            h.feed("nav", _nav(h, b, h.now()))
+    assert [s.boat for s in h.published["status"] if s.state == "lost"] == ["b2"]
+
+
+def test_a_planner_that_stalled_does_not_count_its_stall_as_the_boats_silence():
+    h = _start()
+    for _ in range(5):
+        h.advance(1.0)
+        for b in BOATS:
+            h.feed("nav", _nav(h, b, h.now()))
+    # Busy for 45 s of mission time (planning, or starved of CPU): the boats'
+    # NavStates of that time are queued and arrive after the next look.
+    h.jump(h.now() + 45.0)
+    h.advance(1.0)
+    assert not any(s.state == "lost" for s in h.published["status"])
+    for b in BOATS:
+        h.feed("nav", _nav(h, b, h.now()))
+    # A boat that then really goes silent is still lost after lost_after_s.
+    for _ in range(int(PARAMS["lost_after_s"]) + 2):
+        h.advance(1.0)
+        for b in ("b1", "b2"):
+            h.feed("nav", _nav(h, b, h.now()))
+    assert [s.boat for s in h.published["status"] if s.state == "lost"] == ["b3"]

@@ -644,3 +644,17 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
                     stopped=stopped, stopped_at_s=stopped_at, before=before,
                     final=fleet_plans(m.shore_store)[-1], wall_s=wall, store=m.shore_store,
                     logs=[directory / f"{h}.log" for h in hosts])
+
+
+def closest_approach_m(path: Path, boat: str, roi, since_t: float = -1.0) -> float:
+    """How close (m) a boat's GPS fixes after ``since_t`` came to a ROI's centre."""
+    import numpy as np
+
+    from operators.geodesy import LocalFrame
+
+    fixes = boat_messages(path, boat, "GpsFix", since_t=since_t)
+    if not fixes:
+        return float("inf")
+    e, n = LocalFrame(roi.lat_deg, roi.lon_deg).to_local(
+        np.array([f.lat_deg for f in fixes]), np.array([f.lon_deg for f in fixes]))
+    return float(np.min(np.hypot(e, n)))

@@ -15,7 +15,8 @@ from shapely.geometry import Point, Polygon
 from shapely.ops import unary_union
 
 from operators.geodesy import LocalFrame
-from tests.e2e.missions import boat_messages, fleet_plans, run_fleet_with_a_boat_stopped
+from tests.e2e.missions import (boat_messages, closest_approach_m, fleet_plans,
+                                run_fleet_with_a_boat_stopped)
 
 BOATS = ("b1", "b2", "b3")
 
@@ -75,9 +76,5 @@ def test_the_stopped_boats_rois_are_reassigned_and_visited(fleet):
     rois = {r.roi_id: r for r in fleet.final.rois}
     for i in sorted(set(share.roi_ids) & set(taken)):
         r, b = rois[i], taken[i]
-        fixes = boat_messages(fleet.store, b, "GpsFix", since_t=final[lost].lost_t)
-        frame = LocalFrame(r.lat_deg, r.lon_deg)
-        e, n = frame.to_local(np.array([f.lat_deg for f in fixes]),
-                              np.array([f.lon_deg for f in fixes]))
-        closest = float(np.min(np.hypot(e, n)))
+        closest = closest_approach_m(fleet.store, b, r, since_t=final[lost].lost_t)
         assert closest < 0.5 * r.radius_m, (i, b, closest, r.radius_m)

@@ -10,6 +10,8 @@
 # The fleet planner runs on shore only: a boat cut off from shore finishes the route it
 # has and docks. See docs/deployment.md ("Fleets").
 #
+# 15x: 40 processes share 2 cores here; this file ran end to end at 15x (11.3x kept up).
+#
 # Ports differ from the default mission's (7447, 5601-5614) so both can run at once:
 # router 7460; boat k's devices are 6601-6614 + 100 k (the world adds the offset).
 mission:
@@ -29,7 +31,7 @@ operators:
   # One world for the fleet: clock, ground truth (on its own boat's key, msg.boat says
   # which) and one set of emulated devices per boat.
   world:  {run: operators.sim.world_op, on: shore, boat: b1,
-           with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
+           with: {lake: demo, speedup: 15, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
                   boats: [b1, b2, b3], world: {battery_wh: 250},
                   devices: {gps: 6601, heading: 6602, sonar: 6603, motor: 6604,
                             ph: 6610, do: 6611, ec: 6612, rtd: 6613, turbidity: 6614}}}

@@ -123,8 +123,9 @@ class FleetMission:
         self.missions = {b: Mission(params.planner, b, seed, rank, n_instances)
                          for b in params.boats}
         first = self.missions[params.boats[0]]
+        # Every boat's mission loads the same lake: one frame, one water map.
         self.frame, self.water, self.region = first.frame, first.water, first.region
-        self.dock_m = first.dock_m
+        self._local = first._local
         self.s = FleetState(boats={b: m.s for b, m in self.missions.items()})
 
     # ------------------------------------------------------------- state
@@ -136,9 +137,14 @@ class FleetMission:
         for b, m in self.missions.items():
             m.s = state.boats[b]
 
-    def progress(self) -> tuple[int, int]:
-        """How far this state got: (route ids issued over all boats, stage)."""
-        return sum(s.next_route_id for s in self.s.boats.values()), self.s.stage
+    @property
+    def autostart_s(self) -> Optional[float]:
+        return self.p.planner.autostart_s
+
+    @staticmethod
+    def progress(state: FleetState) -> tuple:
+        """How far a state got: (route ids issued over all boats, stage)."""
+        return sum(s.next_route_id for s in state.boats.values()), state.stage
 
     # ------------------------------------------------------------ inputs
     @property
@@ -252,13 +258,13 @@ class FleetMission:
         takers = self._active(("survey", "survey_done"))
         if len(pts) < 2 or not takers:
             return []
-        rest = m._local(pts)
+        rest = self._local(pts)
         ends = []
         for b in takers:
             mb = self.missions[b]
             if mb.s.state == "survey" and mb.s.route is not None:
                 last = mb.s.route.waypoints[-1]
-                ends.append(mb._local([(last.lat_deg, last.lon_deg)])[0])
+                ends.append(self._local([(last.lat_deg, last.lon_deg)])[0])
             else:
                 ends.append(self.water.nearest_safe(mb._position_m()))
         out: list[tuple[str, Any]] = []
@@ -281,7 +287,7 @@ class FleetMission:
         out = []
         for i in ids:
             r = by_id[i]
-            c = self.missions[self.p.boats[0]]._local([(r.lat_deg, r.lon_deg)])[0]
+            c = self._local([(r.lat_deg, r.lon_deg)])[0]
             out.append(RegionOfInterest(r.roi_id, c, r.radius_m, r.value, r.n_sites))
         return out
 
@@ -336,7 +342,7 @@ class FleetMission:
                       float).reshape(-1, 2)
         p_fish = np.array([p for sp in sites for p in sp.p_fish], float)
         pp = self.p.planner
-        pts = self.missions[live[0]]._local(ll) if len(ll) else np.zeros((0, 2))
+        pts = self._local(ll) if len(ll) else np.zeros((0, 2))
         found = extract_rois(pts, p_fish, pp.threshold, pp.k or None, self.water, seed=self.seed,
                              value_mode=pp.value_mode, min_radius_m=pp.min_roi_radius_m)
         rois = []

@@ -132,7 +132,7 @@ class PlannerState(msgspec.Struct, kw_only=True):
     nav: Optional[NavState] = None
     battery: Optional[Battery] = None
     replans: int = 0
-    status: Optional[MissionStatus] = None  # the last one published
+    status: Optional[MissionStatus] = None  # the one in force (the last one sent)
 
 
 class Mission:
@@ -156,6 +156,20 @@ class Mission:
         self.rank, self.n_instances = rank, n_instances
         self.s = PlannerState()
         self._load_area()
+
+    # ------------------------------------------------------------- state
+    @property
+    def autostart_s(self) -> Optional[float]:
+        return self.p.autostart_s
+
+    def restore(self, state: PlannerState) -> None:
+        self.s = state
+
+    @staticmethod
+    def progress(state: PlannerState) -> tuple:
+        """How far a state got: the instance that issued more routes (or got
+        further with the same ones) planned what the boat now follows."""
+        return state.next_route_id, state.stage, state.replans
 
     # ------------------------------------------------------------ the area
     def _load_area(self) -> None:
@@ -208,8 +222,10 @@ class Mission:
         return self.s.battery.energy_wh if self.s.battery is not None else self.p.assumed_energy_wh
 
     def _status(self, t: float, detail: str = ""):
-        return ("status", MissionStatus(boat=self.boat, t=t, stage=self.s.stage,
-                                        state=self.s.state, detail=detail))
+        # Kept as the status in force: a new instance re-sends it (in_force).
+        self.s.status = MissionStatus(boat=self.boat, t=t, stage=self.s.stage,
+                                      state=self.s.state, detail=detail)
+        return ("status", self.s.status)
 
     # ------------------------------------------------------------- inputs
     @property

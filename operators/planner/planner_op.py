@@ -31,46 +31,36 @@ from oboat.operator import Input, Operator, Output, timer
 from .mission import Mission, PlannerParams, PlannerState
 
 
-class Planner(Operator):
-    Params = PlannerParams
-    State = PlannerState
-    inputs = {
-        "nav": Input("state/nav", NavState),
-        "sites": Input("habitat/sites", SitePredictions, history=True),
-        "battery": Input("sensor/battery", Battery),
-        "command": Input("cmd/mission", MissionCommand),
-    }
-    outputs = {
-        "stage1": Output("plan/stage1", StagePlan, history=1),
-        "stage2": Output("plan/stage2", StagePlan, history=1),
-        "rois": Output("plan/rois", RoiSet, history=1),
-        "route": Output("cmd/route", Route, history=1),
-        "status": Output("state/mission", MissionStatus, history=1),
-    }
+class MissionOperator(Operator):
+    """What the planner and the fleet planner share: the wiring of a mission
+    state machine (``Mission`` or ``FleetMission``) to messages.
+
+    Subclasses declare the keys and make the mission in ``new_mission``.
+    """
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        self.mission = Mission(self.params, self.boat, self.seed,
-                               rank=self.placement.index(self.host), n_instances=len(self.placement))
+        self.mission = self.new_mission(rank=self.placement.index(self.host),
+                                        n_instances=len(self.placement))
         self.rejected: dict[str, int] = {}
 
+    def new_mission(self, rank: int, n_instances: int):  # pragma: no cover - interface
+        raise NotImplementedError
+
     # ------------------------------------------------------------ state
-    def snapshot(self) -> PlannerState:
+    def snapshot(self):
         # A deep copy: the mission keeps mutating its own state afterwards.
-        return msgspec.msgpack.decode(msgspec.msgpack.encode(self.mission.s), type=PlannerState)
+        return msgspec.msgpack.decode(msgspec.msgpack.encode(self.mission.s), type=self.State)
 
-    def restore(self, state: PlannerState) -> None:
-        self.mission.s = state
+    def restore(self, state) -> None:
+        self.mission.restore(state)
 
-    def merge(self, state: PlannerState) -> None:
-        # The instance that issued more routes (or got further with the same
-        # ones) planned what the boat now follows: adopt its plan.
-        mine = self.mission.s
-        if (state.next_route_id, state.stage, state.replans) > (mine.next_route_id, mine.stage,
-                                                                 mine.replans):
-            self.log.info("adopting the other instance's plan: route %d, stage %d",
-                          state.next_route_id - 1, state.stage)
-            self.mission.s = state
+    def merge(self, state) -> None:
+        # The instance that got further planned what the boats now follow: adopt its plan.
+        if self.mission.progress(state) > self.mission.progress(self.mission.s):
+            self.log.info("%s: adopting the other instance's plan (stage %d)", self.name,
+                          state.stage)
+            self.mission.restore(state)
 
     # -------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -89,7 +79,7 @@ class Planner(Operator):
         self._maybe_autostart()
 
     def _maybe_autostart(self) -> None:
-        at = self.params.autostart_s
+        at = self.mission.autostart_s
         if at is not None and not self.mission.started and self.now() >= at:
             self._run("start", self.mission.start, self.now())
 
@@ -112,7 +102,7 @@ class Planner(Operator):
             out = fn(arg)
         except ValueError as exc:
             self.rejected[what] = self.rejected.get(what, 0) + 1
-            self.log.warning("planner: %s rejected: %s", what, exc)
+            self.log.warning("%s: %s rejected: %s", self.name, what, exc)
             return
         if out:
             self._emit(out)
@@ -123,9 +113,27 @@ class Planner(Operator):
         self.save_state()
         for name, msg in out:
             self.publish(name, msg)
-            if name == "status":
-                self.mission.s.status = msg
-        self.save_state()
+
+
+class Planner(MissionOperator):
+    Params = PlannerParams
+    State = PlannerState
+    inputs = {
+        "nav": Input("state/nav", NavState),
+        "sites": Input("habitat/sites", SitePredictions, history=True),
+        "battery": Input("sensor/battery", Battery),
+        "command": Input("cmd/mission", MissionCommand),
+    }
+    outputs = {
+        "stage1": Output("plan/stage1", StagePlan, history=1),
+        "stage2": Output("plan/stage2", StagePlan, history=1),
+        "rois": Output("plan/rois", RoiSet, history=1),
+        "route": Output("cmd/route", Route, history=1),
+        "status": Output("state/mission", MissionStatus, history=1),
+    }
+
+    def new_mission(self, rank: int, n_instances: int) -> Mission:
+        return Mission(self.params, self.boat, self.seed, rank=rank, n_instances=n_instances)
 
 
 OPERATOR = Planner

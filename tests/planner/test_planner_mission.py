@@ -71,8 +71,10 @@ def test_full_mission_protocol():
     assert sorted(h.op.mission.s.roi_done) == sorted(r.roi_id for r in plan2.rois)
     h.feed("nav", _nav(h, 900.0, r2.route_id, mode="docked", done=True, leg=len(r2.waypoints)))
     assert h.published["status"][-1].stage == 4 and h.published["status"][-1].state == "done"
-    # State saved after every change, and it round-trips through msgspec.
-    assert len(h.states) >= 6
+    # State saved on every change (stage 1, survey done, stage 2, returning,
+    # done), before what it sends, and it round-trips through msgspec.
+    assert [st.state for st in h.states] == ["survey", "survey_done", "fine_survey",
+                                             "returning", "done"]
     import msgspec
     blob = msgspec.msgpack.encode(h.states[-1])
     assert msgspec.msgpack.decode(blob, type=Planner.State).stage == 4
@@ -133,9 +135,9 @@ def test_standby_takes_over_without_duplicate_or_missing_route():
     a = Harness(Planner, PARAMS, seed=3).start()
     r1 = a.published["route"][0]
     # The active dies right after saving the planned route, before publishing it:
-    # the first saved state already holds the route.
+    # the first saved state already holds the route and its status.
     first_saved = a.states[0]
-    assert first_saved.route == r1 and not a.states[0].status
+    assert first_saved.route == r1 and first_saved.status == a.published["status"][0]
     b = Harness(Planner, PARAMS, seed=3)
     b.op.restore(first_saved)
     b.start()

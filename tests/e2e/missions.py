@@ -533,36 +533,27 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
     return Mission(path, shore_ep, "", store, store, devices)
 
 
-def fleet_plans(path: Path) -> list:
-    """Every FleetPlan in a mission file, in store order."""
+def boat_messages(path: Path, boat: str, type_name: str, since_t: float = -1.0) -> list:
+    """One boat's messages of one type in a mission file, by mission time ([] before any)."""
     from oboat import codec
-    from oboat.messages import FleetPlan
+    from oboat.messages import BY_NAME
 
     if not Path(path).exists():
         return []
     db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
     try:
-        rows = db.execute("SELECT payload FROM messages WHERE type = 'FleetPlan' "
-                          "ORDER BY id").fetchall()
+        rows = db.execute("SELECT payload FROM messages WHERE type = ? AND boat = ? AND t > ? "
+                          "ORDER BY t, id", (type_name, boat, since_t)).fetchall()
     except sqlite3.OperationalError:  # schema not created yet
         return []
     finally:
         db.close()
-    return [codec.decode(p, FleetPlan) for (p,) in rows]
-
-
-def boat_messages(path: Path, boat: str, type_name: str, since_t: float = -1.0) -> list:
-    """One boat's messages of one type in a mission file, by mission time."""
-    from oboat import codec
-    from oboat.messages import BY_NAME
-
-    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=5.0)
-    try:
-        rows = db.execute("SELECT payload FROM messages WHERE type = ? AND boat = ? AND t > ? "
-                          "ORDER BY t, id", (type_name, boat, since_t)).fetchall()
-    finally:
-        db.close()
     return [codec.decode(p, BY_NAME[type_name]) for (p,) in rows]
+
+
+def fleet_plans(path: Path) -> list:
+    """Every FleetPlan in a mission file, by mission time."""
+    return boat_messages(path, "fleet", "FleetPlan")
 
 
 @dataclass

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zenoh.ext as zext
+
 from oboat import codec
 from oboat.messages import Ping
 from oboat.testing import Collector, running, wait_until
@@ -28,8 +30,6 @@ def test_per_boat_outputs_go_under_each_messages_boat(router):
         wait_until(lambda: sum(node.errors.values()) == 1, 10, what="the refused order")
         # A late joiner on one boat gets that boat's newest order from the cache.
         late = []
-        import zenoh.ext as zext
-
         adv = zext.declare_advanced_subscriber(
             client, "oboat/b1/test/order", lambda s: late.append(codec.decode(s.payload.to_bytes())),
             history=zext.HistoryConfig(detect_late_publishers=True))

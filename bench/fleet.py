@@ -2,8 +2,9 @@
 
 Prints when the boat was stopped and declared lost (mission s), which ROIs it
 had and who took them over, how close each taker's GPS track came to each
-ROI centre, when each survivor ended, and the run's wall time and real-time
-factor. One launcher per host; the stopped host's launcher and operators are
+ROI centre, when each survivor ended, the longest gap between each boat's
+stored NavStates (what ``lost_after_s`` must exceed on this machine) and the
+run's wall time. One launcher per host; the stopped host's launcher and operators are
 killed with SIGKILL. ``python3 bench/fleet.py [--speedup 15] [--lost-after 30] [--keep DIR]``
 """
 
@@ -44,6 +45,11 @@ def main() -> int:
         taken = {i: b for b, s in final.items() if b != r.stopped for i in s.roi_ids}
         closest = {i: closest_approach_m(r.store, taken[i], rois[i], since_t=lost_t)
                    for i in before[r.stopped].roi_ids if i in taken}
+        # How far apart the boats' NavStates came (the margin lost_after_s needs).
+        gaps = {}
+        for b in final:
+            ts = [n.t for n in boat_messages(r.store, b, "NavState")]
+            gaps[b] = max((y - x for x, y in zip(ts, ts[1:])), default=float("nan"))
     con = Console()
     t = Table(title=f"fleet of {len(final)}, small lake, {args.speedup:g}x, "
                     f"lost after {args.lost_after:g} s of silence")
@@ -61,6 +67,8 @@ def main() -> int:
     t.add_row("ROIs no boat could afford", str(r.final.unassigned_rois))
     for b, (state, at) in sorted(ends.items()):
         t.add_row(f"boat {b} ended", f"{state} at {at:.0f} s")
+    for b, gap in sorted(gaps.items()):
+        t.add_row(f"boat {b}: longest gap between NavStates (mission s)", f"{gap:.1f}")
     t.add_row("shore run exit code", str(r.shore_code))
     t.add_row("wall time (s)", f"{r.wall_s:.1f}")
     con.print(t)

@@ -2,10 +2,10 @@
 
 It listens to every boat's ``state/mission`` and ``habitat/metrics`` and ends
 ``oboat run`` once each boat of the hosts being run reports ``done`` (or
-``lost``, from a fleet planner) and its
-habitat model has published its ``final`` metrics (or the mission's
-``final_wait_s`` of wall time have passed since ``done``: a mission whose
-model cannot be fitted still ends; a lost boat's model is not waited for).
+``lost``, from a fleet planner) and its habitat model has published its
+``final`` metrics (or the mission's ``final_wait_s`` of wall time have
+passed since ``done``: a mission whose model cannot be fitted still ends; a
+lost boat's model is not waited for).
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 stopped in stage 2 and its ROIs are reassigned and visited by the others.
 
 One launcher per host (as on four machines); the stopped boat's launcher and
-every operator of it are killed with SIGKILL. At 15x on 2 cores the boats'
-NavStates were seen up to 11 s of mission time apart, so a boat is lost after
-30 s of silence.
+every operator of it are killed with SIGKILL. A boat is lost after 30 s of
+silence: ``bench/fleet.py`` printed gaps of up to 11.9 s of mission time
+between a boat's NavStates at 15x on 2 cores.
 """
 
 from __future__ import annotations

@@ -202,7 +202,10 @@ class PositionHistory:
         """East/north at ``t_s`` or None when no fix is close enough."""
         if not self._t:
             return None
-        p = interpolate_positions(self._t, np.asarray(self._en), [t_s], self.max_gap_s)[0]
+        # The fixes are kept sorted: only the two around t_s matter.
+        k = bisect.bisect_right(self._t, t_s)
+        lo, hi = max(0, k - 1), k + 1
+        p = interpolate_positions(self._t[lo:hi], np.asarray(self._en[lo:hi]), [t_s], self.max_gap_s)[0]
         return None if np.isnan(p[0]) else p
 
     @property

@@ -1,10 +1,13 @@
 """Viz operator: the mission in Rerun (a headless ``.rrd`` by default, a live viewer on request).
 
-Inputs:
-    ``**`` (any catalogue message, with its key): the boat's traffic,
-    dispatched by message type (GpsFix, Heading, NavState, TruePose,
-    WaterSample, FishEvent, Battery, StagePlan, Route, RoiSet,
-    ProbabilityMap, Event; the rest is ignored).
+Inputs (each with its key, dispatched by message type):
+    sensor/gps (GpsFix), sensor/heading (Heading), state/nav (NavState),
+    sim/truth (TruePose), sensor/battery (Battery), sensor/water
+    (WaterSample), sensor/sonar and habitat/fish (FishEvent; depths and
+    pings are ignored), plan/* (StagePlan, RoiSet), cmd/route (Route),
+    habitat/map (ProbabilityMap), state/event (Event). Only the keys drawn
+    are subscribed: thruster commands and telemetry, clock ticks and the
+    rest would cost a decode each and be thrown away.
 Outputs: (none)
 Parameters: VizParams
     ``save`` (``.rrd`` path, "" = none), ``live`` (also stream to a viewer),
@@ -12,7 +15,7 @@ Parameters: VizParams
     connect), ``grpc_port``, ``lake`` (sim lake name for the outline, "" =
     none) and ``lake_seed`` (-1 = the mission seed), ``origin_lat_deg`` /
     ``origin_lon_deg`` (map origin; default the lake's, else the first fix),
-    ``track_max_points``, ``redraw_growth``, ``max_gap_s``.
+    ``track_max_points``, ``redraw_growth``, ``max_gap_s``, ``pose_period_s``.
 
 Entity tree (east/north metres, timeline ``mission`` = mission time, s):
 ``lake`` (shoreline strips, static), ``boat/pose`` (point + heading arrow),
@@ -26,14 +29,13 @@ probability), ``events`` (text log) and scalars ``water/<param>``,
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal, Optional, Union
 
 import msgspec
 import numpy as np
 import rerun as rr
 
 from oboat import messages as m
-from oboat.messages import AnyMessage
 from oboat.operator import Input, Operator
 from operators.geodesy import LocalFrame
 
@@ -72,6 +74,10 @@ class VizParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         A growing cloud/track is re-logged after growing by this fraction.
     max_gap_s : float
         A sample farther than this from a fix (mission s) is not placed.
+    pose_period_s : float
+        Mission seconds between drawings of the boat and true poses and of
+        the cross-track and battery scalars (the tracks keep every fix):
+        at every fix, drawing cost more than the rest of the viewer.
     """
 
     save: str = "out/mission.rrd"
@@ -85,6 +91,7 @@ class VizParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     track_max_points: int = 20000
     redraw_growth: float = 0.05
     max_gap_s: float = 10.0
+    pose_period_s: float = 1.0
 
     def __post_init__(self):
         if not (self.save or self.live):
@@ -102,11 +109,26 @@ class VizParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("redraw_growth must be >= 0")
         if not self.max_gap_s > 0:
             raise ValueError("max_gap_s must be > 0 s")
+        if not self.pose_period_s >= 0:
+            raise ValueError("pose_period_s must be >= 0 s")
 
 
 class Viz(Operator):
     Params = VizParams
-    inputs = {"all": Input("**", AnyMessage, with_key=True)}
+    inputs = {
+        "gps": Input("sensor/gps", m.GpsFix, with_key=True),
+        "heading": Input("sensor/heading", m.Heading, with_key=True),
+        "nav": Input("state/nav", m.NavState, with_key=True),
+        "truth": Input("sim/truth", m.TruePose, with_key=True),
+        "battery": Input("sensor/battery", m.Battery, with_key=True),
+        "water": Input("sensor/water", m.WaterSample, with_key=True),
+        "sonar": Input("sensor/sonar", Union[m.Depth, m.FishEvent, m.EchoPing], with_key=True),
+        "fish": Input("habitat/fish", m.FishEvent, with_key=True),
+        "plans": Input("plan/*", Union[m.StagePlan, m.RoiSet], with_key=True),
+        "route": Input("cmd/route", m.Route, with_key=True),
+        "map": Input("habitat/map", m.ProbabilityMap, with_key=True),
+        "event": Input("state/event", m.Event, with_key=True),
+    }
     outputs = {}
 
     def start(self):
@@ -145,6 +167,7 @@ class Viz(Operator):
         self.unplaced_dropped = 0
         self._static_done = False
         self.t_last = 0.0
+        self._drawn_t: dict[str, float] = {}  # entity -> mission time of its last throttled drawing
         self._draw_static()
 
     # ---------------------------------------------------------------- helpers
@@ -167,6 +190,14 @@ class Viz(Operator):
         self.t_last = float(t)
         self.rec.set_time("mission", duration=self.t_last)
 
+    def _due(self, path: str, t: float) -> bool:
+        """Whether the throttled entity ``path`` is to be drawn at mission time ``t``."""
+        last = self._drawn_t.get(path)
+        if last is not None and 0.0 <= t - last < self.params.pose_period_s:
+            return False
+        self._drawn_t[path] = t
+        return True
+
     def _strip(self, cloud: scene.PointCloud, path: str, rgba, radius: float):
         pts, _ = cloud.take()
         self.rec.log(path, rr.LineStrips2D([scene.decimate(pts, self.params.track_max_points)],
@@ -184,8 +215,13 @@ class Viz(Operator):
         self._at(msg.t)
         handler(msg)
 
-    def _pose(self, path: str, lat: float, lon: float, heading_deg: Optional[float], rgba):
+    on_gps = on_heading = on_nav = on_truth = on_battery = on_water = on_all
+    on_sonar = on_fish = on_plans = on_route = on_map = on_event = on_all
+
+    def _pose(self, path: str, t: float, lat: float, lon: float, heading_deg: Optional[float], rgba):
         e, n = scene.to_local(self._ensure_frame(lat, lon), lat, lon)[0]
+        if not self._due(path, t):
+            return e, n
         self.rec.log(path, rr.Points2D([[e, n]], colors=[rgba], radii=1.5))
         if heading_deg is not None:
             self.rec.log(path, rr.Arrows2D(vectors=[scene.heading_vector(heading_deg, 6.0)],
@@ -195,7 +231,7 @@ class Viz(Operator):
     def _on_GpsFix(self, msg: m.GpsFix):
         if msg.fix_quality == 0:
             return  # no fix: its position means nothing
-        e, n = self._pose("boat/pose", msg.lat_deg, msg.lon_deg, self.heading_deg, BOAT_RGBA)
+        e, n = self._pose("boat/pose", msg.t, msg.lat_deg, msg.lon_deg, self.heading_deg, BOAT_RGBA)
         self.history.add(msg.t, e, n)
         self.track.add((e, n))
         if self.track.due():
@@ -207,16 +243,18 @@ class Viz(Operator):
 
     def _on_NavState(self, msg: m.NavState):
         self.heading_deg = msg.heading_deg
-        self.rec.log("nav/cross_track_m", rr.Scalars([msg.cross_track_m]))
+        if self._due("nav/cross_track_m", msg.t):
+            self.rec.log("nav/cross_track_m", rr.Scalars([msg.cross_track_m]))
 
     def _on_TruePose(self, msg: m.TruePose):
-        e, n = self._pose("truth/pose", msg.lat_deg, msg.lon_deg, msg.heading_deg, TRUTH_RGBA)
+        e, n = self._pose("truth/pose", msg.t, msg.lat_deg, msg.lon_deg, msg.heading_deg, TRUTH_RGBA)
         self.truth_track.add((e, n))
         if self.truth_track.due():
             self._strip(self.truth_track, "truth/track", TRUTH_RGBA, 0.25)
 
     def _on_Battery(self, msg: m.Battery):
-        self.rec.log("battery/energy_wh", rr.Scalars([msg.energy_wh]))
+        if self._due("battery/energy_wh", msg.t):
+            self.rec.log("battery/energy_wh", rr.Scalars([msg.energy_wh]))
 
     def _on_WaterSample(self, msg: m.WaterSample):
         for param in scene.WATER_PARAMS:

@@ -13,6 +13,16 @@ from operators.viz.viz_op import Viz
 from tests.viz.synth_mission import make_mission
 
 
+def input_for(key: str):
+    """The viz input that subscribes to ``key`` (oboat/<boat>/...), or None."""
+    rel = key.split("/", 2)[2].split("/")
+    for name, inp in Viz.inputs.items():
+        pat = inp.key.split("/")
+        if len(pat) == len(rel) and all(a in ("*", b) for a, b in zip(pat, rel)):
+            return name
+    return None
+
+
 def _entities(path):
     rows: dict[str, int] = {}
     timelines: set[str] = set()
@@ -26,8 +36,12 @@ def test_recording_has_every_entity_of_the_tree(tmp_path):
     path = tmp_path / "out" / "m.rrd"
     msgs = make_mission(seed=1)
     h = Harness(Viz, {"save": str(path), "lake": "small", "lake_seed": 0}).start()
+    fed = 0
     for key, msg in msgs:
-        h.feed("all", msg, key)
+        if input_for(key) is not None:  # what the runtime would deliver
+            h.feed(input_for(key), msg, key)
+            fed += 1
+    assert fed == len(msgs) - sum(k.endswith(("/sim/clock", "/habitat/metrics")) for k, _ in msgs)
     h.stop()
     assert path.stat().st_size > 10_000
     rows, timelines = _entities(path)
@@ -47,14 +61,14 @@ def test_recording_has_every_entity_of_the_tree(tmp_path):
 
 def test_a_sample_before_its_fixes_waits_and_is_placed(tmp_path):
     h = Harness(Viz, {"save": str(tmp_path / "m.rrd"), "origin_lat_deg": 59.91, "origin_lon_deg": 10.75}).start()
-    h.feed("all", GpsFix(boat="b1", t=0.0, lat_deg=59.91, lon_deg=10.75), "oboat/b1/sensor/gps")
-    h.feed("all", WaterSample(boat="b1", t=1.0, ph=7.0), "oboat/b1/sensor/water")  # newer than any fix
+    h.feed("gps", GpsFix(boat="b1", t=0.0, lat_deg=59.91, lon_deg=10.75), "oboat/b1/sensor/gps")
+    h.feed("water", WaterSample(boat="b1", t=1.0, ph=7.0), "oboat/b1/sensor/water")  # newer than any fix
     assert len(h.op.samples["ph"]) == 0 and len(h.op.unplaced) == 1
-    h.feed("all", GpsFix(boat="b1", t=2.0, lat_deg=59.91 + 2e-5, lon_deg=10.75), "oboat/b1/sensor/gps")
+    h.feed("gps", GpsFix(boat="b1", t=2.0, lat_deg=59.91 + 2e-5, lon_deg=10.75), "oboat/b1/sensor/gps")
     assert len(h.op.samples["ph"]) == 1 and not h.op.unplaced
     pt = h.op.samples["ph"].points[0]
     assert pt[0] == pytest.approx(0.0, abs=1e-6) and pt[1] == pytest.approx(1.113, abs=0.01)  # half way
-    h.feed("all", GpsFix(boat="b2", t=3.0, lat_deg=0.0, lon_deg=0.0), "oboat/b2/sensor/gps")  # other boat
+    h.feed("gps", GpsFix(boat="b2", t=3.0, lat_deg=0.0, lon_deg=0.0), "oboat/b2/sensor/gps")  # other boat
     assert h.op.counts["GpsFix"] == 2
     h.stop()
 
@@ -63,6 +77,7 @@ def test_a_sample_before_its_fixes_waits_and_is_placed(tmp_path):
     ({"save": "", "live": False}, "nothing to do"), ({"origin_lat_deg": 59.0}, "both"),
     ({"origin_lat_deg": 95.0, "origin_lon_deg": 0.0}, "out of range"), ({"track_max_points": 1}, "track_max_points"),
     ({"live_mode": "tv"}, "live_mode"), ({"max_gap_s": 0}, "max_gap_s"),
+    ({"pose_period_s": -1}, "pose_period_s"),
 ])
 def test_bad_params_are_rejected(bad, match):
     with pytest.raises(Exception, match=match):
@@ -79,7 +94,7 @@ def test_live_serve_mode_also_saves(tmp_path):
     path = tmp_path / "live.rrd"
     h = Harness(Viz, {"save": str(path), "live": True, "live_mode": "serve", "grpc_port": _free_port(),
                       "origin_lat_deg": 59.91, "origin_lon_deg": 10.75}).start()
-    h.feed("all", GpsFix(boat="b1", t=0.0, lat_deg=59.91, lon_deg=10.75), "oboat/b1/sensor/gps")
+    h.feed("gps", GpsFix(boat="b1", t=0.0, lat_deg=59.91, lon_deg=10.75), "oboat/b1/sensor/gps")
     h.stop()
     assert "/boat/pose" in _entities(path)[0]
 

@@ -10,12 +10,14 @@ Inputs:
 Outputs:
     cmd/thrusters    ThrusterCommand (after every heading message; on the timer only
                      when no heading came for FALLBACK_COMMAND_S)
-    state/nav        NavState        (on the timer)
+    state/nav        NavState        (every ``nav_period_s``, and at once when the
+                     mode, route, leg, route_done or active thrusters change)
     state/event      Event           (thruster failure, failsafes, refused routes, ...)
 Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
 explicit ``geofence`` [[lat, lon], ...] and ``dock`` [lat, lon]), the thrusters
 (default: the hull's), ``pilot`` (PilotParams: gains, look-ahead, acceptance
-radius, watchdogs, low-battery threshold) and the control rate (10 Hz mission time).
+radius, watchdogs, low-battery threshold), ``nav_period_s``; the control rate is
+10 Hz mission time.
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ CONTROL_PERIOD_S = 0.1
 #: The timer sends a thruster command itself only when no heading update has
 #: for this long (mission time): watchdogs and lost sensors still reach the motors.
 FALLBACK_COMMAND_S = 0.5
+#: Slack on the periods above: ticks 0.1 s apart must not look 0.09999 s apart.
+TIME_SLACK_S = 1e-6
 
 
 class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -58,6 +62,11 @@ class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     thrusters : list of Thruster
         Hull thrusters; empty = ``operators.sim.dynamics.default_thrusters()``.
     pilot : PilotParams
+    nav_period_s : float
+        Mission seconds between NavStates. Every operator of the mission
+        listens to them (planner, stores, viewer, launcher, standbys), and
+        nothing needs the control rate: the planner follows legs, the shore
+        draws a track.
     """
 
     lake: str = "demo"
@@ -66,8 +75,11 @@ class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     dock: list[float] = []
     thrusters: list[Thruster] = []
     pilot: PilotParams = PilotParams()
+    nav_period_s: float = 0.5
 
     def __post_init__(self):
+        if not self.nav_period_s >= 0:
+            raise ValueError(f"nav_period_s must be >= 0, got {self.nav_period_s}")
         if self.geofence and (len(self.geofence) < 3 or any(len(p) != 2 for p in self.geofence)):
             raise ValueError("geofence: at least 3 [lat_deg, lon_deg] points")
         if self.dock and len(self.dock) != 2:
@@ -130,6 +142,9 @@ class PilotOperator(Operator):
             self._make_pilot(frame)
         self._pending: list = []  # messages before a frame exists (no lake, no dock)
         self._last_cmd_t = -math.inf
+        self._last_step_t = -math.inf
+        self._last_nav_t = -math.inf
+        self._last_nav_key: Optional[tuple] = None
 
     def _make_pilot(self, frame: LocalFrame) -> None:
         B = thrust_matrix(self._thrusters)
@@ -154,7 +169,7 @@ class PilotOperator(Operator):
 
     def on_heading(self, msg: Heading):
         if self._feed("heading", msg):
-            self._step(nav=False)
+            self._step(from_timer=False)
 
     def on_route(self, msg: Route):
         self._feed("route", msg)
@@ -168,7 +183,7 @@ class PilotOperator(Operator):
 
     def on_mission(self, msg: MissionCommand):
         if self._feed("mission", msg):
-            self._step(nav=False)  # pause/abort reach the motors at once
+            self._step(from_timer=False)  # pause/abort reach the motors at once
         self._flush_events()
 
     def _feed(self, name: str, msg) -> bool:
@@ -182,22 +197,31 @@ class PilotOperator(Operator):
     # ---------------------------------------------------------------- outputs
     @timer(period_s=CONTROL_PERIOD_S)
     def tick(self):
-        if self.pilot is None:
+        # A heading message's step within the last period has already run the
+        # watchdogs: stepping again would only repeat the allocation.
+        if self.pilot is None or self.now() - self._last_step_t < CONTROL_PERIOD_S - TIME_SLACK_S:
             return
-        self._step(nav=True)
+        self._step(from_timer=True)
 
-    def _step(self, nav: bool) -> None:
+    def _step(self, from_timer: bool) -> None:
         t = self.now()
         out = self.pilot.step(t)
+        self._last_step_t = t
         # Heading updates drive the commands; the timer sends one only when none
         # did for a while (watchdogs, lost sensors), so the motor link and the
         # simulator are not fed twice per control cycle.
-        if not nav or t - self._last_cmd_t >= FALLBACK_COMMAND_S:
+        if not from_timer or t - self._last_cmd_t >= FALLBACK_COMMAND_S - TIME_SLACK_S:
             self._last_cmd_t = t
             self.publish("thrust", ThrusterCommand(boat=self.boat, t=t,
                                                    thrust_n=[float(x) for x in out.thrust_n]))
-        if nav:
-            self.publish("nav", out.nav)
+        nav = out.nav
+        # What the planner and the shore act on goes out at once; the rest is a pose stream.
+        key = (nav.mode, nav.route_id, nav.leg_index, nav.route_done, tuple(nav.active_thrusters),
+               nav.reason)
+        if key != self._last_nav_key or not 0.0 <= t - self._last_nav_t < (
+                self.params.nav_period_s - TIME_SLACK_S):
+            self._last_nav_t, self._last_nav_key = t, key
+            self.publish("nav", nav)
         self._publish_events(t, out.events)
 
     def _flush_events(self) -> None:

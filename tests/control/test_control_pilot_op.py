@@ -40,13 +40,28 @@ def test_operator_follows_and_publishes():
     assert any(e.kind == "route_accepted" for e in h.published["event"])
     h.advance(1.0)
     navs = h.published["nav"]
-    assert len(navs) == 10  # 10 Hz timer
+    # The heading message's step at 0 (idle); at once when following starts (the
+    # first step with the route, 0.1); then one per nav_period_s (0.5 s).
+    assert [round(n.t, 3) for n in navs] == [0.0, 0.1, 0.6]
+    assert navs[0].mode == "idle"
     assert navs[-1].mode == "follow" and navs[-1].route_id == 1
     assert navs[-1].distance_to_go_m == pytest.approx(70.0, abs=1.0)
     thrust = h.published["thrust"][-1].thrust_n
     assert len(thrust) == 3 and thrust[2] == 0.0 and thrust[0] > 0 > thrust[1]  # surge ahead
     h.stop()
     assert h.published["thrust"][-1].thrust_n == [0.0, 0.0, 0.0]
+
+
+def test_nav_period_sets_the_nav_rate_and_the_timer_steps_only_without_heading():
+    h = make(nav_period_s=0.1)
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    h.advance(1.0)
+    assert [round(n.t, 3) for n in h.published["nav"]] == [round(0.1 * i, 3) for i in range(11)]
+    # No heading after t = 0: the timer commands the motors every FALLBACK_COMMAND_S.
+    assert [round(c.t, 3) for c in h.published["thrust"]] == [0.0, 0.5, 1.0]
+    with pytest.raises(Exception, match="nav_period_s"):
+        PilotOperator.decode_params({"geofence": FENCE, "nav_period_s": -1})
 
 
 def test_operator_refuses_outside_route_and_reports_failures():

@@ -29,7 +29,8 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from oboat.messages import HabitatModel
 
-DEFAULT_FEATURES = ("ph", "temp_c", "do_mgl", "turbidity_ntu")
+from .params import DEFAULT_FEATURES
+
 
 
 def probability(X, mean, scale, coef, intercept: float) -> np.ndarray:

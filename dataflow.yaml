@@ -33,8 +33,10 @@ operators:
 
   # Planner and habitat model: active on shore, standby on the boat.
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).
+  # A coarser stage 1 (30 m lanes) and tighter ROIs (p > 0.7, 8 clusters) leave the energy
+  # to where the fish are: docs/planner.md, "The default mission's settings".
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1],
-             with: {lake: demo, energy: {wh_per_m: 0.03}}}
+             with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8}}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
 
   # Every sample is kept on the boat and on shore.

@@ -2,9 +2,10 @@
 
 Runs, one after the other, ``oboat run`` on a copy of ``dataflow.yaml`` and
 of ``dataflows/baseline.yaml`` with the chosen lake, seed and speedup and
-fresh stores under ``out/bench/``, samples every worker's RSS (psutil, every
-0.5 s), then reads both shore stores and prints: wall and mission time, the
-real-time factor, peak RSS per operator and the boat-side total, and a
+fresh stores under ``out/bench/``, samples every worker's RSS and CPU time
+(psutil, every 0.5 s), then reads both shore stores and prints: wall and
+mission time, the real-time factor, peak RSS and CPU time per operator (and
+the launcher's), the boat-side RSS total, and a
 side-by-side table of distance, energy, samples, fish-positive samples (a
 water sample within 5 s of a FishEvent, the habitat label tolerance), their
 rate per km and the map error against the simulator's hidden truth.
@@ -63,6 +64,7 @@ class Run:
     summary: list[str] = field(default_factory=list)
     peak_rss: dict[tuple[str, str], int] = field(default_factory=dict)  # (operator, host) -> bytes
     peak_boat_sum: int = 0  # the largest simultaneous boat-side total, bytes
+    cpu_s: dict[int, tuple[tuple[str, str], float]] = field(default_factory=dict)  # pid -> (name, s)
 
 
 def _load_yaml(path: Path) -> dict:
@@ -106,11 +108,18 @@ def _worker_name(cmdline: list[str]):
     return None
 
 
+def _cpu_s(p: psutil.Process) -> float:
+    ct = p.cpu_times()
+    return ct.user + ct.system
+
+
 def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
+    """Peak RSS per worker and each process's CPU time so far (the last sample is kept)."""
     names: dict[int, tuple[str, str]] = {}
     while not stop.wait(SAMPLE_PERIOD_S):
         try:
             children = proc.children(recursive=True)
+            run.cpu_s[proc.pid] = (("launcher", "(all)"), _cpu_s(proc))
         except psutil.NoSuchProcess:
             return
         boat_sum = 0
@@ -122,9 +131,11 @@ def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
                         continue
                     names[c.pid] = name
                 rss = c.memory_info().rss
+                cpu = _cpu_s(c)
             except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                 continue
             key = names[c.pid]
+            run.cpu_s[c.pid] = (key, cpu)
             run.peak_rss[key] = max(run.peak_rss.get(key, 0), rss)
             if key[1] == BOAT_HOST:
                 boat_sum += rss
@@ -253,12 +264,24 @@ def print_runtime(run: Run, res: Result) -> None:
               "", "")
     t.add_row("exit code", str(run.exit_code), "0", _met(run.exit_code == 0))
     console.print(t)
-    r = Table(title=f"{run.tag}: peak RSS per operator process (sampled every {SAMPLE_PERIOD_S} s)")
-    for c in ("operator", "host", "peak RSS MB"):
+    cpu: dict[tuple[str, str], float] = {}
+    for name, sec in run.cpu_s.values():  # restarts of one operator add up
+        cpu[name] = cpu.get(name, 0.0) + sec
+    r = Table(title=f"{run.tag}: peak RSS and CPU time per process (sampled every {SAMPLE_PERIOD_S} s)")
+    for c in ("operator", "host", "peak RSS MB", "CPU s", "CPU s per mission s", "share of CPU"):
         r.add_column(c)
-    for (op, host), v in sorted(run.peak_rss.items(), key=lambda kv: (kv[0][1], kv[0][0])):
-        r.add_row(op, host, f"{v / 2**20:.1f}")
+    total = sum(cpu.values())
+    for (op, host) in sorted(set(run.peak_rss) | set(cpu), key=lambda k: -cpu.get(k, 0.0)):
+        sec = cpu.get((op, host), 0.0)
+        rss = run.peak_rss.get((op, host))
+        r.add_row(op, host, f"{rss / 2**20:.1f}" if rss else "", f"{sec:.1f}",
+                  f"{sec / res.mission_s:.4f}" if res.mission_s > 0 else "",
+                  f"{100 * sec / total:.1f} %" if total > 0 else "")
     console.print(r)
+    cores = total / run.wall_s if run.wall_s > 0 else float("nan")
+    console.print(f"{run.tag}: all processes used {total:.1f} CPU s in {run.wall_s:.1f} s wall "
+                  f"= {cores:.2f} cores busy on average ({psutil.cpu_count()} on this machine); "
+                  f"{total / res.mission_s:.4f} CPU s per mission s")
     if run.summary:
         console.print("launcher summary:")
         for line in run.summary:

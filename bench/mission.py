@@ -64,6 +64,7 @@ class Run:
     summary: list[str] = field(default_factory=list)
     peak_rss: dict[tuple[str, str], int] = field(default_factory=dict)  # (operator, host) -> bytes
     peak_boat_sum: int = 0  # the largest simultaneous boat-side total, bytes
+    peak_boat_pss: int = 0  # the largest simultaneous boat-side PSS total, bytes
     cpu_s: dict[int, tuple[tuple[str, str], float]] = field(default_factory=dict)  # pid -> (name, s)
 
 
@@ -122,7 +123,7 @@ def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
             run.cpu_s[proc.pid] = (("launcher", "(all)"), _cpu_s(proc))
         except psutil.NoSuchProcess:
             return
-        boat_sum = 0
+        boat_sum = boat_pss = 0
         for c in children:
             try:
                 if c.pid not in names:
@@ -130,7 +131,8 @@ def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
                     if name is None:
                         continue
                     names[c.pid] = name
-                rss = c.memory_info().rss
+                mem = c.memory_full_info()  # rss, and pss from smaps
+                rss = mem.rss
                 cpu = _cpu_s(c)
             except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                 continue
@@ -139,7 +141,9 @@ def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
             run.peak_rss[key] = max(run.peak_rss.get(key, 0), rss)
             if key[1] == BOAT_HOST:
                 boat_sum += rss
+                boat_pss += mem.pss
         run.peak_boat_sum = max(run.peak_boat_sum, boat_sum)
+        run.peak_boat_pss = max(run.peak_boat_pss, boat_pss)
 
 
 def run_mission(run: Run) -> None:
@@ -261,6 +265,10 @@ def print_runtime(run: Run, res: Result) -> None:
     t.add_row("boat-side RSS, sum of per-operator peaks", f"{boat_peaks / 2**20:.1f} MB",
               f"<= {TARGET_BOAT_RSS_MB:.0f} MB", _met(boat_peaks / 2**20 <= TARGET_BOAT_RSS_MB))
     t.add_row("boat-side RSS, peak of the simultaneous total", f"{run.peak_boat_sum / 2**20:.1f} MB",
+              "", "")
+    # RSS counts a shared library's pages in every process that maps it; PSS
+    # divides them among those processes, so its sum is the memory they occupy.
+    t.add_row("boat-side PSS, peak of the simultaneous total", f"{run.peak_boat_pss / 2**20:.1f} MB",
               "", "")
     t.add_row("exit code", str(run.exit_code), "0", _met(run.exit_code == 0))
     console.print(t)

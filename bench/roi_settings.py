@@ -30,8 +30,7 @@ sys.path.insert(0, str(ROOT))
 from oboat import dataflow  # noqa: E402
 from operators.planner.energy import budget_wh  # noqa: E402
 from operators.planner.fine import plan_fine_survey  # noqa: E402
-from operators.planner.mission import Mission  # noqa: E402
-from operators.planner.params import PlannerParams  # noqa: E402
+from operators.planner.mission import Mission, PlannerParams  # noqa: E402
 from operators.planner.roi import extract_rois  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
 from operators.sim.world import World, WorldParams  # noqa: E402

@@ -32,7 +32,27 @@ import msgspec
 import numpy as np
 from scipy.ndimage import median_filter
 
-from .params import DetectParams
+
+class DetectParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Fish-detector settings (metres and dB)."""
+
+    threshold_db: float = 10.0
+    blanking_m: float = 0.5
+    bottom_margin_m: float = 0.3
+    noise_window_m: float = 2.0
+    bottom_window_pings: int = 7
+    bottom_min_db: float = 20.0
+    min_bins: int = 2
+
+    def __post_init__(self):
+        if not self.threshold_db > 0:
+            raise ValueError(f"threshold_db must be > 0, got {self.threshold_db}")
+        if self.blanking_m < 0 or self.bottom_margin_m < 0:
+            raise ValueError("blanking_m and bottom_margin_m must be >= 0")
+        if not self.noise_window_m > 0:
+            raise ValueError(f"noise_window_m must be > 0, got {self.noise_window_m}")
+        if self.bottom_window_pings < 1 or self.min_bins < 1:
+            raise ValueError("bottom_window_pings and min_bins must be >= 1")
 
 
 class Detection(msgspec.Struct, frozen=True):

@@ -17,7 +17,7 @@ Parameters: HabitatParams (features, c, class_weight, label_tolerance_s/_m,
     detect, cv_folds, block_m, min_train, save_every, marks_csv: a CSV of
     manual marks loaded at start; marks may also arrive as
     FishEvent(source="manual") on sensor/sonar)
-State: operators.habitat.params.State (raw buffers and models), saved every
+State: operators.habitat.mission.State (raw buffers and models), saved every
     ``save_every`` water samples and on each stage change.
 
 The logic lives in :class:`operators.habitat.mission.HabitatMission`.
@@ -33,7 +33,7 @@ from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Me
 from oboat.operator import Input, Operator, Output
 
 from .labels import read_marks_csv
-from .params import HabitatParams, State
+from .mission import HabitatMission, HabitatParams, State
 
 
 class Habitat(Operator):
@@ -56,9 +56,6 @@ class Habitat(Operator):
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        # Imported on taking over: a standby holds only the light params module.
-        from .mission import HabitatMission
-
         # Built here, not in start(), so that restore() may come first.
         self.mission = HabitatMission(self.params, self.boat, seed=self.seed, log=self.log)
         self._since_save = 0

@@ -29,8 +29,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from oboat.messages import HabitatModel
 
-from .params import DEFAULT_FEATURES
-
+DEFAULT_FEATURES = ("ph", "temp_c", "do_mgl", "turbidity_ntu")
 
 
 def probability(X, mean, scale, coef, intercept: float) -> np.ndarray:

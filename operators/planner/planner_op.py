@@ -9,7 +9,7 @@ Outputs:
     plan/stage1 (StagePlan), plan/stage2 (StagePlan), plan/rois (RoiSet)
     cmd/route (Route)                stage 1 (end "hold"), stage 2 (end "dock")
     state/mission (MissionStatus)
-Parameters: :class:`operators.planner.params.PlannerParams` (survey area, lane
+Parameters: :class:`operators.planner.mission.PlannerParams` (survey area, lane
 spacing, margin, speed, k, threshold, strips, energy model, reserve, autostart;
 ``mode: lawnmower`` with ``lawnmower_spacing_m`` flies the baseline instead:
 one budget-cut fine zig-zag, see :mod:`operators.planner.baseline`).
@@ -28,7 +28,7 @@ from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, Ro
                             SitePredictions, StagePlan)
 from oboat.operator import Input, Operator, Output, timer
 
-from .params import PlannerParams, PlannerState
+from .mission import Mission, PlannerParams, PlannerState
 
 
 class MissionOperator(Operator):
@@ -132,10 +132,7 @@ class Planner(MissionOperator):
         "status": Output("state/mission", MissionStatus, history=1),
     }
 
-    def new_mission(self, rank: int, n_instances: int):
-        # Imported on taking over: a standby holds only the light params module.
-        from .mission import Mission
-
+    def new_mission(self, rank: int, n_instances: int) -> Mission:
         return Mission(self.params, self.boat, self.seed, rank=rank, n_instances=n_instances)
 
 

@@ -9,7 +9,7 @@ from oboat.harness import Harness
 from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, MissionStatus, Roi, RoiSet,
                             WaterSample)
 from operators.habitat.habitat_op import OPERATOR
-from operators.habitat.params import HabitatParams, State
+from operators.habitat.mission import HabitatParams, State
 from operators.habitat.model import HabitatClassifier
 
 from .synth import FRAME, Lake, sample_route, zigzag

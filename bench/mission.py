@@ -44,6 +44,7 @@ from operators.sim.world import World, WorldParams  # noqa: E402
 OUT = ROOT / "out" / "bench"
 LABEL_TOLERANCE_S = 5.0  # the habitat operator's default label tolerance
 SAMPLE_PERIOD_S = 0.5
+MAPS_EVERY = 10  # the boat-alone estimate reads every mapping: every 10th sample (5 s)
 BOAT_HOST = "boat-1"
 TARGET_RTF = 50.0
 TARGET_BOAT_RSS_MB = 500.0
@@ -65,6 +66,7 @@ class Run:
     peak_rss: dict[tuple[str, str], int] = field(default_factory=dict)  # (operator, host) -> bytes
     peak_boat_sum: int = 0  # the largest simultaneous boat-side total, bytes
     peak_boat_pss: int = 0  # the largest simultaneous boat-side PSS total, bytes
+    peak_boat_alone: int = 0  # the largest boat-alone estimate (see _boat_alone), bytes
     cpu_s: dict[int, tuple[tuple[str, str], float]] = field(default_factory=dict)  # pid -> (name, s)
 
 
@@ -114,10 +116,35 @@ def _cpu_s(p: psutil.Process) -> float:
     return ct.user + ct.system
 
 
+def _boat_alone(procs: list[psutil.Process]) -> int:
+    """Memory the boat-side processes would occupy on a computer of their own, bytes.
+
+    Their private pages, plus each mapped file's shared pages counted once
+    (the largest share any of them maps). On this machine PSS would instead
+    hand part of a library's pages to the shore processes that map it too.
+    """
+    private = 0
+    shared: dict[str, int] = {}
+    for p in procs:
+        try:
+            maps = p.memory_maps(grouped=True)
+        except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+            continue
+        for m in maps:
+            private += m.private_clean + m.private_dirty
+            sh = m.shared_clean + m.shared_dirty
+            if sh:
+                shared[m.path] = max(shared.get(m.path, 0), sh)
+    return private + sum(shared.values())
+
+
 def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
     """Peak RSS per worker and each process's CPU time so far (the last sample is kept)."""
     names: dict[int, tuple[str, str]] = {}
+    n_samples = 0
     while not stop.wait(SAMPLE_PERIOD_S):
+        n_samples += 1
+        boat_procs = []
         try:
             children = proc.children(recursive=True)
             run.cpu_s[proc.pid] = (("launcher", "(all)"), _cpu_s(proc))
@@ -142,8 +169,11 @@ def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
             if key[1] == BOAT_HOST:
                 boat_sum += rss
                 boat_pss += mem.pss
+                boat_procs.append(c)
         run.peak_boat_sum = max(run.peak_boat_sum, boat_sum)
         run.peak_boat_pss = max(run.peak_boat_pss, boat_pss)
+        if n_samples % MAPS_EVERY == 0:
+            run.peak_boat_alone = max(run.peak_boat_alone, _boat_alone(boat_procs))
 
 
 def run_mission(run: Run) -> None:
@@ -270,6 +300,9 @@ def print_runtime(run: Run, res: Result) -> None:
     # divides them among those processes, so its sum is the memory they occupy.
     t.add_row("boat-side PSS, peak of the simultaneous total", f"{run.peak_boat_pss / 2**20:.1f} MB",
               "", "")
+    alone = run.peak_boat_alone / 2**20
+    t.add_row(f"boat side alone: private + shared once (every {MAPS_EVERY * SAMPLE_PERIOD_S:.0f} s)",
+              f"{alone:.1f} MB", f"<= {TARGET_BOAT_RSS_MB:.0f} MB", _met(alone <= TARGET_BOAT_RSS_MB))
     t.add_row("exit code", str(run.exit_code), "0", _met(run.exit_code == 0))
     console.print(t)
     cpu: dict[tuple[str, str], float] = {}

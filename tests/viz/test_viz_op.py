@@ -112,3 +112,24 @@ def test_end_to_end_on_the_router(tmp_path, router):
         wait_until(lambda: node.received.get("oboat/b1/sensor/water", 0) >= 50, 10)
     rows, _ = _entities(path)
     assert rows.get("/water/ph", 0) >= 50
+
+
+@pytest.mark.parametrize("period_s,drawn", [(1.0, 3), (0.0, 11)])
+def test_poses_are_drawn_once_per_pose_period(tmp_path, period_s, drawn):
+    path = tmp_path / "p.rrd"
+    h = Harness(Viz, {"save": str(path), "origin_lat_deg": 59.91, "origin_lon_deg": 10.75,
+                      "pose_period_s": period_s}).start()
+    for i in range(11):  # 5 Hz for 2 s
+        h.feed("gps", GpsFix(boat="b1", t=0.2 * i, lat_deg=59.91 + i * 1e-6, lon_deg=10.75),
+               "oboat/b1/sensor/gps")
+    h.stop()
+    rows, _ = _entities(path)
+    assert rows["/boat/pose"] == drawn
+    assert len(h.op.history._t) == 11  # the track keeps every fix
+
+
+def test_only_the_drawn_keys_are_subscribed():
+    assert input_for("oboat/b1/cmd/thrusters") is None
+    assert input_for("oboat/b1/sensor/thrusters") is None
+    assert input_for("oboat/b1/sim/clock") is None
+    assert input_for("oboat/b1/plan/stage2") == "plans"

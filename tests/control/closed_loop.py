@@ -4,12 +4,14 @@ Sensors are made from the true state with seeded noise: GPS (position,
 speed over ground) at ``gps_hz``, compass heading and rate of turn at
 ``heading_hz``, ESC telemetry at ``telemetry_hz`` from
 ``operators.sim.power.esc_telemetry``. The pilot steps at ``control_hz``
-and after every GPS and heading message, like the operator.
+and after every GPS and heading message, like the operator. A command
+reaches the thrusters ``command_lag_s`` after the pilot made it.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -38,6 +40,8 @@ class SimConfig:
     course_noise_deg: float = 1.5  # at 1.5 m/s
     heading_noise_deg: float = 0.5
     rate_noise_dps: float = 0.5
+    rate_of_turn: bool = True  # False: the compass gives headings only
+    command_lag_s: float = 0.0
     current_ne_mps: tuple = (0.0, 0.0)
     seed: int = 0
 
@@ -75,6 +79,8 @@ class ClosedLoop:
         self.t = 0.0
         self.failed: set[int] = set()
         self.thrust = np.zeros(len(hull.thrusters))
+        self._sent: deque = deque()  # (t, command) not yet at the thrusters
+        self._applied = self.thrust
         self.trace = Trace()
         self.gps_on = True
         self.heading_on = True
@@ -91,6 +97,7 @@ class ClosedLoop:
     def _pilot_step(self):
         out = self.pilot.step(self.t)
         self.thrust = out.thrust_n
+        self._sent.append((self.t, self.thrust))
         self.trace.nav.append(out.nav)
         for kind, text in out.events:
             self.trace.events.append((self.t, kind, text))
@@ -117,11 +124,11 @@ class ClosedLoop:
             h = math.degrees(s.heading_rad) + self.rng.normal(0, c.heading_noise_deg)
             r = math.degrees(s.r_radps) + self.rng.normal(0, c.rate_noise_dps)
             self.pilot.on_heading(Heading(boat="b1", t=self.t, heading_deg=h % 360.0,
-                                          rate_dps=r), self.t)
+                                          rate_dps=r if c.rate_of_turn else None), self.t)
             stepped = True
         if c.telemetry_hz > 0 and self.t >= self._next["esc"]:
             self._next["esc"] += 1.0 / c.telemetry_hz
-            rpm, amps = esc_telemetry(self.thrust, self.hull, self.failed, 14.8)
+            rpm, amps = esc_telemetry(self._applied, self.hull, self.failed, 14.8)
             rpm = rpm + self.rng.normal(0, 20.0, rpm.shape)
             amps = np.maximum(0.0, amps + self.rng.normal(0, 0.02, amps.shape))
             self.pilot.on_thrusters(ThrusterStatus(boat="b1", t=self.t, rpm=list(rpm),
@@ -144,7 +151,9 @@ class ClosedLoop:
             self.trace.en.append((self.state.east_m, self.state.north_m))
             self.trace.heading.append(self.state.heading_rad)
             self.trace.thrust.append(np.array(self.thrust))
-            self.state = step_boat(self.state, self.thrust, self.hull, self.cfg.dt_s,
+            while self._sent and self._sent[0][0] <= self.t - self.cfg.command_lag_s + eps:
+                self._applied = self._sent.popleft()[1]
+            self.state = step_boat(self.state, self._applied, self.hull, self.cfg.dt_s,
                                    current_ne_mps=self.cfg.current_ne_mps, failed=self.failed)
             self.t = round(self.t + self.cfg.dt_s, 9)
             if until is not None and until(self):

@@ -129,7 +129,7 @@ class Pilot:
         self.heading_ctl = HeadingController(params.heading)
         self.speed_ctl = SpeedController(params.speed)
         self.esc = EscFailureDetector(n, params.esc)
-        self.motion = MotionFailureDetector(params.motion)
+        self.motion = MotionFailureDetector(self.B, params.motion)
         self.gps_wd = Watchdog(params.gps_hold_after_s, params.gps_stop_after_s)
         self.heading_wd = Watchdog(params.heading_hold_after_s, params.heading_stop_after_s)
         self.command_wd = Watchdog(params.command_stop_after_s, params.command_stop_after_s)
@@ -221,6 +221,10 @@ class Pilot:
             self.speed_mps = float(np.hypot(*(p - self._last_fix[1])) / (t - self._last_fix[0]))
         cog = fix.course_deg
         self.cog_rad = math.radians(cog) if cog is not None and math.isfinite(cog) else None
+        if self.cog_rad is not None and fix.speed_mps is not None and math.isfinite(fix.speed_mps):
+            # SOG/COG (Doppler) for the motion test: differenced fixes are far too noisy.
+            self.motion.velocity(t, (fix.speed_mps * math.sin(self.cog_rad),
+                                     fix.speed_mps * math.cos(self.cog_rad)))
         self._last_fix = (t, p)
         self.pos_en = p
         self.lat_deg, self.lon_deg = float(fix.lat_deg), float(fix.lon_deg)
@@ -232,9 +236,17 @@ class Pilot:
         if not math.isfinite(msg.heading_deg):
             self._drop("heading")
             return
-        self.heading_rad = math.radians(msg.heading_deg) % (2 * math.pi)
+        heading = math.radians(msg.heading_deg) % (2 * math.pi)
         rate = msg.rate_dps
         self.rate_radps = math.radians(rate) if rate is not None and math.isfinite(rate) else None
+        if self.rate_radps is not None:
+            self.motion.rate(t, self.rate_radps)
+        elif self.heading_rad is not None and self._last_heading_t is not None and \
+                t > self._last_heading_t:
+            # No rate of turn: the mean rate between two headings, at their midpoint.
+            self.motion.rate(0.5 * (t + self._last_heading_t),
+                             wrap_pi(heading - self.heading_rad) / (t - self._last_heading_t))
+        self.heading_rad = heading
         self.heading_wd.feed(t)
         self._last_heading_t = t
 
@@ -348,6 +360,7 @@ class Pilot:
             self.heading_wd.arm(t_s)
             self.command_wd.arm(t_s)
         thrust, overlay = self._control(t_s, dt)
+        self._motion_test(t_s, thrust)
         if overlay != self._overlay:
             if overlay:
                 self._event("failsafe", overlay)
@@ -513,16 +526,18 @@ class Pilot:
             self.speed_ctl.reset()
             surge = 0.0
         tau = [surge * math.cos(self.offset_rad), surge * math.sin(self.offset_rad), yaw]
-        thrust = allocate_thrust(self.B, tau, self.t_min, self.t_max, self.active)
+        return allocate_thrust(self.B, tau, self.t_min, self.t_max, self.active)
+
+    def _motion_test(self, t_s: float, thrust: np.ndarray) -> None:
+        """Log the command for the motion test; run the test while ESC telemetry is stale."""
+        if self.heading_rad is None:
+            return
+        # The test runs before the new command is logged: it applies from t_s on.
         telemetry_fresh = self._last_telemetry_t is not None and \
-            t_s - self._last_telemetry_t <= p.telemetry_timeout_s
-        # The motion test judges the rate response: only on a fresh rate
-        # (a late heading would look like a boat that does not turn).
-        rate_fresh = self.rate_radps is not None and self._last_heading_t is not None and \
-            t_s - self._last_heading_t <= p.motion.max_rate_age_s
-        if not telemetry_fresh and rate_fresh:
-            k = self.motion.update(t_s, yaw, min(-yaw_lo, yaw_hi), self.rate_radps, self.B,
-                                   thrust, self.active)
+            t_s - self._last_telemetry_t <= self.params.telemetry_timeout_s
+        if not telemetry_fresh and self.active:
+            k = self.motion.update(t_s, self.active)
             if k is not None:
-                self._thruster_failed(k, "motion: no yaw response to a saturated demand")
-        return thrust
+                self._thruster_failed(
+                    k, f"motion: lost {100 * self.motion.loss[k]:.0f} % of its thrust")
+        self.motion.command(t_s, self.heading_rad, thrust)

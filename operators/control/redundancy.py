@@ -8,11 +8,13 @@ Two detectors, both with persistence so noise does not trip them:
   timer per thruster rises with faulty samples and falls with healthy ones;
   the thruster is declared failed when it reaches ``persist_s``.
 - :class:`MotionFailureDetector` works without telemetry, from the motion
-  response: when the heading controller demands a (nearly) saturated yaw
-  moment of sign s for a whole window, a healthy boat must accelerate its
-  yaw rate in direction s (thrust and damping both help once it turns the
-  wrong way). If s times the rate change over the window is not positive,
-  the thruster that was to give most of that moment is declared failed.
+  response: a model of the hull (the pilot's: thrust matrix, mass, inertia
+  and damping) turns the measured yaw rate and velocity over ground into
+  the generalised force that acted; the residual against the commanded one
+  is fitted, over a sliding window, by a loss of one thruster's thrust
+  from some onset time (and an unknown current). The thruster whose loss
+  explains the window best, by a clear margin, and is large enough, is
+  declared failed after ``persist_s``.
 
 :func:`choose_active_set` picks the thrusters to use after a failure and
 :func:`heading_offset_rad` the heading offset that makes their facing
@@ -118,76 +120,300 @@ class EscFailureDetector:
 
 
 class MotionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Motion-response failure test.
+    """Motion-response failure test: the pilot's hull model and the decision rule.
 
     window_s : float
-        Saturated-yaw window, s.
-    saturation_ratio : float
-        |commanded yaw| / its limit above which the demand counts as saturated.
-    min_rate_gain_radps : float
-        The rate change (in the commanded direction) a healthy boat exceeds
-        over the window, rad/s.
-    max_rate_age_s : float
-        The pilot runs the test only when its yaw rate is at most this old, s.
+        Span of the sliding window the fit uses, s.
+    mass_kg : float
+        Mass plus added mass, kg, the same in surge and sway (round hull).
+    yaw_inertia_kgm2 : float
+        Yaw inertia plus added inertia, kg·m².
+    damp_lin_nspm, damp_quad_ns2pm2 : float
+        Damping force ``(lin + quad |v|) v`` on the velocity through the water
+        ``v``, N/(m/s) and N/(m/s)²: the speed feed-forward's surge model,
+        taken as isotropic (round hull).
+    yaw_damp_lin_nms, yaw_damp_quad_nms2 : float
+        Yaw damping moment ``(lin + quad |r|) r``, N·m/(rad/s) and N·m/(rad/s)².
+    rate_noise_radps, velocity_noise_mps : float
+        Noise of one yaw-rate sample and of one velocity-over-ground
+        component, rad/s and m/s: they weight the yaw and force rows.
+    loss_threshold : float
+        Fraction of its thrust (0..1] a thruster must have lost to count as failed.
+    min_evidence : float
+        How much better (in weighted squared residual, noise units) the
+        failure must explain the window than a healthy boat in an unknown current.
+    persist_s : float
+        Time (net of the time it did not) the same thruster must stay the
+        verdict to be declared failed, s.
+    max_gap_s : float
+        Samples further apart than this make no interval (a sensor dropout), s.
+    max_current_mps : float
+        Bound on the current estimate, m/s.
+    actuator_lag_s : float
+        Time from a command to its thrust (link, ESC, propeller spin-up), s:
+        the model pairs each motion with the commands this much older.
     """
 
-    window_s: float = 1.0
-    saturation_ratio: float = 0.8
-    min_rate_gain_radps: float = 0.02
-    max_rate_age_s: float = 0.5
+    window_s: float = 2.0
+    mass_kg: float = 20.0
+    yaw_inertia_kgm2: float = 1.3
+    damp_lin_nspm: float = 2.0
+    damp_quad_ns2pm2: float = 5.0
+    yaw_damp_lin_nms: float = 2.0
+    yaw_damp_quad_nms2: float = 3.0
+    rate_noise_radps: float = 0.01
+    velocity_noise_mps: float = 0.05
+    loss_threshold: float = 0.7
+    min_evidence: float = 100.0
+    persist_s: float = 0.5
+    max_gap_s: float = 0.5
+    max_current_mps: float = 1.5
+    actuator_lag_s: float = 0.0
 
     def __post_init__(self):
-        if not (self.window_s > 0 and 0 < self.saturation_ratio <= 1
-                and self.min_rate_gain_radps >= 0):
-            raise ValueError("motion detector: window_s > 0, saturation_ratio in (0, 1], "
-                             "min_rate_gain_radps >= 0")
+        for name in ("window_s", "mass_kg", "yaw_inertia_kgm2", "rate_noise_radps",
+                     "velocity_noise_mps", "persist_s", "max_gap_s", "max_current_mps"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"motion detector: {name} must be > 0, got {getattr(self, name)}")
+        for name in ("damp_lin_nspm", "damp_quad_ns2pm2", "yaw_damp_lin_nms",
+                     "yaw_damp_quad_nms2", "min_evidence", "actuator_lag_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"motion detector: {name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.loss_threshold <= 1:
+            raise ValueError("motion detector: loss_threshold must be in (0, 1]")
 
 
 class MotionFailureDetector:
-    """Detect a failed thruster from the yaw response to a saturated demand."""
+    """Detect a failed thruster from the motion response (no ESC telemetry).
 
-    def __init__(self, params: MotionParams):
+    The model (forces in the lake frame, where a uniform current is constant;
+    with equal surge and sway mass this is the body-frame model rotated)::
+
+        m dv/dt  = F_act - (dl + dq |v - c|)(v - c)
+        Iz dr/dt = N_act - (yl + yq |r|) r
+        tau_act  = sum_k (1 - loss_k) b_k T_k
+
+    with ``v`` the velocity over ground, ``c`` the current, ``r`` the yaw
+    rate, ``T`` the commanded thrust and ``b_k`` the thrust matrix columns.
+    Integrated over each interval between two samples (of the yaw rate, or
+    of the velocity from SOG/COG), momentum change plus damping impulse
+    minus commanded impulse is the residual: linear in the losses and,
+    linearised around the running estimate, in the current. Integrating
+    avoids differentiating noisy rates, and a current fitted per window
+    absorbs steady currents (and steady wind) instead of tripping the test.
+
+    Hypotheses over the window: healthy (current free), and for each active
+    thruster "lost a fraction ``loss`` in [0, 1] of its thrust from onset
+    time t0 on" (current free, t0 any row end). A failed thruster is seen
+    mostly through the yaw rows: every rim thruster makes a moment, and its
+    sign says which one is missing; the force rows tell the two apart when
+    both push the same way (in a turn). A thruster's evidence is how much
+    better (weighted sum of squares, in units of the fit's residual
+    variance, at least the noise) its hypothesis explains the window than
+    the best rival (healthy or another thruster). Evidence at least
+    ``min_evidence`` with a loss at least ``loss_threshold`` raises its
+    leaky timer, anything else lowers it; at ``persist_s`` it is declared
+    failed.
+
+    Feed :meth:`rate`, :meth:`velocity` and :meth:`command` as the data
+    come; :meth:`update` runs the test.
+    """
+
+    def __init__(self, B, params: MotionParams):
+        self.B = np.asarray(B, dtype=float)
+        if self.B.ndim != 2 or self.B.shape[0] != 3 or self.B.shape[1] < 1:
+            raise ValueError(f"thrust matrix must be 3 x N, got shape {self.B.shape}")
         self.params = params
-        self._hist: deque = deque()  # (t_s, sign, rate_radps, thrust contribution)
+        n = self.B.shape[1]
+        self.score_s = np.zeros(n)
+        #: Current estimate (east, north) m/s: the point the damping is linearised around.
+        self.current_en = np.zeros(2)
+        #: Last fit per thruster: loss of its single-fault hypothesis and its evidence.
+        self.loss = np.zeros(n)
+        self.evidence = np.zeros(n)
+        self._cmds: deque = deque()  # (t_s, thrust (N,), heading_rad), each held until the next
+        self._rate: Optional[tuple[float, float]] = None
+        self._vel: Optional[tuple[float, np.ndarray]] = None
+        self._yaw_rows: deque = deque()  # (t_end_s, dt_s, r_a, r_b, yaw impulse per thruster)
+        self._force_rows: deque = deque()  # (t_end_s, dt_s, v_a, v_b, force impulse (N, 2))
+        self._last_update_t: Optional[float] = None
 
     def reset(self) -> None:
-        self._hist.clear()
+        """Forget the fitted window and the timers (after a reconfiguration)."""
+        self._yaw_rows.clear()
+        self._force_rows.clear()
+        self.score_s[:] = 0.0
+        self.loss[:] = 0.0
+        self.evidence[:] = 0.0
+        self._last_update_t = None
 
-    def update(self, t_s: float, yaw_cmd_nm: float, yaw_limit_nm: float, rate_radps: float,
-               B, thrust_cmd_n, active: Sequence[int]) -> Optional[int]:
-        """Feed one control step; return the failed thruster index, or None.
+    # ------------------------------------------------------------------ data
+    def command(self, t_s: float, heading_rad: float, thrust_n) -> None:
+        """The thrust (N per thruster) commanded from ``t_s`` on, at this heading (rad)."""
+        thrust = np.zeros(self.B.shape[1])
+        c = np.asarray(thrust_n, dtype=float).ravel()[: thrust.size]
+        thrust[: c.size] = np.where(np.isfinite(c), c, 0.0)
+        while self._cmds and self._cmds[-1][0] >= t_s:
+            self._cmds.pop()  # a second step at the same time replaces the first
+        self._cmds.append((t_s, thrust, float(heading_rad)))
+        # Keep the command in force where the next interval can start: no
+        # earlier than one max_gap_s before now (older samples make no interval).
+        keep_from = t_s - self.params.max_gap_s - self.params.actuator_lag_s
+        while len(self._cmds) > 1 and self._cmds[1][0] <= keep_from:
+            self._cmds.popleft()
 
-        Parameters
-        ----------
-        yaw_cmd_nm, yaw_limit_nm : float
-            Commanded yaw moment and the (positive) limit it is judged against.
-        rate_radps : float
-            Measured yaw rate.
-        B : array (3, N), thrust_cmd_n : array (N,), active : indices
+    def rate(self, t_s: float, rate_radps: float) -> None:
+        """A yaw-rate sample, rad/s (+ clockwise)."""
+        if not math.isfinite(rate_radps):
+            return
+        prev, self._rate = self._rate, (t_s, float(rate_radps))
+        if prev is None or not 0 < t_s - prev[0] <= self.params.max_gap_s:
+            return
+        imp = self._impulses(prev[0], t_s)
+        if imp is not None:
+            self._yaw_rows.append((t_s, t_s - prev[0], prev[1], float(rate_radps), imp[0]))
+        self._prune(t_s)
+
+    def velocity(self, t_s: float, v_en) -> None:
+        """A velocity over ground (east, north) m/s."""
+        v = np.asarray(v_en, dtype=float).reshape(2)
+        if not np.all(np.isfinite(v)):
+            return
+        prev, self._vel = self._vel, (t_s, v)
+        if prev is None or not 0 < t_s - prev[0] <= self.params.max_gap_s:
+            return
+        imp = self._impulses(prev[0], t_s)
+        if imp is not None:
+            self._force_rows.append((t_s, t_s - prev[0], prev[1], v, imp[1]))
+        self._prune(t_s)
+
+    def _impulses(self, a: float, b: float):
+        """Impulse per thruster over [a, b] of the commands then in effect (``actuator_lag_s``
+        earlier): yaw (N,) N·m·s, force (N, 2) N·s (east, north)."""
+        a -= self.params.actuator_lag_s
+        b -= self.params.actuator_lag_s
+        if not self._cmds or self._cmds[0][0] > a + 1e-9:
+            return None  # the command at the start of the interval is not known
+        ts = np.array([c[0] for c in self._cmds])
+        ends = np.append(ts[1:], np.inf)
+        overlap = np.clip(np.minimum(ends, b) - np.maximum(ts, a), 0.0, None)
+        w = overlap[:, None] * np.array([c[1] for c in self._cmds])  # N·s per segment
+        hd = np.array([c[2] for c in self._cmds])[:, None]
+        s, c = np.sin(hd), np.cos(hd)
+        bx, by = self.B[0][None, :], self.B[1][None, :]
+        # Body (bow, starboard) to the lake's (east, north) at each segment's heading.
+        east = ((bx * s + by * c) * w).sum(axis=0)
+        north = ((bx * c - by * s) * w).sum(axis=0)
+        return self.B[2] * w.sum(axis=0), np.stack([east, north], axis=1)
+
+    def _prune(self, t_s: float) -> None:
+        start = t_s - self.params.window_s
+        for rows in (self._yaw_rows, self._force_rows):
+            while rows and rows[0][0] - rows[0][1] < start - 1e-9:
+                rows.popleft()
+
+    def _window_full(self, t_s: float) -> bool:
+        """Do the rows span the window (to one sample gap)?"""
+        starts = [rows[0][0] - rows[0][1] for rows in (self._yaw_rows, self._force_rows) if rows]
+        return bool(starts) and t_s - min(starts) >= self.params.window_s - self.params.max_gap_s
+
+    # ------------------------------------------------------------------- fit
+    def _damping(self, v):
+        """Damping force (m, 2) and its Jacobian (m, 2, 2) at water velocities ``v`` (m, 2)."""
+        p = self.params
+        sp = np.hypot(v[:, 0], v[:, 1])
+        k = p.damp_lin_nspm + p.damp_quad_ns2pm2 * sp
+        f = k[:, None] * v
+        outer = v[:, :, None] * v[:, None, :] / np.maximum(sp, 1e-9)[:, None, None]
+        jac = k[:, None, None] * np.eye(2)[None] + p.damp_quad_ns2pm2 * outer
+        return f, jac
+
+    def _system(self):
+        """Weighted rows: residual y, loss regressors (rows x N), current regressors
+        (rows x 2) and each row's end time."""
+        p = self.params
+        n = self.B.shape[1]
+        ys, phis, psis, ends = [], [], [], []
+        if self._yaw_rows:
+            t_end = np.array([r[0] for r in self._yaw_rows])
+            dt = np.array([r[1] for r in self._yaw_rows])
+            ra = np.array([r[2] for r in self._yaw_rows])
+            rb = np.array([r[3] for r in self._yaw_rows])
+            iz = np.array([r[4] for r in self._yaw_rows])
+            damp = 0.5 * dt * sum((p.yaw_damp_lin_nms + p.yaw_damp_quad_nms2 * np.abs(r)) * r
+                                  for r in (ra, rb))
+            w = 1.0 / (math.sqrt(2.0) * p.yaw_inertia_kgm2 * p.rate_noise_radps)
+            ys.append(w * (p.yaw_inertia_kgm2 * (rb - ra) + damp - iz.sum(axis=1)))
+            phis.append(-w * iz)
+            psis.append(np.zeros((dt.size, 2)))
+            ends.append(t_end)
+        if self._force_rows:
+            t_end = np.array([r[0] for r in self._force_rows])
+            dt = np.array([r[1] for r in self._force_rows])
+            va = np.array([r[2] for r in self._force_rows])
+            vb = np.array([r[3] for r in self._force_rows])
+            iw = np.array([r[4] for r in self._force_rows])  # (m, N, 2)
+            fa, ja = self._damping(va - self.current_en)
+            fb, jb = self._damping(vb - self.current_en)
+            w = 1.0 / (math.sqrt(2.0) * p.mass_kg * p.velocity_noise_mps)
+            y = p.mass_kg * (vb - va) + 0.5 * dt[:, None] * (fa + fb) - iw.sum(axis=1)
+            ys.append(w * y.reshape(-1))
+            phis.append(-w * iw.transpose(0, 2, 1).reshape(-1, n))
+            psis.append(w * (0.5 * dt[:, None, None] * (ja + jb)).reshape(-1, 2))
+            ends.append(np.repeat(t_end, 2))
+        return np.concatenate(ys), np.vstack(phis), np.vstack(psis), np.concatenate(ends)
+
+    def update(self, t_s: float, active: Sequence[int]) -> Optional[int]:
+        """Run the test at ``t_s``; return the thruster newly declared failed, or None.
+
+        For each active thruster and each onset time in the window (row ends),
+        the loss (from the onset on, in [0, 1]) and the current are fitted in
+        closed form: with the current profiled out, the weighted sum of
+        squares is ``S0 - 2 l beta + l^2 alpha``, so the best loss is
+        ``beta / alpha`` clipped to [0, 1].
         """
         p = self.params
-        if not (yaw_limit_nm > 0 and math.isfinite(rate_radps)) or \
-                abs(yaw_cmd_nm) < p.saturation_ratio * yaw_limit_nm:
-            self._hist.clear()
+        dt = 0.0 if self._last_update_t is None else \
+            min(max(t_s - self._last_update_t, 0.0), p.max_gap_s)
+        self._last_update_t = t_s
+        act = [int(k) for k in active]
+        self._prune(t_s)
+        # A part-filled window (after a start, a reconfiguration or a sensor
+        # gap) has too few rows: a turn's transient could pass for a failure.
+        if not act or not self._window_full(t_s):
             return None
-        s = 1.0 if yaw_cmd_nm > 0 else -1.0
-        if self._hist and self._hist[0][1] != s:
-            self._hist.clear()
-        contrib = s * np.asarray(B, dtype=float)[2] * np.asarray(thrust_cmd_n, dtype=float)
-        self._hist.append((t_s, s, rate_radps, contrib))
-        while self._hist and t_s - self._hist[0][0] > p.window_s:
-            self._hist.popleft()
-        t0, _, r0, _ = self._hist[0]
-        if t_s - t0 < p.window_s * 0.999 - 1e-9:
-            return None
-        # Under a sustained saturated demand a healthy boat's rate moves towards s.
-        if s * (rate_radps - r0) > p.min_rate_gain_radps:
-            return None
-        total = np.mean([h[3] for h in self._hist], axis=0)
-        act = list(active)
-        culprit = act[int(np.argmax(total[act]))]
-        self._hist.clear()
-        return int(culprit)
+        y, phi, psi, ends = self._system()
+        P = psi.T @ psi + 1e-9 * np.eye(2)  # no force rows: no current to fit
+        q = psi.T @ y
+        Pq = np.linalg.solve(P, q)
+        ssr0 = float(y @ y - q @ Pq)
+        onsets = np.unique(ends) - 1e-9
+        after = ends[None, :] > onsets[:, None]  # (onsets, rows)
+        fits = {}
+        for k in act:
+            mphi = after * phi[:, k][None, :]
+            b = mphi @ psi
+            Pb = np.linalg.solve(P, b.T).T
+            alpha = (mphi * mphi).sum(axis=1) - (b * Pb).sum(axis=1)
+            beta = mphi @ y - b @ Pq
+            loss = np.clip(beta / np.maximum(alpha, 1e-12), 0.0, 1.0)
+            ssr = ssr0 - 2.0 * loss * beta + loss * loss * alpha
+            j = int(np.argmin(ssr))
+            fits[k] = (float(loss[j]), float(ssr[j]), Pq - loss[j] * Pb[j])
+        best = min(fits, key=lambda k: fits[k][1])
+        c = self.current_en + fits[best][2]
+        speed = float(np.hypot(*c))
+        self.current_en = c * min(1.0, p.max_current_mps / speed) if speed > 0 else c
+        s2 = max(1.0, fits[best][1] / max(1, y.size - 4))
+        for k in act:
+            rival = min([ssr0] + [fits[j][1] for j in act if j != k])
+            self.loss[k] = fits[k][0]
+            self.evidence[k] = (rival - fits[k][1]) / s2
+            verdict = self.loss[k] >= p.loss_threshold and self.evidence[k] >= p.min_evidence
+            self.score_s[k] = max(0.0, self.score_s[k] + (dt if verdict else -dt))
+            if self.score_s[k] >= p.persist_s:
+                return k
+        return None
 
 
 def set_capability(B, t_min_n, t_max_n, active: Sequence[int], prefer_rad: float = 0.0

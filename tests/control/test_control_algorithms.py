@@ -10,8 +10,10 @@ from operators.control.allocation import allocate_thrust, facing_direction, yaw_
 from operators.control.failsafe import Geofence, Watchdog, battery_low
 from operators.control.los import LosGuidance, LosParams
 from operators.control.pid import HeadingController, HeadingGains, SpeedController, SpeedGains, wrap_pi
-from operators.control.redundancy import (EscFailureDetector, EscParams, choose_active_set)
-from operators.sim.dynamics import default_thrusters, pair_direction_deg, thrust_matrix
+from operators.control.redundancy import (EscFailureDetector, EscParams, MotionFailureDetector,
+                                          MotionParams, choose_active_set)
+from operators.sim.dynamics import (BoatState, HullParams, default_thrusters, ground_velocity_ne,
+                                    pair_direction_deg, step_boat, thrust_matrix)
 
 B3 = thrust_matrix(default_thrusters())
 
@@ -199,6 +201,71 @@ def test_esc_detector_persistence_and_noise():
             break
         t += 0.2
     assert found_at is not None
+
+
+def motion_open_loop(fail=None, fail_t=10.0, current_ne=(0.3, 0.2), duration_s=20.0,
+                     params=MotionParams(), seed=0):
+    """The simulated hull driven open loop (pair [0, 1] pushing ahead and a slow
+    weave) with the compass at 10 Hz and SOG/COG at 5 Hz feeding the detector.
+
+    Returns the detector, (t, thruster) of the first failure declared (or None)
+    and the current estimates (t, east, north) after each update."""
+    rng = np.random.default_rng(seed)
+    hull = HullParams()
+    det = MotionFailureDetector(B3, params)
+    state = BoatState()
+    dt = 0.05
+    currents = []
+    for i in range(int(round(duration_s / dt))):
+        t = i * dt
+        if i % 2 == 0:
+            det.rate(t, state.r_radps + rng.normal(0, 0.0087))
+        if i % 4 == 0:
+            vn, ve = ground_velocity_ne(state)
+            det.velocity(t, (ve + rng.normal(0, 0.04), vn + rng.normal(0, 0.04)))
+        if i % 2 == 0:
+            k = det.update(t, [0, 1])
+            currents.append((t, *det.current_en))
+            if k is not None:
+                return det, (t, k), np.array(currents)
+        common = 3.0 * math.sin(0.6 * t)
+        thrust = [7.0 + common, -7.0 + common, 0.0]  # within the limits [-10, 20] N
+        det.command(t, state.heading_rad + rng.normal(0, 0.0087), thrust)
+        failed = {fail} if fail is not None and t >= fail_t else set()
+        state = step_boat(state, thrust, hull, dt, current_ne_mps=current_ne, failed=failed)
+    return det, None, np.array(currents)
+
+
+def test_motion_detector_healthy_hull_in_a_current_learns_the_current():
+    _, found, currents = motion_open_loop()
+    assert found is None
+    # One window's estimate is noisy (~0.06 m/s); its mean over the last 10 s is not.
+    late = currents[currents[:, 0] > 10.0, 1:]
+    assert late.mean(axis=0) == pytest.approx([0.2, 0.3], abs=0.03)  # (east, north)
+
+
+@pytest.mark.parametrize("thruster", [0, 1])
+def test_motion_detector_names_the_failed_thruster_quickly(thruster):
+    det, found, _ = motion_open_loop(fail=thruster, fail_t=10.0)
+    assert found is not None and found[1] == thruster
+    assert 0.0 < found[0] - 10.0 <= 1.0
+    assert det.loss[thruster] >= 0.9
+
+
+def test_motion_detector_judges_only_a_full_window():
+    # Failed from the start: nothing is said before the window is full.
+    det, found, _ = motion_open_loop(fail=1, fail_t=0.0, duration_s=5.0)
+    assert found is not None and found[1] == 1
+    assert det.params.window_s - det.params.max_gap_s <= found[0] <= det.params.window_s + 1.0
+
+
+def test_motion_params_validation():
+    with pytest.raises(ValueError):
+        MotionParams(window_s=0.0)
+    with pytest.raises(ValueError):
+        MotionParams(loss_threshold=1.5)
+    with pytest.raises(ValueError):
+        MotionParams(actuator_lag_s=-0.1)
 
 
 # ----------------------------------------------------------------- failsafes

@@ -8,6 +8,8 @@ from shapely.geometry import Point
 
 from oboat.messages import Battery, MissionCommand
 from operators.control.failsafe import Geofence
+from operators.control.pilot import PilotParams
+from operators.control.redundancy import MotionParams
 from tests.control.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,
                                        min_pass_distance, zigzag_en)
 
@@ -40,23 +42,36 @@ def test_ilos_cross_current_rms_at_most_1m():
     assert nav_speed > 1.2
 
 
-def test_thruster_failure_detected_rotated_and_route_completed():
-    fail_t = 60.0
+#: The pair the pilot moves to when a thruster of [0, 1] fails, and the body angle it faces.
+NEW_PAIR = {0: ([1, 2], -60.0), 1: ([0, 2], 60.0)}
 
+
+def fail_mid_route(thruster: int, cfg: SimConfig, fail_t: float = 60.0,
+                   params: PilotParams = PilotParams()):
+    """Follow the zig-zag; ``thruster`` gives no thrust from ``fail_t`` on."""
     def hook(c):
         if c.t >= fail_t and not c.failed:
-            c.failed.add(1)
+            c.failed.add(thruster)
 
-    cl, wps = follow_zigzag(SimConfig(current_ne_mps=(0.1, 0.0), seed=2), hook=hook)
-    ev = [(t, k) for t, k, _ in cl.trace.events if k == "thruster_failure"]
-    assert ev and ev[0][0] - fail_t <= 2.0
-    assert cl.pilot.active == [0, 2]
+    wps = zigzag_en()
+    cl = ClosedLoop(params=params, cfg=cfg, start_en=START)
+    cl.pilot.on_route(cl.route(wps), 0.0)
+    cl.run(900.0, until=lambda c: c.pilot.route_done, hook=hook)
+    return cl, wps
+
+
+def assert_failure_handled(cl, wps, thruster: int, fail_t: float) -> float:
+    """One failure, the right one, reconfigured and rotated, route done; returns the delay (s)."""
+    ev = [(t, text) for t, k, text in cl.trace.events if k == "thruster_failure"]
+    assert len(ev) == 1 and ev[0][1].startswith(f"thruster {thruster} failed"), ev
+    det = ev[0][0]
+    pair, facing_deg = NEW_PAIR[thruster]
+    assert cl.pilot.active == pair
     offset = cl.pilot.offset_rad
-    assert math.degrees(offset) == pytest.approx(60.0, abs=1e-6)
+    assert math.degrees(offset) == pytest.approx(facing_deg, abs=1e-6)
     # Heading recovered: within 10 s of detection the hull points (course - offset) within 15 deg
     # and stays there, measured against the track direction.
     t, en, hdg, _ = cl.trace.arrays()
-    det = ev[0][0]
     sel = (t > det + 10.0) & (t < det + 20.0)
     vel = np.gradient(en[sel], axis=0)
     course = np.arctan2(vel[:, 0], vel[:, 1])
@@ -64,7 +79,82 @@ def test_thruster_failure_detected_rotated_and_route_completed():
     assert np.median(err) < 15.0
     assert cl.pilot.route_done
     assert np.all(min_pass_distance(cl.trace, wps) <= 3.0)
-    assert all(n.active_thrusters == [0, 2] for n in cl.trace.nav if n.t > det + 0.01)
+    assert all(n.active_thrusters == pair for n in cl.trace.nav if n.t > det + 0.01)
+    return det - fail_t
+
+
+def test_thruster_failure_detected_rotated_and_route_completed():
+    cl, wps = fail_mid_route(1, SimConfig(current_ne_mps=(0.1, 0.0), seed=2))
+    assert assert_failure_handled(cl, wps, 1, 60.0) <= 2.0
+
+
+@pytest.mark.parametrize("thruster", [0, 1])
+def test_motion_detects_either_thruster_without_telemetry(thruster):
+    cl, wps = fail_mid_route(thruster, SimConfig(current_ne_mps=(0.2, 0.0), seed=2,
+                                                 telemetry_hz=0.0))
+    assert 0.0 < assert_failure_handled(cl, wps, thruster, 60.0) <= 1.0
+    assert "motion" in [text for _, k, text in cl.trace.events if k == "thruster_failure"][0]
+
+
+def test_motion_detector_with_a_known_command_lag():
+    params = PilotParams(motion=MotionParams(actuator_lag_s=0.2))
+    cl, wps = fail_mid_route(1, SimConfig(current_ne_mps=(0.2, 0.0), seed=3, telemetry_hz=0.0,
+                                          command_lag_s=0.2), params=params)
+    assert 0.0 < assert_failure_handled(cl, wps, 1, 60.0) <= 1.2
+
+
+def test_motion_detector_from_heading_differences():
+    # No rate of turn from the compass: the rate is differenced headings, 10x noisier.
+    cl, wps = fail_mid_route(1, SimConfig(current_ne_mps=(0.2, 0.0), seed=2, telemetry_hz=0.0,
+                                          rate_of_turn=False))
+    assert 0.0 < assert_failure_handled(cl, wps, 1, 60.0) <= 5.0
+
+
+def healthy_motion_watch(cl):
+    """A hook recording, every step, the strongest failure case the motion test made."""
+    worst = {"evidence": 0.0}
+
+    def hook(c):
+        m = c.pilot.motion
+        strong = m.loss >= m.params.loss_threshold
+        if strong.any():
+            worst["evidence"] = max(worst["evidence"], float(m.evidence[strong].max()))
+    return worst, hook
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_motion_no_false_detection_zigzag_in_cross_current(seed):
+    wps = zigzag_en()
+    cl = ClosedLoop(cfg=SimConfig(current_ne_mps=(0.3, 0.0), seed=seed, telemetry_hz=0.0),
+                    start_en=START)
+    cl.pilot.on_route(cl.route(wps), 0.0)
+    worst, hook = healthy_motion_watch(cl)
+    currents = []
+
+    def watch(c):
+        hook(c)
+        currents.append(c.pilot.motion.current_en.copy())
+
+    cl.run(900.0, until=lambda c: c.pilot.route_done, hook=watch)
+    assert cl.pilot.route_done and cl.pilot.active == [0, 1]
+    assert not [k for _, k, _ in cl.trace.events if k == "thruster_failure"]
+    # Far from the threshold (measured under 10 against 100), not just under it.
+    assert worst["evidence"] < cl.pilot.params.motion.min_evidence / 4
+    # The current it fitted is the one that flows (north, 0.3 m/s).
+    assert np.mean(currents[len(currents) // 4:], axis=0) == pytest.approx([0.0, 0.3], abs=0.05)
+
+
+def test_motion_no_false_detection_through_speed_changes():
+    wps = zigzag_en()
+    cl = ClosedLoop(cfg=SimConfig(current_ne_mps=(0.4, 0.0), seed=3, telemetry_hz=0.0),
+                    start_en=START)
+    worst, hook = healthy_motion_watch(cl)
+    for route_id, speed in enumerate((1.5, 0.6, 2.0, 1.0, 1.8), start=1):
+        cl.pilot.on_route(cl.route(wps, route_id=route_id, speed_mps=speed), cl.t)
+        cl.run(25.0, hook=hook)
+    assert cl.pilot.active == [0, 1]
+    assert not [k for _, k, _ in cl.trace.events if k == "thruster_failure"]
+    assert worst["evidence"] < cl.pilot.params.motion.min_evidence / 4
 
 
 @pytest.mark.parametrize("signal", ["gps", "heading"])

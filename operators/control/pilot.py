@@ -19,6 +19,7 @@ resumes when the cause clears).
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Optional
 
 import msgspec
@@ -144,6 +145,7 @@ class Pilot:
         self.heading_rad: Optional[float] = None
         self.rate_radps: Optional[float] = None
         self.cog_rad: Optional[float] = None
+        self._headings: deque = deque()  # (t, heading rad) for a rate when the compass has none
         self._last_fix: Optional[tuple[float, np.ndarray]] = None
         # Mission
         self.mode = "idle"
@@ -241,14 +243,24 @@ class Pilot:
         self.rate_radps = math.radians(rate) if rate is not None and math.isfinite(rate) else None
         if self.rate_radps is not None:
             self.motion.rate(t, self.rate_radps)
-        elif self.heading_rad is not None and self._last_heading_t is not None and \
-                t > self._last_heading_t:
-            # No rate of turn: the mean rate between two headings, at their midpoint.
-            self.motion.rate(0.5 * (t + self._last_heading_t),
-                             wrap_pi(heading - self.heading_rad) / (t - self._last_heading_t))
+        else:
+            self._rate_from_headings(t, heading)
         self.heading_rad = heading
         self.heading_wd.feed(t)
         self._last_heading_t = t
+
+    def _rate_from_headings(self, t: float, heading: float) -> None:
+        """No rate of turn: the motion test gets the mean rate over the newest
+        ``motion.heading_baseline_s`` of headings, at its midpoint (over one
+        compass period the differenced noise would swamp it)."""
+        m = self.params.motion
+        hist = self._headings
+        hist.append((t, heading))
+        while len(hist) > 1 and t - hist[1][0] >= m.heading_baseline_s - 1e-9:
+            hist.popleft()
+        t0, h0 = hist[0]
+        if t0 < t <= t0 + m.heading_baseline_s + m.max_gap_s:
+            self.motion.rate(0.5 * (t0 + t), wrap_pi(heading - h0) / (t - t0))
 
     def on_route(self, route: Route, t_s: Optional[float] = None) -> None:
         """A new route: accepted (follow), or refused with an event saying why."""

@@ -152,6 +152,9 @@ class MotionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     actuator_lag_s : float
         Time from a command to its thrust (link, ESC, propeller spin-up), s:
         the model pairs each motion with the commands this much older.
+    heading_baseline_s : float
+        Without a rate of turn from the compass, the pilot gives the mean
+        rate over at least this span of headings, s.
     """
 
     window_s: float = 2.0
@@ -169,10 +172,12 @@ class MotionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_gap_s: float = 0.5
     max_current_mps: float = 1.5
     actuator_lag_s: float = 0.0
+    heading_baseline_s: float = 0.2
 
     def __post_init__(self):
         for name in ("window_s", "mass_kg", "yaw_inertia_kgm2", "rate_noise_radps",
-                     "velocity_noise_mps", "persist_s", "max_gap_s", "max_current_mps"):
+                     "velocity_noise_mps", "persist_s", "max_gap_s", "max_current_mps",
+                     "heading_baseline_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"motion detector: {name} must be > 0, got {getattr(self, name)}")
         for name in ("damp_lin_nspm", "damp_quad_ns2pm2", "yaw_damp_lin_nms",

@@ -104,10 +104,10 @@ def test_motion_detector_with_a_known_command_lag():
 
 
 def test_motion_detector_from_heading_differences():
-    # No rate of turn from the compass: the rate is differenced headings, 10x noisier.
+    # No rate of turn from the compass: the rate is differenced headings (0.2 s apart), noisier.
     cl, wps = fail_mid_route(1, SimConfig(current_ne_mps=(0.2, 0.0), seed=2, telemetry_hz=0.0,
                                           rate_of_turn=False))
-    assert 0.0 < assert_failure_handled(cl, wps, 1, 60.0) <= 5.0
+    assert 0.0 < assert_failure_handled(cl, wps, 1, 60.0) <= 2.5
 
 
 def healthy_motion_watch(cl):

@@ -1,12 +1,20 @@
-"""Pilot benchmark: LOS vs integral LOS in cross currents, and the pure pilot's step time.
+"""Pilot benchmark: LOS vs integral LOS in cross currents, thruster failure
+detection (ESC telemetry vs the motion test), and the pure pilot's step time.
 
-Run: python3 bench/control.py
+Run: python3 bench/control.py [tracking|failures|step]  (default: all three)
 
 The boat (operators.sim.dynamics) follows a 60 m x 40 m zig-zag (10 m
 spacing) at 1.5 m/s with noisy GPS (0.3 m, 5 Hz) and compass (0.5 deg,
 10 Hz); the current flows north, across the east-west legs. Cross-track
 error is the true track's distance from the straight legs, leaving out 8 m
 around each waypoint (the corners).
+
+Failures: a thruster of the active pair gives no thrust from a time on
+(six times from 30 s to 155 s: legs and corners, one seed each) in a
+0.2 m/s cross current. Delay is from the failure to the pilot's
+``thruster_failure`` event. Healthy runs (no failure) count false
+detections: the zig-zag in 0.0-0.4 m/s currents and a run whose route
+speed changes every 25 s.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from rich.console import Console
 from rich.table import Table
@@ -24,6 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from operators.control.failsafe import Geofence  # noqa: E402
 from operators.control.los import LosParams  # noqa: E402
 from operators.control.pilot import PilotParams  # noqa: E402
+from operators.control.redundancy import MotionParams  # noqa: E402
+from operators.sim.dynamics import HullParams  # noqa: E402
 from tests.control.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,  # noqa: E402
                                        min_pass_distance, zigzag_en)
 
@@ -65,6 +76,143 @@ def bench_tracking(console: Console) -> None:
     console.print(f"ILOS gain sigma = {sigma} m/s, look-ahead {PilotParams().los.lookahead_m} m")
 
 
+FAIL_TIMES = (30.0, 55.0, 80.0, 105.0, 130.0, 155.0)
+HEALTHY_CURRENTS = (0.0, 0.2, 0.3, 0.4)
+HEALTHY_SEEDS = (0, 1)
+SPEED_STEPS = (1.5, 0.6, 2.0, 1.0, 1.8)
+#: (name, SimConfig overrides, motion parameters): the ESC row has telemetry, the others none.
+DETECTORS = (
+    ("ESC telemetry, 5 Hz", {}, MotionParams()),
+    ("motion", {"telemetry_hz": 0.0}, MotionParams()),
+    ("motion, heading differences only", {"telemetry_hz": 0.0, "rate_of_turn": False},
+     MotionParams()),
+    ("motion, 0.2 s command lag not modelled", {"telemetry_hz": 0.0, "command_lag_s": 0.2},
+     MotionParams()),
+    ("motion, 0.2 s command lag modelled", {"telemetry_hz": 0.0, "command_lag_s": 0.2},
+     MotionParams(actuator_lag_s=0.2)),
+)
+#: Simulated hulls unlike the one the pilot's motion model describes.
+HULL_ERRORS = (
+    ("mass +25 %", {"mass_kg": 18.75}),
+    ("mass -25 %", {"mass_kg": 11.25}),
+    ("yaw inertia +40 %", {"inertia_kgm2": 1.68}),
+    ("yaw inertia -40 %", {"inertia_kgm2": 0.72}),
+    ("surge/sway damping +30 %", {"damp_lin_surge_nspm": 2.6, "damp_quad_surge_ns2pm2": 6.5,
+                                  "damp_lin_sway_nspm": 2.6, "damp_quad_sway_ns2pm2": 6.5}),
+    ("surge/sway damping -30 %", {"damp_lin_surge_nspm": 1.4, "damp_quad_surge_ns2pm2": 3.5,
+                                  "damp_lin_sway_nspm": 1.4, "damp_quad_sway_ns2pm2": 3.5}),
+    ("yaw damping +50 %", {"damp_lin_yaw_nms": 3.0, "damp_quad_yaw_nms2": 4.5}),
+    ("yaw damping -50 %", {"damp_lin_yaw_nms": 1.0, "damp_quad_yaw_nms2": 1.5}),
+)
+
+
+def _detections(cl):
+    return [(t, text) for t, k, text in cl.trace.events if k == "thruster_failure"]
+
+
+def _failure_run(cfg_kw, motion, thruster, fail_t, seed, hull=HullParams()):
+    """(delay s or None, right thruster named first, route done) of one failure mid-route."""
+    cfg = SimConfig(current_ne_mps=(0.2, 0.0), seed=seed, **cfg_kw)
+    cl = ClosedLoop(params=PilotParams(motion=motion), cfg=cfg, start_en=START, hull=hull)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+
+    def hook(c):
+        if c.t >= fail_t and not c.failed:
+            c.failed.add(thruster)
+
+    cl.run(900.0, until=lambda c: c.pilot.route_done, hook=hook)
+    ev = _detections(cl)
+    if not ev:
+        return None, False, cl.pilot.route_done
+    return ev[0][0] - fail_t, ev[0][1].startswith(f"thruster {thruster} "), cl.pilot.route_done
+
+
+def _healthy_run(cfg_kw, motion, current_mps, seed, speeds=(1.5,), hull=HullParams()):
+    """(false detections, simulated s, strongest evidence at a loss >= threshold) of a healthy run.
+
+    One speed: the zig-zag to its end; several: the route re-sent at each for 25 s."""
+    cfg = SimConfig(current_ne_mps=(current_mps, 0.0), seed=seed, **cfg_kw)
+    cl = ClosedLoop(params=PilotParams(motion=motion), cfg=cfg, start_en=START, hull=hull)
+    worst = [0.0]
+
+    def hook(c):
+        m = c.pilot.motion
+        strong = m.loss >= m.params.loss_threshold
+        if strong.any():
+            worst[0] = max(worst[0], float(m.evidence[strong].max()))
+
+    if len(speeds) == 1:
+        cl.pilot.on_route(cl.route(zigzag_en(), speed_mps=speeds[0]), 0.0)
+        cl.run(900.0, until=lambda c: c.pilot.route_done, hook=hook)
+    else:
+        for route_id, v in enumerate(speeds, start=1):
+            cl.pilot.on_route(cl.route(zigzag_en(), route_id=route_id, speed_mps=v), cl.t)
+            cl.run(25.0, hook=hook)
+    return len(_detections(cl)), cl.t, worst[0]
+
+
+def _delay_cells(results) -> tuple[str, str]:
+    """'median / max' of the right detections, and 'right/all (wrong w, missed m)'."""
+    d = [r[0] for r in results if r[0] is not None and r[1]]
+    wrong = sum(1 for r in results if r[0] is not None and not r[1])
+    missed = sum(1 for r in results if r[0] is None)
+    cell = f"{np.median(d):.2f} / {max(d):.2f}" if d else "-"
+    found = f"{len(d)}/{len(results)}" + (f" (wrong {wrong})" if wrong else "") + \
+        (f" (missed {missed})" if missed else "")
+    return cell, found
+
+
+def _healthy_set(cfg_kw, motion, hull=HullParams()):
+    runs = [_healthy_run(cfg_kw, motion, cur, seed, hull=hull)
+            for cur in HEALTHY_CURRENTS for seed in HEALTHY_SEEDS]
+    runs.append(_healthy_run(cfg_kw, motion, 0.4, 3, speeds=SPEED_STEPS, hull=hull))
+    return sum(r[0] for r in runs), len(runs), sum(r[1] for r in runs), max(r[2] for r in runs)
+
+
+def bench_failures(console: Console) -> None:
+    mp = MotionParams()
+    table = Table(title="Thruster failure mid-route: detection delay (s, median / max over "
+                        f"{len(FAIL_TIMES)} failure times) and false detections on healthy runs")
+    for col in ("detector", "thr 0 delay s", "thr 0 found", "thr 1 delay s", "thr 1 found",
+                "routes done", "healthy: false / runs (sim s)", "healthy max evidence"):
+        table.add_column(col, justify="right")
+    for name, cfg_kw, motion in DETECTORS:
+        cells, done, n = [], 0, 0
+        for k in (0, 1):
+            res = [_failure_run(cfg_kw, motion, k, ft, seed)
+                   for seed, ft in enumerate(FAIL_TIMES)]
+            cells += list(_delay_cells(res))
+            done += sum(r[2] for r in res)
+            n += len(res)
+        false, runs, sim_s, worst = _healthy_set(cfg_kw, motion)
+        evidence = f"{worst:.0f}" if cfg_kw else "-"  # the motion test does not run with telemetry
+        table.add_row(name, *cells, f"{done}/{n}", f"{false} / {runs} ({sim_s:.0f})", evidence)
+    console.print(table)
+    console.print(f"Motion test: window {mp.window_s} s, failed at loss >= {mp.loss_threshold} "
+                  f"with evidence >= {mp.min_evidence:.0f} for {mp.persist_s} s (net). Healthy "
+                  f"runs: zig-zag in {list(HEALTHY_CURRENTS)} m/s x seeds {list(HEALTHY_SEEDS)}, "
+                  f"and speeds {list(SPEED_STEPS)} m/s (25 s each) in 0.4 m/s.")
+
+    table = Table(title="Motion test (no telemetry) when the hull differs from the pilot's model")
+    for col in ("simulated hull", "thr 0 delay s", "thr 1 delay s",
+                "healthy: false / runs", "healthy max evidence"):
+        table.add_column(col, justify="right")
+    no_esc = {"telemetry_hz": 0.0}
+    for name, kw in HULL_ERRORS:
+        hull = msgspec.structs.replace(HullParams(), **kw)
+        delays = []
+        for k in (0, 1):
+            d, right, _ = _failure_run(no_esc, mp, k, 60.0, 2, hull=hull)
+            delays.append(f"{d:.2f}" if d is not None and right else
+                          ("missed" if d is None else f"wrong ({d:.2f})"))
+        runs = [_healthy_run(no_esc, mp, cur, 1, hull=hull) for cur in (0.0, 0.3)]
+        table.add_row(name, *delays, f"{sum(r[0] for r in runs)} / {len(runs)}",
+                      f"{max(r[2] for r in runs):.0f}")
+    console.print(table)
+    console.print("Failure at 60 s (seed 2), 0.2 m/s current; healthy: zig-zag in 0.0 and "
+                  "0.3 m/s (seed 1).")
+
+
 def _follow_step_times(fence) -> np.ndarray:
     """Wall time (us) of every pilot step during 60 s of closed-loop route following."""
     cl = ClosedLoop(cfg=SimConfig(seed=0), start_en=START, fence=fence)
@@ -95,10 +243,17 @@ def bench_step_time(console: Console) -> None:
     console.print(table)
 
 
+SECTIONS = {"tracking": bench_tracking, "failures": bench_failures, "step": bench_step_time}
+
+
 def main() -> None:
-    console = Console(width=150)
-    bench_tracking(console)
-    bench_step_time(console)
+    console = Console(width=170)
+    names = sys.argv[1:] or list(SECTIONS)
+    for name in names:
+        if name not in SECTIONS:
+            sys.exit(f"unknown section {name!r}; choose from {', '.join(SECTIONS)}")
+    for name in names:
+        SECTIONS[name](console)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,9 @@ speed over ground) at ``gps_hz``, compass heading and rate of turn at
 ``heading_hz``, ESC telemetry at ``telemetry_hz`` from
 ``operators.sim.power.esc_telemetry``. The pilot steps at ``control_hz``
 and after every GPS and heading message, like the operator. A command
-reaches the thrusters ``command_lag_s`` after the pilot made it.
+reaches the thrusters ``command_lag_s`` after the pilot made it; while
+``link_on`` is False (the motor link is down) commands are lost, the
+thrusters hold the last one they got and no telemetry comes back.
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ class ClosedLoop:
         self.trace = Trace()
         self.gps_on = True
         self.heading_on = True
+        self.link_on = True
         self._next = {"ctl": 0.0, "gps": 0.0, "hdg": 0.0, "esc": 0.0}
 
     def waypoints(self, en) -> list[Waypoint]:
@@ -97,7 +100,8 @@ class ClosedLoop:
     def _pilot_step(self):
         out = self.pilot.step(self.t)
         self.thrust = out.thrust_n
-        self._sent.append((self.t, self.thrust))
+        if self.link_on:
+            self._sent.append((self.t, self.thrust))
         self.trace.nav.append(out.nav)
         for kind, text in out.events:
             self.trace.events.append((self.t, kind, text))
@@ -128,11 +132,12 @@ class ClosedLoop:
             stepped = True
         if c.telemetry_hz > 0 and self.t >= self._next["esc"]:
             self._next["esc"] += 1.0 / c.telemetry_hz
-            rpm, amps = esc_telemetry(self._applied, self.hull, self.failed, 14.8)
-            rpm = rpm + self.rng.normal(0, 20.0, rpm.shape)
-            amps = np.maximum(0.0, amps + self.rng.normal(0, 0.02, amps.shape))
-            self.pilot.on_thrusters(ThrusterStatus(boat="b1", t=self.t, rpm=list(rpm),
-                                                   current_a=list(amps)), self.t)
+            if self.link_on:
+                rpm, amps = esc_telemetry(self._applied, self.hull, self.failed, 14.8)
+                rpm = rpm + self.rng.normal(0, 20.0, rpm.shape)
+                amps = np.maximum(0.0, amps + self.rng.normal(0, 0.02, amps.shape))
+                self.pilot.on_thrusters(ThrusterStatus(boat="b1", t=self.t, rpm=list(rpm),
+                                                       current_a=list(amps)), self.t)
         if stepped or self.t >= self._next["ctl"]:
             if self.t >= self._next["ctl"]:
                 self._next["ctl"] += 1.0 / c.control_hz

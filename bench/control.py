@@ -14,7 +14,8 @@ Failures: a thruster of the active pair gives no thrust from a time on
 0.2 m/s cross current. Delay is from the failure to the pilot's
 ``thruster_failure`` event. Healthy runs (no failure) count false
 detections: the zig-zag in 0.0-0.4 m/s currents and a run whose route
-speed changes every 25 s.
+speed changes every 25 s. Motor link down: the thrusters hold the last
+command they got and send no telemetry, for 20 s or 60 s from a time on.
 """
 
 from __future__ import annotations
@@ -84,11 +85,11 @@ SPEED_STEPS = (1.5, 0.6, 2.0, 1.0, 1.8)
 DETECTORS = (
     ("ESC telemetry, 5 Hz", {}, MotionParams()),
     ("motion", {"telemetry_hz": 0.0}, MotionParams()),
-    ("motion, heading differences only", {"telemetry_hz": 0.0, "rate_of_turn": False},
+    ("motion, headings only (no ROT)", {"telemetry_hz": 0.0, "rate_of_turn": False},
      MotionParams()),
-    ("motion, 0.2 s command lag not modelled", {"telemetry_hz": 0.0, "command_lag_s": 0.2},
+    ("motion, 0.2 s lag not modelled", {"telemetry_hz": 0.0, "command_lag_s": 0.2},
      MotionParams()),
-    ("motion, 0.2 s command lag modelled", {"telemetry_hz": 0.0, "command_lag_s": 0.2},
+    ("motion, 0.2 s lag modelled", {"telemetry_hz": 0.0, "command_lag_s": 0.2},
      MotionParams(actuator_lag_s=0.2)),
 )
 #: Simulated hulls unlike the one the pilot's motion model describes.
@@ -151,6 +152,18 @@ def _healthy_run(cfg_kw, motion, current_mps, seed, speeds=(1.5,), hull=HullPara
     return len(_detections(cl)), cl.t, worst[0]
 
 
+def _link_down_run(down_at_s, down_s, seed):
+    """(thruster failures declared, no working set left, route done) with the motor link down."""
+    cl = ClosedLoop(cfg=SimConfig(current_ne_mps=(0.2, 0.0), seed=seed), start_en=START)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+
+    def hook(c):
+        c.link_on = not down_at_s <= c.t < down_at_s + down_s
+
+    cl.run(900.0, until=lambda c: c.pilot.route_done, hook=hook)
+    return len(_detections(cl)), cl.pilot.active is None, cl.pilot.route_done
+
+
 def _delay_cells(results) -> tuple[str, str]:
     """'median / max' of the right detections, and 'right/all (wrong w, missed m)'."""
     d = [r[0] for r in results if r[0] is not None and r[1]]
@@ -211,6 +224,19 @@ def bench_failures(console: Console) -> None:
     console.print(table)
     console.print("Failure at 60 s (seed 2), 0.2 m/s current; healthy: zig-zag in 0.0 and "
                   "0.3 m/s (seed 1).")
+
+    table = Table(title="Motor link down mid-route (ESC telemetry 5 Hz otherwise; the motion "
+                        "test runs once it is 2 s old)")
+    for col in ("link down s", "runs", "runs with a failure declared", "no working set left",
+                "routes done"):
+        table.add_column(col, justify="right")
+    for down_s in (20.0, 60.0):
+        res = [_link_down_run(50.0 + 15.0 * seed, down_s, seed) for seed in range(4)]
+        table.add_row(f"{down_s:.0f}", str(len(res)), str(sum(r[0] > 0 for r in res)),
+                      str(sum(r[1] for r in res)), str(sum(r[2] for r in res)))
+    console.print(table)
+    console.print("Down from 50, 65, 80 or 95 s (seeds 0-3), 0.2 m/s current. Commands do not "
+                  "reach the thrusters, so the motion no longer follows them.")
 
 
 def _follow_step_times(fence) -> np.ndarray:

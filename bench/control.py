@@ -239,9 +239,9 @@ def bench_failures(console: Console) -> None:
                   "reach the thrusters, so the motion no longer follows them.")
 
 
-def _follow_step_times(fence) -> np.ndarray:
+def _follow_step_times(fence, telemetry_hz: float = 5.0) -> np.ndarray:
     """Wall time (us) of every pilot step during 60 s of closed-loop route following."""
-    cl = ClosedLoop(cfg=SimConfig(seed=0), start_en=START, fence=fence)
+    cl = ClosedLoop(cfg=SimConfig(seed=0, telemetry_hz=telemetry_hz), start_en=START, fence=fence)
     cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
     times = []
     step = cl.pilot.step
@@ -262,8 +262,9 @@ def bench_step_time(console: Console) -> None:
     for col in ("case", "steps", "median us", "p99 us", "max us"):
         table.add_column(col, justify="right")
     square = Geofence([(-100, -100), (100, -100), (100, 100), (-100, 100)], margin_m=3.0)
-    for name, fence in (("no geofence", None), ("geofence (square)", square)):
-        w = _follow_step_times(fence)
+    for name, fence, hz in (("no geofence", None, 5.0), ("geofence (square)", square, 5.0),
+                            ("no ESC telemetry (motion test)", None, 0.0)):
+        w = _follow_step_times(fence, hz)
         table.add_row(name, str(w.size), f"{np.median(w):.0f}", f"{np.percentile(w, 99):.0f}",
                       f"{w.max():.0f}")
     console.print(table)

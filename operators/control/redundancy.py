@@ -222,6 +222,12 @@ class MotionFailureDetector:
 
     Feed :meth:`rate`, :meth:`velocity` and :meth:`command` as the data
     come; :meth:`update` runs the test.
+
+    Parameters
+    ----------
+    B : array (3, N)
+        Thrust matrix (rows X N, Y N, Nz N·m per newton of thrust).
+    params : MotionParams
     """
 
     def __init__(self, B, params: MotionParams):

@@ -7,6 +7,11 @@ encodes and decodes the same way, so the difference is the runtime itself).
 Latency is one-way: the sender stamps ``time.monotonic_ns()`` (a clock shared
 by all processes of the machine), the receiver subtracts it on arrival.
 
+A third pair, plain TCP (one loopback socket, Nagle off, no router, no
+Zenoh), sends the same 200-byte messages with the same send loop: the
+machine's own floor for one process waking another. Its p99 shows how much
+of a tail is the scheduler's, not Zenoh's or the runtime's.
+
     python3 bench/transport.py [--rate-msgs 1000] [--burst-msgs 5000] [--tput-msgs 50000]
 """
 
@@ -83,7 +88,7 @@ def role_main(args) -> None:
     from oboat.runtime import Node
     from oboat.session import open_client
 
-    session = open_client([args.endpoint])
+    session = None if args.role.endswith("-tcp") else open_client([args.endpoint])
     out = Path(args.out)
     if args.role == "recv-runtime":
         node = Node(session, BenchSink, name="sink", boat="b1", host="bench").start()
@@ -121,6 +126,46 @@ def role_main(args) -> None:
         res = {}
         time.sleep(0.5)
         node.close()
+    elif args.role == "recv-tcp":
+        import socket
+        import struct
+
+        srv = socket.create_server(("127.0.0.1", 0))
+        out.with_suffix(".port").write_text(str(srv.getsockname()[1]))
+        out.with_suffix(".ready").write_text("1")
+        srv.settimeout(args.timeout)
+        conn, _ = srv.accept()
+        lat, seqs, arr, buf = [], [], [0, 0], b""
+        deadline = time.monotonic() + args.timeout
+        while len(seqs) < args.n and time.monotonic() < deadline:
+            data = conn.recv(65536)
+            if not data:
+                break
+            now = time.monotonic_ns()
+            buf += data
+            while len(buf) >= PAYLOAD:
+                sent_ns, seq = struct.unpack_from("<qq", buf)
+                buf = buf[PAYLOAD:]
+                if not seqs:
+                    arr[0] = now
+                arr[1] = now
+                lat.append(now - sent_ns)
+                seqs.append(seq)
+        res = {"lat_ns": lat, "seqs": seqs, "arr_ns": arr}
+        conn.close()
+        srv.close()
+    elif args.role == "send-tcp":
+        import socket
+        import struct
+
+        port = int(Path(args.out.replace("send-", "recv-")).with_suffix(".port").read_text())
+        conn = socket.create_connection(("127.0.0.1", port))
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        pad = b"x" * (PAYLOAD - 16)
+        _send_loop(lambda seq, f: conn.sendall(struct.pack("<qq", time.monotonic_ns(), seq) + pad),
+                   args.n, args.rate)
+        res = {}
+        conn.close()
     elif args.role == "send-raw":
         pub = session.declare_publisher(
             KEY, encoding=zenoh.Encoding(codec.encoding_name(Ping)),
@@ -134,7 +179,8 @@ def role_main(args) -> None:
         pub.undeclare()
     else:
         raise SystemExit(f"unknown role {args.role}")
-    session.close()
+    if session is not None:
+        session.close()
     out.write_text(json.dumps(res))
 
 
@@ -194,7 +240,7 @@ def main() -> None:
     from oboat.testing import Router
 
     router = Router()
-    con = Console()
+    con = Console(width=150)
     con.print(f"router in this process on {router.endpoint}; {os.cpu_count()} cores; "
               f"{PAYLOAD}-byte messages")
     rows = {}
@@ -203,7 +249,7 @@ def main() -> None:
         for label, n, rate in (("100 Hz", args.rate_msgs, 100.0),
                                ("flat out", args.burst_msgs, 0.0),
                                ("throughput", args.tput_msgs, 0.0)):
-            for kind in ("raw", "runtime"):
+            for kind in ("raw", "runtime") + (("tcp",) if label != "throughput" else ()):
                 rows[(label, kind)] = run_pair(router.endpoint, kind, n, rate, 120.0, tmp)
                 r = rows[(label, kind)]
                 con.print(f"  {label:<10} {kind:<8} received {r['received']}/{r['n']}")
@@ -211,13 +257,13 @@ def main() -> None:
 
     t = Table(title="operator -> operator, one way (ms)")
     for c in ("case", "raw p50", "runtime p50", "p50 ratio", "raw p99", "runtime p99", "p99 ratio",
-              "lost (raw/runtime)"):
+              "lost (raw/runtime)", "plain TCP p50", "plain TCP p99"):
         t.add_column(c)
     for label in ("100 Hz", "flat out"):
-        r, o = rows[(label, "raw")], rows[(label, "runtime")]
+        r, o, f = rows[(label, "raw")], rows[(label, "runtime")], rows[(label, "tcp")]
         t.add_row(label, f"{r['p50_ms']:.3f}", f"{o['p50_ms']:.3f}", f"{o['p50_ms'] / r['p50_ms']:.2f}",
                   f"{r['p99_ms']:.3f}", f"{o['p99_ms']:.3f}", f"{o['p99_ms'] / r['p99_ms']:.2f}",
-                  f"{r['lost']}/{o['lost']}")
+                  f"{r['lost']}/{o['lost']}", f"{f['p50_ms']:.3f}", f"{f['p99_ms']:.3f}")
     con.print(t)
     t2 = Table(title="sustained reliable throughput")
     for c in ("path", "messages", "received", "lost", "in order", "msg/s"):

@@ -14,8 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from shapely.geometry import Point
-from sklearn.cluster import KMeans
-from sklearn.metrics import silhouette_score
 
 from .water import WaterMap
 
@@ -117,6 +115,8 @@ def choose_k(points: np.ndarray, k_max: int = 8, seed: int = 0,
         return k_max
     if n < 3:
         return 1
+    from sklearn.metrics import silhouette_score  # see _kmeans
+
     best_k, best_s = 1, -np.inf
     for k in range(2, min(k_max, n - 1) + 1):
         labels = _kmeans(points, k, seed)
@@ -131,6 +131,11 @@ def choose_k(points: np.ndarray, k_max: int = 8, seed: int = 0,
 def _kmeans(points: np.ndarray, k: int, seed: int) -> np.ndarray:
     if k <= 1:
         return np.zeros(len(points), dtype=int)
+    # Imported when first needed: scikit-learn adds about 80 MB of private
+    # memory to a process, and a standby planner on the boat never clusters
+    # unless it takes over before the ROIs are chosen.
+    from sklearn.cluster import KMeans
+
     return KMeans(n_clusters=k, n_init=4, random_state=seed).fit_predict(points)
 
 

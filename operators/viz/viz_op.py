@@ -124,9 +124,10 @@ class Viz(Operator):
         "water": Input("sensor/water", m.WaterSample, with_key=True),
         "sonar": Input("sensor/sonar", Union[m.Depth, m.FishEvent, m.EchoPing], with_key=True),
         "fish": Input("habitat/fish", m.FishEvent, with_key=True),
-        "plans": Input("plan/*", Union[m.StagePlan, m.RoiSet], with_key=True),
-        "route": Input("cmd/route", m.Route, with_key=True),
-        "map": Input("habitat/map", m.ProbabilityMap, with_key=True),
+        # Plans and maps are sent once: a viewer that starts late gets them from the caches.
+        "plans": Input("plan/*", Union[m.StagePlan, m.RoiSet], with_key=True, history=True),
+        "route": Input("cmd/route", m.Route, with_key=True, history=True),
+        "map": Input("habitat/map", m.ProbabilityMap, with_key=True, history=True),
         "event": Input("state/event", m.Event, with_key=True),
     }
     outputs = {}

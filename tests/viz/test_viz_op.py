@@ -7,7 +7,7 @@ from rerun.chunk import RrdReader
 
 from oboat import codec
 from oboat.harness import Harness
-from oboat.messages import GpsFix, WaterSample
+from oboat.messages import GpsFix, StagePlan, WaterSample, Waypoint
 from oboat.testing import running, wait_until
 from operators.viz.viz_op import Viz
 from tests.viz.synth_mission import make_mission
@@ -133,3 +133,22 @@ def test_only_the_drawn_keys_are_subscribed():
     assert input_for("oboat/b1/sensor/thrusters") is None
     assert input_for("oboat/b1/sim/clock") is None
     assert input_for("oboat/b1/plan/stage2") == "plans"
+
+
+def test_a_viewer_started_late_still_draws_the_plan(tmp_path, router):
+    import zenoh.ext as zext
+
+    path = tmp_path / "late.rrd"
+    client = router.client()
+    # The runtime's publisher of an Output(history=1): the last plan is kept for late joiners.
+    pub = zext.declare_advanced_publisher(client, "oboat/b1/plan/stage1",
+                                          cache=zext.CacheConfig(max_samples=1),
+                                          sample_miss_detection=zext.MissDetectionConfig(heartbeat=0.5),
+                                          publisher_detection=True)
+    wps = [Waypoint(59.91, 10.75), Waypoint(59.9102, 10.75)]
+    pub.put(codec.encode(StagePlan(boat="b1", t=5.0, stage=1, route_id=1, waypoints=wps,
+                                   length_m=22.0, energy_wh=0.5)))
+    with running(router, Viz, name="viz", params={"save": str(path), "origin_lat_deg": 59.91,
+                                                  "origin_lon_deg": 10.75}) as node:
+        wait_until(lambda: node.received.get("oboat/b1/plan/stage1", 0) >= 1, 10)
+    assert "/plan/stage1" in _entities(path)[0]

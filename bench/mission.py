@@ -2,10 +2,11 @@
 
 Runs, one after the other, ``oboat run`` on a copy of ``dataflow.yaml`` and
 of ``dataflows/baseline.yaml`` with the chosen lake, seed and speedup and
-fresh stores under ``out/bench/``, samples every worker's RSS and CPU time
-(psutil, every 0.5 s), then reads both shore stores and prints: wall and
-mission time, the real-time factor, peak RSS and CPU time per operator (and
-the launcher's), the boat-side RSS total, and a
+fresh stores under ``out/bench/``, samples every worker's RSS, PSS and CPU
+time (psutil, every 0.5 s; every mapping every 5 s), then reads both shore
+stores and prints: wall and mission time, the real-time factor, peak RSS and
+CPU time per operator (and the launcher's), the boat side's memory (RSS sum,
+PSS sum, and alone: private pages plus shared ones once), and a
 side-by-side table of distance, energy, samples, fish-positive samples (a
 water sample within 5 s of a FishEvent, the habitat label tolerance), their
 rate per km and the map error against the simulator's hidden truth.
@@ -16,6 +17,7 @@ Usage: python3 bench/mission.py [--lake demo] [--seed 7] [--speedup 30] [--skip-
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import subprocess
 import sys
@@ -138,8 +140,8 @@ def _boat_alone(procs: list[psutil.Process]) -> int:
     return private + sum(shared.values())
 
 
-def _sample_rss(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
-    """Peak RSS per worker and each process's CPU time so far (the last sample is kept)."""
+def _sample(proc: psutil.Process, run: Run, stop: threading.Event) -> None:
+    """Peak RSS per worker, the boat side's memory totals, and each process's CPU time so far."""
     names: dict[int, tuple[str, str]] = {}
     n_samples = 0
     while not stop.wait(SAMPLE_PERIOD_S):
@@ -184,7 +186,7 @@ def run_mission(run: Run) -> None:
     t0 = time.monotonic()
     with log.open("w") as f:
         proc = subprocess.Popen(run.command, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
-        sampler = threading.Thread(target=_sample_rss, args=(psutil.Process(proc.pid), run, stop),
+        sampler = threading.Thread(target=_sample, args=(psutil.Process(proc.pid), run, stop),
                                    daemon=True)
         sampler.start()
         run.exit_code = proc.wait()
@@ -192,8 +194,9 @@ def run_mission(run: Run) -> None:
     stop.set()
     sampler.join()
     lines = log.read_text().splitlines()
-    # The launcher's own summary: from its "mission NAME:" line to the report lines.
-    start = next((i for i, ln in enumerate(lines) if ln.startswith("mission ")), None)
+    # The launcher's own summary: from its "mission NAME: ..." line (not the
+    # "mission   | ..." progress lines) to the report lines.
+    start = next((i for i, ln in enumerate(lines) if re.match(r"mission \S+: ", ln)), None)
     run.summary = lines[start:start + 12] if start is not None else []
     console.print(f"  exit {run.exit_code}, {run.wall_s:.1f} s wall (log {log.relative_to(ROOT)})")
 
@@ -297,7 +300,7 @@ def print_runtime(run: Run, res: Result) -> None:
     t.add_row("boat-side RSS, peak of the simultaneous total", f"{run.peak_boat_sum / 2**20:.1f} MB",
               "", "")
     # RSS counts a shared library's pages in every process that maps it; PSS
-    # divides them among those processes, so its sum is the memory they occupy.
+    # divides them among those processes, the shore's included.
     t.add_row("boat-side PSS, peak of the simultaneous total", f"{run.peak_boat_pss / 2**20:.1f} MB",
               "", "")
     alone = run.peak_boat_alone / 2**20

@@ -164,7 +164,6 @@ class Pilot:
         self._overlay = ""
         self._last_step_t: Optional[float] = None
         self._last_telemetry_t: Optional[float] = None
-        self._last_heading_t: Optional[float] = None
         self.last_thrust = np.zeros(n)
         self.leg_index = 0
         self.cross_track_m = 0.0
@@ -247,7 +246,6 @@ class Pilot:
             self._rate_from_headings(t, heading)
         self.heading_rad = heading
         self.heading_wd.feed(t)
-        self._last_heading_t = t
 
     def _rate_from_headings(self, t: float, heading: float) -> None:
         """No rate of turn: the motion test gets the mean rate over the newest

@@ -110,7 +110,7 @@ def test_motion_detector_from_heading_differences():
     assert 0.0 < assert_failure_handled(cl, wps, 1, 60.0) <= 2.5
 
 
-def healthy_motion_watch(cl):
+def healthy_motion_watch():
     """A hook recording, every step, the strongest failure case the motion test made."""
     worst = {"evidence": 0.0}
 
@@ -128,7 +128,7 @@ def test_motion_no_false_detection_zigzag_in_cross_current(seed):
     cl = ClosedLoop(cfg=SimConfig(current_ne_mps=(0.3, 0.0), seed=seed, telemetry_hz=0.0),
                     start_en=START)
     cl.pilot.on_route(cl.route(wps), 0.0)
-    worst, hook = healthy_motion_watch(cl)
+    worst, hook = healthy_motion_watch()
     currents = []
 
     def watch(c):
@@ -148,7 +148,7 @@ def test_motion_no_false_detection_through_speed_changes():
     wps = zigzag_en()
     cl = ClosedLoop(cfg=SimConfig(current_ne_mps=(0.4, 0.0), seed=3, telemetry_hz=0.0),
                     start_en=START)
-    worst, hook = healthy_motion_watch(cl)
+    worst, hook = healthy_motion_watch()
     for route_id, speed in enumerate((1.5, 0.6, 2.0, 1.0, 1.8), start=1):
         cl.pilot.on_route(cl.route(wps, route_id=route_id, speed_mps=speed), cl.t)
         cl.run(25.0, hook=hook)

@@ -34,9 +34,11 @@ operators:
   # Planner and habitat model: active on shore, standby on the boat.
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).
   # A coarser stage 1 (30 m lanes) and tighter ROIs (p > 0.7, 8 clusters) leave the energy
-  # to where the fish are: docs/planner.md, "The default mission's settings".
+  # to where the fish are, and up to 3 crossing passes per ROI spend what is left of it:
+  # docs/planner.md, "The default mission's settings".
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1],
-             with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8}}
+             with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
+                    max_passes: 3}}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
 
   # Every sample is kept on the boat and on shore.

@@ -37,6 +37,7 @@ from operators.sim.world import World, WorldParams  # noqa: E402
 
 THRESHOLDS = (0.5, 0.6, 0.7, 0.8)
 KS = (5, 8)
+PASSES = (1, 3)  # max_passes: one pass per ROI, or energy left over spent on more
 
 
 def points_along(wps: np.ndarray, step_m: float = 2.0) -> np.ndarray:
@@ -84,27 +85,31 @@ def main() -> int:
 
     grid = world.truth_grid
     lake_mean = float(np.nanmean(np.where(grid["water"], grid["p"], np.nan)))
-    con = Console(width=120)
+    con = Console(width=150)
     con.print(f"store {args.store}: {len(site_m)} stage-1 sites, stage 2 from t = {pose.t:.0f} s "
               f"with {pose.energy_wh:.1f} Wh (budget {budget:.1f} Wh); mission settings: "
               f"threshold {params.threshold}, k {params.k}, {params.strips} strips")
     con.print(f"lake mean of the true fish probability: {lake_mean:.3f}; "
               f"along the stage-1 sites: {float(true_p(site_m).mean()):.3f}")
     t = Table(title="stage 2 re-planned from the same stage-1 predictions")
-    for c in ("threshold", "k", "ROIs", "radii m", "route m", "mean true p along", "x lake mean"):
+    for c in ("threshold", "k", "max passes", "ROIs", "radii m", "passes", "route m", "Wh",
+              "mean true p along", "x lake mean"):
         t.add_column(c)
-    for thr, k in itertools.product(THRESHOLDS, KS):
+    for thr, k, passes in itertools.product(THRESHOLDS, KS, PASSES):
         rois = extract_rois(site_m, np.asarray(sp.p_fish, float), thr, k, mission.water, seed=seed,
                             value_mode=params.value_mode, min_radius_m=params.min_roi_radius_m)
         if not rois:
-            t.add_row(str(thr), str(k), "0", "", "", "", "")
+            t.add_row(str(thr), str(k), str(passes), "0", "", "", "", "", "", "")
             continue
         plan = plan_fine_survey(start_m, mission.dock_m, rois, mission.water, mission._model(),
-                                budget, n_strips=params.strips, seed=seed)
+                                budget, n_strips=params.strips, seed=seed, max_passes=passes)
         wps = np.asarray(plan.waypoints_m, float)
         p = float(true_p(points_along(wps)).mean())
-        t.add_row(str(thr), str(k), str(len(rois)), " ".join(f"{r.radius_m:.0f}" for r in rois),
-                  f"{np.sum(np.hypot(*np.diff(wps, axis=0).T)):.0f}", f"{p:.3f}", f"{p / lake_mean:.2f}")
+        flown = " ".join(str(plan.passes[i]) for i in plan.visited)
+        t.add_row(str(thr), str(k), str(passes), str(len(rois)),
+                  " ".join(f"{r.radius_m:.0f}" for r in rois), flown,
+                  f"{np.sum(np.hypot(*np.diff(wps, axis=0).T)):.0f}", f"{plan.energy_wh:.1f}",
+                  f"{p:.3f}", f"{p / lake_mean:.2f}")
     con.print(t)
     return 0
 

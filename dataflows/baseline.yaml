@@ -35,7 +35,7 @@ operators:
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1],
              with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
-                    mode: lawnmower, lawnmower_spacing_m: 10.0}}
+                    max_passes: 3, mode: lawnmower, lawnmower_spacing_m: 10.0}}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
 
   # Every sample is kept on the boat and on shore.

@@ -10,7 +10,14 @@
 3. For that order, the pattern variant of every ROI is chosen by dynamic
    programming (Viterbi) so that each entry is near the previous exit.
 4. The real route (with turns) is priced by :mod:`.energy`; while it exceeds
-   the budget, the ROI with the least value per Wh it costs is dropped.
+   the budget, the ROI with the least value per Wh it costs is dropped. ROIs
+   left out that fit the priced route after all are then inserted where they
+   cost least, the most valuable first.
+5. With ``max_passes`` > 1, energy left over is spent on more passes over
+   the visited ROIs, each across the previous ones (90 degrees, then 45 and
+   135), in order of value per Wh of the pass, as long as the whole route
+   still fits. The same water is then sampled on a finer grid and later in
+   time, where the fish were expected.
 
 Coordinates are east/north metres; directions degrees at the edges.
 """
@@ -18,6 +25,7 @@ Coordinates are east/north metres; directions degrees at the edges.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import shapely
@@ -35,6 +43,7 @@ class Pattern:
     points_m: np.ndarray
     lane: np.ndarray
     energy_wh: float
+    orientation: int = 0  # index of the strip direction, pi * orientation / n_orientations
 
 
 @dataclass(frozen=True)
@@ -52,6 +61,9 @@ class FinePlan:
     dropped : list of int
         ROI ids not visited (over budget or not surveyable).
     energy_wh, length_m, budget_wh : float
+    fits : bool
+    passes : dict of int -> int, optional
+        Passes flown over each visited ROI (None from :func:`realise_route`).
     """
 
     waypoints_m: np.ndarray
@@ -62,6 +74,7 @@ class FinePlan:
     length_m: float
     budget_wh: float
     fits: bool = True
+    passes: Optional[dict[int, int]] = None  # ROI id -> passes over it (None: one each)
 
 
 def strip_patterns(roi: RegionOfInterest, water: WaterMap, model: EnergyModel,
@@ -99,7 +112,61 @@ def strip_patterns(roi: RegionOfInterest, water: WaterMap, model: EnergyModel,
         for order in (lanes, lanes[::-1]):
             for first_back in (False, True):
                 pts, flags = _fly(order, first_back, water)
-                out.append(Pattern(pts, flags, route_energy_wh(pts, model)))
+                out.append(Pattern(pts, flags, route_energy_wh(pts, model), k))
+    return out
+
+
+def pass_order(n_orientations: int, passes: int) -> list[int]:
+    """Orientation offsets of successive passes: 0, then across, then between.
+
+    The offsets follow the van der Corput sequence (0, 1/2, 1/4, 3/4, ... of
+    half a turn), so each pass bisects the widest angle the earlier ones left:
+    0, 90, 45 and 135 degrees for four orientations. At most
+    ``n_orientations`` offsets.
+    """
+    out: list[int] = []
+    k = 0
+    while len(out) < min(passes, n_orientations):
+        frac, denom, i = 0.0, 1.0, k
+        while i:
+            denom *= 2.0
+            frac += (i & 1) / denom
+            i >>= 1
+        off = int(round(n_orientations * frac)) % n_orientations
+        if off not in out:
+            out.append(off)
+        k += 1
+    return out
+
+
+def multipass_patterns(pats: list[Pattern], passes: int, n_orientations: int,
+                       water: WaterMap, model: EnergyModel) -> list[Pattern]:
+    """Patterns that fly a ROI ``passes`` times, each pass across the last.
+
+    Every single-pass variant starts one chain; each further pass takes the
+    variant of its orientation whose entry is nearest the chain's exit.
+    Orientations with no strip in safe water are skipped.
+    """
+    if passes <= 1:
+        return pats
+    by_orient: dict[int, list[Pattern]] = {}
+    for p in pats:
+        by_orient.setdefault(p.orientation, []).append(p)
+    out = []
+    for first in pats:
+        pts, flags = [first.points_m], [first.lane]
+        here = first.points_m[-1]
+        for off in pass_order(n_orientations, passes)[1:]:
+            options = by_orient.get((first.orientation + off) % n_orientations)
+            if not options:
+                continue
+            nxt = min(options, key=lambda p: float(np.hypot(*(p.points_m[0] - here))))
+            link = water.path(here, nxt.points_m[0])
+            pts += [link[1:], nxt.points_m[1:]]
+            flags += [np.zeros(len(link) - 1, bool), nxt.lane]
+            here = nxt.points_m[-1]
+        wps, fl = np.vstack(pts), np.concatenate(flags)
+        out.append(Pattern(wps, fl, route_energy_wh(wps, model), first.orientation))
     return out
 
 
@@ -172,7 +239,7 @@ def _assemble(start, dock, seq_patterns, choice, water: WaterMap):
 
 def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: WaterMap,
                      model: EnergyModel, budget_wh: float, n_strips: int = 8,
-                     n_orientations: int = 4, seed: int = 0) -> FinePlan:
+                     n_orientations: int = 4, seed: int = 0, max_passes: int = 1) -> FinePlan:
     """Plan the stage-2 route start -> chosen ROIs -> dock within ``budget_wh``.
 
     Parameters
@@ -186,12 +253,16 @@ def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: Water
         Energy the whole route may use (battery less the reserve), Wh.
     n_strips : int
         Strips per ROI (the paper uses 8).
+    max_passes : int
+        Passes a visited ROI may get when energy is left (1: one pass each).
 
     Returns
     -------
     FinePlan. ``fits`` is False only when even going straight to the dock
     exceeds the budget (the plan then is just that).
     """
+    if max_passes < 1:
+        raise ValueError(f"max_passes must be >= 1, got {max_passes}")
     start = water.nearest_safe(start_m)
     dock = water.nearest_safe(dock_m)
     per_m = model.wh_per_m_total
@@ -206,9 +277,75 @@ def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: Water
     path = select_by_value(edge, node, value, budget_wh, 0, n + 1, seed=seed)
     chosen = [usable[i - 1] for i in path[1:-1]]
     plan = realise_route(start, dock, chosen, pats, water, model, budget_wh)
+    if plan.fits:
+        plan = _insert_left_out(start, dock, usable, plan, pats, water, model, budget_wh)
     dropped += [r.roi_id for r in usable if r.roi_id not in plan.visited]
+    passes = {i: 1 for i in plan.visited}
+    if max_passes > 1 and plan.visited and plan.fits:
+        plan, passes = _add_passes(start, dock, [r for r in usable if r.roi_id in plan.visited],
+                                   plan, pats, water, model, budget_wh, max_passes,
+                                   n_orientations)
     return FinePlan(plan.waypoints_m, plan.lane, plan.visited, sorted(dropped), plan.energy_wh,
-                    plan.length_m, plan.budget_wh, plan.fits)
+                    plan.length_m, plan.budget_wh, plan.fits, passes)
+
+
+def _insert_left_out(start, dock, usable: list[RegionOfInterest], plan: FinePlan, pats: dict,
+                     water: WaterMap, model: EnergyModel, budget_wh: float) -> FinePlan:
+    """Insert ROIs the selection left out, most valuable first, where they cost least.
+
+    The selection prices ROIs from their centres; the real route enters and
+    leaves them at strip ends, so a left-out ROI may still fit.
+    """
+    by_id = {r.roi_id: r for r in usable}
+    order = [by_id[i] for i in plan.visited]
+    for roi in sorted((r for r in usable if r.roi_id not in plan.visited),
+                      key=lambda r: r.value, reverse=True):
+        best = None
+        for k in range(len(order) + 1):
+            trial = order[:k] + [roi] + order[k:]
+            wps, flags, energy = _route_through(start, dock, trial, pats, water, model)
+            if energy <= budget_wh + 1e-9 and (best is None or energy < best[3]):
+                best = (trial, wps, flags, energy)
+        if best is not None:
+            order, wps, flags, energy = best
+            plan = FinePlan(wps, flags, [r.roi_id for r in order], [], energy,
+                            polyline_length_m(wps), float(budget_wh), True)
+    return plan
+
+
+def _add_passes(start, dock, visited: list[RegionOfInterest], plan: FinePlan, pats: dict,
+                water: WaterMap, model: EnergyModel, budget_wh: float, max_passes: int,
+                n_orientations: int):
+    """Spend what the plan leaves of the budget on more passes (see the module docstring)."""
+    order = sorted(visited, key=lambda r: plan.visited.index(r.roi_id))
+    passes = {r.roi_id: 1 for r in order}
+    current = dict(pats)
+    for level in range(2, max_passes + 1):
+        extra = {r.roi_id: multipass_patterns(pats[r.roi_id], level, n_orientations, water, model)
+                 for r in order}
+        # Best value per Wh of the added pass first.
+        def density(r):
+            added = min(p.energy_wh for p in extra[r.roi_id]) - \
+                min(p.energy_wh for p in current[r.roi_id])
+            return max(r.value, 0.0) / max(added, 1e-9)
+        for roi in sorted(order, key=density, reverse=True):
+            trial = dict(current)
+            trial[roi.roi_id] = extra[roi.roi_id]
+            wps, flags, energy = _route_through(start, dock, order, trial, water, model)
+            if energy <= budget_wh + 1e-9:
+                current, passes[roi.roi_id] = trial, level
+                plan = FinePlan(wps, flags, plan.visited, [], energy, polyline_length_m(wps),
+                                float(budget_wh), True)
+    return plan, passes
+
+
+def _route_through(start, dock, chosen: list[RegionOfInterest], pats: dict, water: WaterMap,
+                   model: EnergyModel):
+    """Waypoints, lane flags and energy (Wh) of ``chosen`` in order, best variants."""
+    seq = [pats[r.roi_id] for r in chosen]
+    choice = _choose_variants(start, dock, seq, water, model.wh_per_m_total)
+    wps, flags = _assemble(start, dock, seq, choice, water)
+    return wps, flags, route_energy_wh(wps, model)
 
 
 def realise_route(start_m, dock_m, chosen: list[RegionOfInterest], pats: dict, water: WaterMap,
@@ -224,10 +361,7 @@ def realise_route(start_m, dock_m, chosen: list[RegionOfInterest], pats: dict, w
     per_m = model.wh_per_m_total
     chosen = list(chosen)
     while True:
-        seq = [pats[r.roi_id] for r in chosen]
-        choice = _choose_variants(start, dock, seq, water, per_m)
-        wps, flags = _assemble(start, dock, seq, choice, water)
-        energy = route_energy_wh(wps, model)
+        wps, flags, energy = _route_through(start, dock, chosen, pats, water, model)
         if energy <= budget_wh + 1e-9 or not chosen:
             break
         # The estimate from centres was optimistic: drop the ROI whose

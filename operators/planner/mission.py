@@ -76,6 +76,7 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     value_mode: str = "sum"
     min_roi_radius_m: float = 10.0
     strips: int = 8
+    max_passes: int = 1  # passes a ROI may get from energy left over (docs/planner.md)
     energy: EnergyModel = EnergyModel()
     reserve_fraction: float = 0.2
     assumed_energy_wh: float = 100.0  # until a Battery message arrives (the simulator's battery)
@@ -95,6 +96,8 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"k must be >= 0 (0 = automatic), got {self.k}")
         if self.strips < 1:
             raise ValueError(f"strips must be >= 1, got {self.strips}")
+        if self.max_passes < 1:
+            raise ValueError(f"max_passes must be >= 1, got {self.max_passes}")
         if not 0.0 <= self.reserve_fraction < 1.0:
             raise ValueError(f"reserve_fraction must be in [0, 1), got {self.reserve_fraction}")
         if self.value_mode not in ("sum", "mean"):
@@ -452,7 +455,8 @@ class Mission:
         budget = budget_wh(energy, self.p.reserve_fraction)
         rois = self._rois_m()
         plan = plan_fine_survey(self._position_m(), self.dock_m, rois, self.water, model, budget,
-                                n_strips=self.p.strips, seed=self.seed)
+                                n_strips=self.p.strips, seed=self.seed,
+                                max_passes=self.p.max_passes)
         wps_m = plan.waypoints_m
         if np.hypot(*(wps_m[-1] - self.dock_m)) > 1e-6:
             # The dock sits inside the margin: the last leg is the approach.
@@ -474,6 +478,8 @@ class Mission:
         self.s.stage, self.s.state = 2, "fine_survey"
         note = (f"{detail}; visiting {plan.visited}, dropped {plan.dropped}, "
                 f"{plan.energy_wh:.1f} of {budget:.1f} Wh")
+        if plan.passes and max(plan.passes.values()) > 1:
+            note += f"; passes {[plan.passes[i] for i in plan.visited]}"
         if not plan.fits:
             note += "; even the way home exceeds the budget"
         return [("stage2", self.s.stage2), ("route", route), self._status(t, note)]

@@ -6,7 +6,8 @@ from shapely.geometry import LineString, Polygon
 
 from operators.planner.energy import (EnergyModel, budget_wh, cumulative_energy_wh,
                                       dock_reserve_slack_wh, route_energy_wh)
-from operators.planner.fine import plan_fine_survey, strip_patterns
+from operators.planner.fine import (multipass_patterns, pass_order, plan_fine_survey,
+                                    strip_patterns)
 from operators.planner.roi import RegionOfInterest
 from operators.planner.selection import path_energy_wh, select_by_value
 from operators.planner.water import WaterMap
@@ -157,3 +158,74 @@ def test_nothing_fits():
     water = WaterMap(lake, 5.0)
     plan = plan_fine_survey((400, 400), (20, 20), [_roi(0, 250, 250)], water, MODEL, 0.5)
     assert plan.visited == [] and plan.dropped == [0] and not plan.fits
+
+
+def test_pass_order_bisects_and_never_repeats():
+    assert pass_order(4, 1) == [0]
+    assert pass_order(4, 2) == [0, 2]        # then across: 90 degrees
+    assert pass_order(4, 3) == [0, 2, 1]     # then 45 degrees
+    assert pass_order(4, 9) == [0, 2, 1, 3]  # no more passes than directions
+    for n in range(1, 9):
+        for k in range(1, 10):
+            out = pass_order(n, k)
+            assert len(out) == min(n, k) and len(set(out)) == len(out)
+            assert all(0 <= o < n for o in out)
+
+
+def test_multipass_patterns_cross_the_first_pass():
+    lake = Polygon([(0, 0), (500, 0), (500, 500), (0, 500)])
+    water = WaterMap(lake, 5.0)
+    single = strip_patterns(_roi(0, 250, 250, 40.0), water, MODEL, n_strips=8, n_orientations=4)
+    double = multipass_patterns(single, 2, 4, water, MODEL)
+    assert len(double) == len(single)
+    for one, two in zip(single, double):
+        assert two.lane.sum() == 16 and two.orientation == one.orientation
+        assert np.allclose(two.points_m[:len(one.points_m)], one.points_m)
+        assert two.energy_wh == pytest.approx(route_energy_wh(two.points_m, MODEL))
+        assert two.energy_wh > one.energy_wh
+        assert np.all(np.hypot(*(two.points_m - (250, 250)).T) <= 40.0 + 1e-6)
+        lanes = np.diff(two.points_m, axis=0)[two.lane]
+        ang = np.degrees(np.arctan2(lanes[:, 1], lanes[:, 0])) % 180
+        # The first eight strips one way, the next eight at 90 degrees to them.
+        assert np.allclose(ang[:8], ang[0], atol=1e-6)
+        assert np.allclose((ang[8:] - ang[0]) % 180, 90.0, atol=1e-6)
+    assert multipass_patterns(single, 1, 4, water, MODEL) is single
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_extra_passes_spend_the_budget_left(seed):
+    rng = np.random.default_rng(100 + seed)
+    lake = island_lake(rng, 600.0)
+    water = WaterMap(lake, 5.0)
+    rois = []
+    while len(rois) < 5:
+        c = rng.uniform(20, [580, 400])
+        if water.contains_point(c):
+            rois.append(_roi(len(rois), *c, rng.uniform(15, 40), rng.uniform(0.1, 5)))
+    dock = water.nearest_safe((10, 10))
+    one = plan_fine_survey(dock, dock, rois, water, MODEL, 1e6, seed=seed)
+    assert one.passes == {i: 1 for i in one.visited}
+    # Room for about one more pass over each ROI: every visited ROI stays
+    # visited, the route grows, and the budget still holds.
+    budget = one.energy_wh * rng.uniform(1.3, 1.8)
+    more = plan_fine_survey(dock, dock, rois, water, MODEL, budget, seed=seed, max_passes=3)
+    assert more.visited == one.visited
+    assert one.energy_wh < more.energy_wh <= budget + 1e-9
+    assert more.energy_wh == pytest.approx(route_energy_wh(more.waypoints_m, MODEL))
+    assert dock_reserve_slack_wh(more.waypoints_m, dock, MODEL, budget, water) >= -1e-6
+    assert set(more.passes) == set(more.visited)
+    assert all(1 <= k <= 3 for k in more.passes.values()) and max(more.passes.values()) >= 2
+    assert more.lane.sum() > one.lane.sum()
+    line = LineString(more.waypoints_m)
+    assert line.within(lake) and line.distance(lake.boundary) >= 5.0 - 1e-6
+    # With no limit on energy every ROI gets three passes; with none left, one.
+    full = plan_fine_survey(dock, dock, rois, water, MODEL, 1e6, seed=seed, max_passes=3)
+    assert set(full.passes.values()) == {3}
+    tight = plan_fine_survey(dock, dock, rois, water, MODEL, one.energy_wh + 1e-6, seed=seed,
+                             max_passes=3)
+    # The selection prices ROIs from their centres and may leave one out at
+    # this budget; the priced route then takes it back, before any extra pass.
+    assert sorted(tight.visited) == sorted(one.visited)
+    assert set(tight.passes.values()) == {1} and tight.energy_wh <= one.energy_wh + 1e-6
+    with pytest.raises(ValueError):
+        plan_fine_survey(dock, dock, rois, water, MODEL, 1e6, max_passes=0)

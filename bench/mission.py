@@ -39,7 +39,8 @@ sys.path.insert(0, str(ROOT))
 from oboat import dataflow  # noqa: E402
 from oboat.messages import HabitatModel  # noqa: E402
 from operators.habitat.labels import label_samples  # noqa: E402
-from operators.habitat.model import HabitatClassifier, features_matrix  # noqa: E402
+from operators.habitat.features import features_matrix  # noqa: E402
+from operators.habitat.model import HabitatClassifier  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
 from operators.sim.world import World, WorldParams  # noqa: E402
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any, Literal, Optional, Union
+from typing import TYPE_CHECKING, Any, Literal, Optional, Union
 
 import msgspec
 import numpy as np
@@ -41,9 +41,14 @@ from operators.geodesy import LocalFrame
 
 from .detect import DetectParams, FishDetector
 from .labels import Track, estimate_offset_signals, label_samples
-from .model import DEFAULT_FEATURES, HabitatClassifier
-from .surface import fit_probability_map, inside_circle
-from .validate import compare_cv, cross_validate, evaluate_heldout, spatial_blocks
+from .features import DEFAULT_FEATURES
+
+# .model, .surface and .validate (scikit-learn, and pandas through it: about
+# 150 MB per process) are imported where a model is first fitted, so that the
+# boat's standby instance, which only buffers samples while shore is up, does
+# not carry them.
+if TYPE_CHECKING:
+    from .model import HabitatClassifier
 
 #: The WaterSample fields buffered (the model may use any of them).
 WATER_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")
@@ -330,6 +335,8 @@ class HabitatMission:
                              int(np.sum(y)))
             self._drop("fit_skipped")
             return None
+        from .model import HabitatClassifier
+
         cw = None if self.params.class_weight == "none" else "balanced"
         return HabitatClassifier(feature_names=list(self.params.features), C=self.params.c,
                                  class_weight=cw).fit(X, y)
@@ -342,6 +349,8 @@ class HabitatMission:
 
     # ------------------------------------------------------------------ stages
     def _stage1(self, now_s: float) -> list[tuple[str, Any]]:
+        from .validate import compare_cv, spatial_blocks
+
         ds = self.dataset()
         sel = self._complete(ds, ds["stage"] == 1)
         X, y = ds["X"][sel], ds["label"][sel]
@@ -378,6 +387,9 @@ class HabitatMission:
         return rid
 
     def _final(self, now_s: float) -> list[tuple[str, Any]]:
+        from .model import HabitatClassifier
+        from .validate import cross_validate, evaluate_heldout, spatial_blocks
+
         out: list[tuple[str, Any]] = []
         if self.model1 is None:
             out += self._stage1(now_s)
@@ -428,6 +440,8 @@ class HabitatMission:
         return out
 
     def _map(self, model, frame, roi, ds, complete, now_s) -> Optional[ProbabilityMap]:
+        from .surface import fit_probability_map, inside_circle
+
         ce, cn = frame.to_local(roi.lat_deg, roi.lon_deg)
         # Samples a little beyond the circle still inform its edge.
         near = complete & inside_circle(ds["east"], ds["north"], float(ce), float(cn),

@@ -29,8 +29,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from oboat.messages import HabitatModel
 
-DEFAULT_FEATURES = ("ph", "temp_c", "do_mgl", "turbidity_ntu")
-
+from .features import DEFAULT_FEATURES
 
 def probability(X, mean, scale, coef, intercept: float) -> np.ndarray:
     """Fish probability from the stored numbers.
@@ -197,11 +196,3 @@ class HabitatClassifier(ClassifierMixin, BaseEstimator):
         m.n_dropped_ = 0
         m.n_features_in_ = f
         return m
-
-
-def features_matrix(samples: dict[str, np.ndarray], names: Sequence[str]) -> np.ndarray:
-    """Stack named columns into (n, f); an unknown name is a clear error."""
-    missing = [n for n in names if n not in samples]
-    if missing:
-        raise KeyError(f"unknown feature(s) {missing}; have {sorted(samples)}")
-    return np.column_stack([np.asarray(samples[n], dtype=float) for n in names])

@@ -43,12 +43,22 @@ from .detect import DetectParams, FishDetector
 from .labels import Track, estimate_offset_signals, label_samples
 from .features import DEFAULT_FEATURES
 
-# .model, .surface and .validate (scikit-learn, and pandas through it: about
-# 150 MB per process) are imported where a model is first fitted, so that the
-# boat's standby instance, which only buffers samples while shore is up, does
-# not carry them.
+# .model, .surface and .validate bring scikit-learn, and pandas through it:
+# about 150 MB per process. They are imported by load_learning() when an
+# instance is built, which the runtime does only on activation, so the boat's
+# standby process (it holds the shore instance's snapshots, no operator)
+# does without them.
 if TYPE_CHECKING:
     from .model import HabitatClassifier
+
+
+def load_learning() -> None:
+    """Import the model, validation and surface modules (scikit-learn) now.
+
+    Called when an instance is built, so that the import (seconds on a busy
+    machine) happens at activation, not in the middle of the first fit.
+    """
+    from . import model, surface, validate  # noqa: F401
 
 #: The WaterSample fields buffered (the model may use any of them).
 WATER_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")

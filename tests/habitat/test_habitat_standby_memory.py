@@ -1,41 +1,49 @@
-"""A habitat instance that only buffers samples does not load scikit-learn.
+"""The boat's standby habitat process does not load scikit-learn; taking over does.
 
-The boat's standby habitat operator buffers every sample while shore is up;
-scikit-learn (and pandas, which it imports) is loaded on the first fit only.
+The runtime builds an operator instance only when it becomes active, and the
+habitat operator imports its scikit-learn parts (and pandas, which
+scikit-learn imports) when built: about 150 MB a process.
 """
 
 import subprocess
 import sys
 
-STREAM = """
-import sys
-import numpy as np
-from oboat.harness import Harness
-from oboat.messages import FishEvent, GpsFix, MissionStatus, WaterSample
+from oboat.testing import running, wait_until
 from operators.habitat.habitat_op import OPERATOR
 
-h = Harness(OPERATOR, {"clock_offset_s": 0.0, "label_tolerance_s": 1.0}).start()
-h.feed("mission", MissionStatus(boat="b1", t=0.0, stage=1, state="survey"))
-rng = np.random.default_rng(0)
-for i in range(200):
-    t = 1.0 + 2.0 * i
-    h.feed("gps", GpsFix(boat="b1", t=t - 0.5, lat_deg=59.0 + 1e-5 * i, lon_deg=10.0))
-    h.feed("gps", GpsFix(boat="b1", t=t + 0.5, lat_deg=59.0 + 1e-5 * (i + 0.5), lon_deg=10.0))
-    x = rng.normal(size=4)
-    h.feed("water", WaterSample(boat="b1", t=t, ph=7 + x[0], temp_c=15 + x[1],
-                                do_mgl=8 + x[2], turbidity_ntu=5 + x[3]))
-    if x[0] + rng.normal() > 0.5:
-        h.feed("sonar", FishEvent(boat="b1", t=t, depth_m=3.0))
-print("buffering", "sklearn" in sys.modules)
-h.feed("mission", MissionStatus(boat="b1", t=500.0, stage=1, state="survey_done"))
-print("fitted", len(h.published["model"]), "sklearn" in sys.modules)
+STANDBY = """
+import sys, time
+from oboat.testing import running
+from oboat.session import open_client
+from oboat.runtime import Node
+from operators.habitat.habitat_op import OPERATOR
+
+session = open_client([sys.argv[1]])
+node = Node(session, OPERATOR, name="habitat", boat="b1", host="boat-1",
+            placement=["shore", "boat-1"]).start()
+for want in ("standby", "active"):
+    deadline = time.monotonic() + 60
+    while node.role != want and time.monotonic() < deadline:
+        time.sleep(0.05)
+    print(node.role, "sklearn" in sys.modules, flush=True)
+node.close()
+session.close()
 """
 
 
-def test_buffering_does_not_load_scikit_learn_and_the_first_fit_does():
-    out = subprocess.run([sys.executable, "-c", STREAM], capture_output=True, text=True,
-                         timeout=180)
-    assert out.returncode == 0, out.stderr
-    lines = out.stdout.strip().splitlines()
-    assert lines[-2] == "buffering False"
-    assert lines[-1] == "fitted 1 True"
+def test_standby_process_without_scikit_learn_until_it_takes_over(router):
+    with running(router, OPERATOR, name="habitat", host="shore",
+                 placement=["shore", "boat-1"]) as shore:
+        wait_until(lambda: shore.role == "active", 10, what="the shore instance active")
+        boat = subprocess.Popen([sys.executable, "-c", STANDBY, router.endpoint],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            first = wait_until(boat.stdout.readline, 60, what="the standby's report")
+        except BaseException:
+            boat.kill()
+            raise
+    # The shore instance has closed: the boat takes over.
+    out, err = boat.communicate(timeout=90)
+    assert boat.returncode == 0, err
+    assert first.split() == ["standby", "False"]
+    assert out.split() == ["active", "True"]

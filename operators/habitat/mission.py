@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 from typing import TYPE_CHECKING, Any, Literal, Optional, Union
 
 import msgspec
@@ -52,13 +53,21 @@ if TYPE_CHECKING:
     from .model import HabitatClassifier
 
 
-def load_learning() -> None:
-    """Import the model, validation and surface modules (scikit-learn) now.
+def load_learning() -> threading.Thread:
+    """Start importing the model, validation and surface modules (scikit-learn).
 
     Called when an instance is built, so that the import (seconds on a busy
-    machine) happens at activation, not in the middle of the first fit.
+    machine) happens at activation, not in the middle of the first fit. It
+    runs in a thread of its own: a standby taking over is active at once, and
+    a fit that comes before the import is done waits for it (Python's import
+    lock).
     """
-    from . import model, surface, validate  # noqa: F401
+    def run():
+        from . import model, surface, validate  # noqa: F401
+
+    th = threading.Thread(target=run, name="habitat-learning-import", daemon=True)
+    th.start()
+    return th
 
 #: The WaterSample fields buffered (the model may use any of them).
 WATER_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")

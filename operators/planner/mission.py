@@ -291,15 +291,18 @@ class Mission:
         return []
 
     def on_nav(self, nav: NavState) -> list[tuple[str, Any]]:
-        self.s.nav = nav
+        prev, self.s.nav = self.s.nav, nav
         out: list[tuple[str, Any]] = []
         if self.p.mode == "lawnmower":
-            return self._lawnmower_nav(nav)
+            return self._lawnmower_nav(nav, _ended_into_return(prev, nav, self.s.stage1_route_id))
+        ended = _ended_into_return(prev, nav, self.s.stage2_route_id)
         if self.s.state == "survey" and nav.route_id == self.s.stage1_route_id and nav.route_done:
             self.s.state = "survey_done"
             out.append(self._status(nav.t))
-        elif self.s.state in ("fine_survey", "returning") and nav.route_id == self.s.stage2_route_id:
-            self._mark_done(nav.leg_index)
+        elif self.s.state in ("fine_survey", "returning") and (
+                nav.route_id == self.s.stage2_route_id or ended):
+            self._mark_done(len(self.s.route.waypoints) if ended and self.s.route
+                            else nav.leg_index)
             if nav.route_done or nav.mode == "docked":
                 self.s.stage, self.s.state = 4, "done"
                 out.append(self._status(nav.t, f"visited ROIs {self.s.roi_done}"))
@@ -415,9 +418,10 @@ class Mission:
             note += "; even the way home exceeds the budget"
         return [("stage1", self.s.stage1), ("route", route), self._status(t, note)]
 
-    def _lawnmower_nav(self, nav: NavState) -> list[tuple[str, Any]]:
-        if not (self.s.state == "survey" and nav.route_id == self.s.stage1_route_id
-                and (nav.route_done or nav.mode == "docked")):
+    def _lawnmower_nav(self, nav: NavState, ended: bool) -> list[tuple[str, Any]]:
+        if not (self.s.state == "survey" and (ended or (
+                nav.route_id == self.s.stage1_route_id
+                and (nav.route_done or nav.mode == "docked")))):
             return []
         # survey_done makes the habitat model fit on every sample; the empty
         # RoiSet then lets it finish its "final" evaluation at stage 4.
@@ -505,6 +509,18 @@ class Mission:
         out = [("stage1", s.stage1), ("stage2", s.stage2), ("rois", s.roi_set),
                ("route", s.route), ("status", s.status)]
         return [(name, msg) for name, msg in out if msg is not None]
+
+
+def _ended_into_return(prev: Optional[NavState], nav: NavState, route_id: int) -> bool:
+    """Whether ``nav`` says route ``route_id`` (an ``end: dock`` route) is done.
+
+    A route that ends short of the dock (beyond the pilot's dock radius)
+    hands over to the pilot's own return: its NavStates then carry no route
+    (-1) but ``route_done``. Seen right after following ``route_id``, that is
+    the route done.
+    """
+    return (prev is not None and prev.route_id == route_id and nav.route_id == -1
+            and nav.route_done and nav.mode in ("return", "docked"))
 
 
 def _roi_end_legs(wps_m: np.ndarray, visited: list[int], rois: list[RegionOfInterest]):

@@ -21,11 +21,16 @@ from operators.habitat.habitat_op import OPERATOR
 session = open_client([sys.argv[1]])
 node = Node(session, OPERATOR, name="habitat", boat="b1", host="boat-1",
             placement=["shore", "boat-1"]).start()
-for want in ("standby", "active"):
-    deadline = time.monotonic() + 60
-    while node.role != want and time.monotonic() < deadline:
-        time.sleep(0.05)
-    print(node.role, "sklearn" in sys.modules, flush=True)
+deadline = time.monotonic() + 60
+while node.role != "standby" and time.monotonic() < deadline:
+    time.sleep(0.05)
+print(node.role, "sklearn" in sys.modules, flush=True)
+while node.role != "active" and time.monotonic() < deadline + 60:
+    time.sleep(0.05)
+# The import runs in its own thread once the instance is built.
+while "sklearn.linear_model" not in sys.modules and time.monotonic() < deadline + 120:
+    time.sleep(0.05)
+print(node.role, "sklearn.linear_model" in sys.modules, flush=True)
 node.close()
 session.close()
 """

@@ -78,7 +78,9 @@ def main() -> int:
     site_m = np.column_stack([e, n])
     pose = min(poses, key=lambda p: abs(p.t - min(stage2)))
     start_m = np.array(frame.to_local(pose.lat_deg, pose.lon_deg), float)
-    budget = budget_wh(pose.energy_wh, params.reserve_fraction)
+    # The planner's reserve is a fraction of the battery's capacity.
+    capacity = float(world.params.battery_wh)
+    budget = budget_wh(pose.energy_wh, params.reserve_fraction, capacity)
 
     def true_p(pts: np.ndarray) -> np.ndarray:
         return world.truth.probability(world.fields.sample(pts[:, 0], pts[:, 1], 0.0))

@@ -15,6 +15,8 @@ is never longer than the rest of the route.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import msgspec
 import numpy as np
 
@@ -83,11 +85,22 @@ def route_energy_wh(points: np.ndarray, model: EnergyModel) -> float:
     return float(c[-1]) if len(c) else 0.0
 
 
-def budget_wh(energy_wh: float, reserve_fraction: float) -> float:
-    """Energy a plan may use: the battery's energy less the reserve, Wh."""
+def budget_wh(energy_wh: float, reserve_fraction: float,
+              capacity_wh: Optional[float] = None) -> float:
+    """Energy a plan may use: the battery's energy less the reserve, Wh.
+
+    The reserve is ``reserve_fraction`` of the battery's capacity (of
+    ``energy_wh`` when the capacity is not known), so it stays the same
+    energy however far the battery has run down: a replan late in the
+    mission keeps the same reserve as the first plan, and the reserve
+    matches the pilot's low-battery return, which is also a fraction of the
+    capacity.
+    """
     if not 0.0 <= reserve_fraction < 1.0:
         raise ValueError(f"reserve_fraction must be in [0, 1), got {reserve_fraction}")
-    return max(0.0, float(energy_wh)) * (1.0 - reserve_fraction)
+    energy = max(0.0, float(energy_wh))
+    base = energy if capacity_wh is None or not capacity_wh > 0 else float(capacity_wh)
+    return max(0.0, energy - reserve_fraction * base)
 
 
 def dock_reserve_slack_wh(points: np.ndarray, dock_m, model: EnergyModel, budget: float,

@@ -45,7 +45,6 @@ from oboat.keys import FLEET, check_id
 from oboat.messages import (Battery, BoatShare, FleetPlan, MissionCommand, MissionStatus,
                             NavState, Roi, RoiSet, SitePredictions, Waypoint)
 
-from .energy import budget_wh
 from .fleet import BoatTask, assign_rois, assign_strips, share_lanes
 from .mission import Mission, PlannerParams, PlannerState
 from .roi import RegionOfInterest, extract_rois
@@ -279,7 +278,7 @@ class FleetMission:
         for b in boats:
             m = self.missions[b]
             tasks.append(BoatTask(b, m._position_m(), m.dock_m,
-                                  budget_wh(m._energy_wh(), pp.reserve_fraction)))
+                                  m._budget_wh()))
         return tasks
 
     def _regions(self, ids: list[int]) -> list[RegionOfInterest]:

@@ -224,6 +224,11 @@ class Mission:
     def _energy_wh(self) -> float:
         return self.s.battery.energy_wh if self.s.battery is not None else self.p.assumed_energy_wh
 
+    def _budget_wh(self) -> float:
+        """The battery's energy less the reserve (a fraction of its capacity), Wh."""
+        cap = self.s.battery.capacity_wh if self.s.battery is not None else None
+        return budget_wh(self._energy_wh(), self.p.reserve_fraction, cap)
+
     def _status(self, t: float, detail: str = ""):
         # Kept as the status in force: a new instance re-sends it (in_force).
         self.s.status = MissionStatus(boat=self.boat, t=t, stage=self.s.stage,
@@ -397,7 +402,7 @@ class Mission:
             # The budget must be the real battery's, as stage 2's is: wait for it.
             return []
         energy = self._energy_wh()
-        budget = budget_wh(energy, self.p.reserve_fraction)
+        budget = self._budget_wh()
         plan = plan_lawnmower(self.region, self.water, self._position_m(), self.dock_m,
                               self.p.lawnmower_spacing_m, self._model(), budget,
                               self.p.direction_deg)
@@ -456,7 +461,7 @@ class Mission:
     def _plan_stage2(self, t: float, detail: str) -> list[tuple[str, Any]]:
         model = self._model()
         energy = self._energy_wh()
-        budget = budget_wh(energy, self.p.reserve_fraction)
+        budget = self._budget_wh()
         rois = self._rois_m()
         plan = plan_fine_survey(self._position_m(), self.dock_m, rois, self.water, model, budget,
                                 n_strips=self.p.strips, seed=self.seed,

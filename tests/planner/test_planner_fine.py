@@ -26,6 +26,11 @@ def test_energy_model_terms():
     c = cumulative_energy_wh(square, m)
     assert np.all(np.diff(c) > 0) and c[0] == 0
     assert budget_wh(100.0, 0.2) == pytest.approx(80.0)
+    # The reserve is a fraction of the capacity: the same 50 Wh at any charge.
+    assert budget_wh(250.0, 0.2, capacity_wh=250.0) == pytest.approx(200.0)
+    assert budget_wh(104.0, 0.2, capacity_wh=250.0) == pytest.approx(54.0)
+    assert budget_wh(40.0, 0.2, capacity_wh=250.0) == 0.0
+    assert budget_wh(100.0, 0.2, capacity_wh=0.0) == pytest.approx(80.0)  # capacity unknown
     with pytest.raises(ValueError):
         budget_wh(100.0, 1.0)
     with pytest.raises(ValueError):

@@ -298,10 +298,18 @@ class Mission:
     def on_nav(self, nav: NavState) -> list[tuple[str, Any]]:
         prev, self.s.nav = self.s.nav, nav
         out: list[tuple[str, Any]] = []
+        # The pilot docked on its own return (a low battery, a lost link):
+        # no route of ours will be flown any more, so the mission is over.
+        home = nav.mode == "docked" and nav.route_id == -1
         if self.p.mode == "lawnmower":
-            return self._lawnmower_nav(nav, _ended_into_return(prev, nav, self.s.stage1_route_id))
+            return self._lawnmower_nav(
+                nav, home or _ended_into_return(prev, nav, self.s.stage1_route_id))
         ended = _ended_into_return(prev, nav, self.s.stage2_route_id)
-        if self.s.state == "survey" and nav.route_id == self.s.stage1_route_id and nav.route_done:
+        if self.s.state in ("fine_survey", "returning") and home and not nav.route_done:
+            self.s.stage, self.s.state = 4, "done"
+            out.append(self._status(nav.t, f"docked by the pilot before the end of the route; "
+                                           f"visited ROIs {self.s.roi_done}"))
+        elif self.s.state == "survey" and nav.route_id == self.s.stage1_route_id and nav.route_done:
             self.s.state = "survey_done"
             out.append(self._status(nav.t))
         elif self.s.state in ("fine_survey", "returning") and (

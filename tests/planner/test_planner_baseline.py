@@ -136,6 +136,20 @@ def test_lawnmower_done_when_the_pilot_returns_after_the_route():
     h.stop()
 
 
+def test_lawnmower_done_when_the_pilot_docks_on_a_low_battery():
+    h = Harness(Planner, {"lake": "demo", "mode": "lawnmower", "lawnmower_spacing_m": 10.0,
+                          "energy": {"wh_per_m": 0.03}}, seed=7).start()
+    h.feed("battery", Battery(boat="b1", t=3.0, voltage_v=25.0, energy_wh=100.0, capacity_wh=250.0))
+    h.advance(2.0)
+    (route,) = h.published["route"]
+    h.feed("nav", _nav(h, 50.0, route.route_id))
+    h.feed("nav", _nav(h, 60.0, -1, mode="return"))
+    h.feed("nav", _nav(h, 90.0, -1, mode="docked"))
+    assert [(s.stage, s.state) for s in h.published["status"]][-1] == (4, "done")
+    assert h.published["rois"][0].rois == []  # the habitat model still gets its final step
+    h.stop()
+
+
 def test_default_mode_is_coarse_to_fine_and_mode_is_validated():
     assert PlannerParams().mode == "coarse_to_fine"
     with pytest.raises(ValueError):

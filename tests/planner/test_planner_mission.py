@@ -103,6 +103,23 @@ def test_stage2_done_when_the_route_ends_short_of_the_dock_and_the_pilot_returns
     h.stop()
 
 
+def test_stage2_done_when_the_pilot_docks_on_its_own_return():
+    h = Harness(Planner, PARAMS, seed=3).start()
+    m = h.op.mission
+    r1 = h.published["route"][0]
+    h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
+    h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
+    h.feed("sites", _sites(m, np.random.default_rng(0))[0])
+    r2 = h.published["route"][-1]
+    h.feed("nav", _nav(h, 300.0, r2.route_id, leg=1))
+    h.feed("nav", _nav(h, 310.0, -1, mode="return"))  # battery low: the pilot heads home
+    assert h.published["status"][-1].state == "fine_survey"
+    h.feed("nav", _nav(h, 400.0, -1, mode="docked"))
+    last = h.published["status"][-1]
+    assert last.stage == 4 and last.state == "done" and "docked by the pilot" in last.detail
+    h.stop()
+
+
 def test_wait_for_start_command_and_bad_input_is_counted():
     h = Harness(Planner, {**PARAMS, "autostart_s": None}).start()
     h.advance(5.0)

@@ -196,14 +196,18 @@ class Pilot:
         self._holding_drive = False
         self._set_mode(mode, why)
 
-    def _start_return(self, why: str) -> None:
+    def _start_return(self, why: str, route_done: bool = False) -> None:
+        """Drive to the dock. A failsafe return drops the route; the last leg
+        of a finished ``end: dock`` route (``route_done``) keeps it, so NavState
+        still says which route is ending."""
         if self.dock_en is None:
             self._event("failsafe", f"cannot return ({why}): no dock position; holding")
             if self.pos_en is not None:
                 self._start_hold(self.pos_en, why="no dock")
             return
         self.guidance = None  # built at the next step from the boat's position
-        self.route = None
+        if not route_done:
+            self.route = None
         self._set_mode("return", why)
 
     # ------------------------------------------------------------------- inputs
@@ -486,7 +490,7 @@ class Pilot:
         if self.route.end == "dock":
             if self.dock_en is not None and \
                     np.hypot(*(self.pos_en - self.dock_en)) > self.params.dock_radius_m:
-                self._start_return(f"route {self.route.route_id} ends at the dock")
+                self._start_return(f"route {self.route.route_id} ends at the dock", route_done=True)
             else:
                 self._set_mode("docked", f"route {self.route.route_id} ended at the dock")
         else:

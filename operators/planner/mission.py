@@ -296,15 +296,13 @@ class Mission:
         return []
 
     def on_nav(self, nav: NavState) -> list[tuple[str, Any]]:
-        prev, self.s.nav = self.s.nav, nav
+        self.s.nav = nav
         out: list[tuple[str, Any]] = []
         # The pilot docked on its own return (a low battery, a lost link):
         # no route of ours will be flown any more, so the mission is over.
         home = nav.mode == "docked" and nav.route_id == -1
         if self.p.mode == "lawnmower":
-            return self._lawnmower_nav(
-                nav, home or _ended_into_return(prev, nav, self.s.stage1_route_id))
-        ended = _ended_into_return(prev, nav, self.s.stage2_route_id)
+            return self._lawnmower_nav(nav, home)
         if self.s.state in ("fine_survey", "returning") and home and not nav.route_done:
             self.s.stage, self.s.state = 4, "done"
             out.append(self._status(nav.t, f"docked by the pilot before the end of the route; "
@@ -312,10 +310,8 @@ class Mission:
         elif self.s.state == "survey" and nav.route_id == self.s.stage1_route_id and nav.route_done:
             self.s.state = "survey_done"
             out.append(self._status(nav.t))
-        elif self.s.state in ("fine_survey", "returning") and (
-                nav.route_id == self.s.stage2_route_id or ended):
-            self._mark_done(len(self.s.route.waypoints) if ended and self.s.route
-                            else nav.leg_index)
+        elif self.s.state in ("fine_survey", "returning") and nav.route_id == self.s.stage2_route_id:
+            self._mark_done(nav.leg_index)
             if nav.route_done or nav.mode == "docked":
                 self.s.stage, self.s.state = 4, "done"
                 out.append(self._status(nav.t, f"visited ROIs {self.s.roi_done}"))
@@ -431,8 +427,8 @@ class Mission:
             note += "; even the way home exceeds the budget"
         return [("stage1", self.s.stage1), ("route", route), self._status(t, note)]
 
-    def _lawnmower_nav(self, nav: NavState, ended: bool) -> list[tuple[str, Any]]:
-        if not (self.s.state == "survey" and (ended or (
+    def _lawnmower_nav(self, nav: NavState, home: bool) -> list[tuple[str, Any]]:
+        if not (self.s.state == "survey" and (home or (
                 nav.route_id == self.s.stage1_route_id
                 and (nav.route_done or nav.mode == "docked")))):
             return []
@@ -522,18 +518,6 @@ class Mission:
         out = [("stage1", s.stage1), ("stage2", s.stage2), ("rois", s.roi_set),
                ("route", s.route), ("status", s.status)]
         return [(name, msg) for name, msg in out if msg is not None]
-
-
-def _ended_into_return(prev: Optional[NavState], nav: NavState, route_id: int) -> bool:
-    """Whether ``nav`` says route ``route_id`` (an ``end: dock`` route) is done.
-
-    A route that ends short of the dock (beyond the pilot's dock radius)
-    hands over to the pilot's own return: its NavStates then carry no route
-    (-1) but ``route_done``. Seen right after following ``route_id``, that is
-    the route done.
-    """
-    return (prev is not None and prev.route_id == route_id and nav.route_id == -1
-            and nav.route_done and nav.mode in ("return", "docked"))
 
 
 def _roi_end_legs(wps_m: np.ndarray, visited: list[int], rois: list[RegionOfInterest]):

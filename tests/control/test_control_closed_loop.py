@@ -222,6 +222,8 @@ def test_low_battery_returns_to_dock():
     kinds = [k for _, k, _ in cl.trace.events]
     assert "low_battery" in kinds and "docked" in kinds
     assert np.all(cl.thrust == 0)
+    # A failsafe return abandons the route: NavState names none and it is not done.
+    assert cl.trace.nav[-1].route_id == -1 and not cl.trace.nav[-1].route_done
 
 
 def test_pause_resume_abort():
@@ -239,6 +241,20 @@ def test_pause_resume_abort():
     cl.pilot.on_mission(MissionCommand(boat="b1", t=cl.t, action="abort"), cl.t)
     cl.run(1.0)
     assert cl.trace.nav[-1].mode == "stopped" and np.all(cl.thrust == 0)
+
+
+def test_route_ending_short_of_the_dock_keeps_its_id_on_the_way_in():
+    dock = (30.0, -25.0)
+    cl = ClosedLoop(cfg=SimConfig(seed=10), start_en=(0.0, 0.0), dock_en=dock)
+    route = cl.route(np.array([[0.0, 20.0], [30.0, 20.0], [30.0, 0.0]]), end="dock")
+    cl.pilot.on_route(route, 0.0)
+    cl.run(300.0, until=lambda c: c.pilot.mode == "docked")
+    assert cl.pilot.mode == "docked"
+    assert math.hypot(cl.state.east_m - dock[0], cl.state.north_m - dock[1]) < 3.5
+    returning = [n for n in cl.trace.nav if n.mode == "return"]
+    # The last 25 m to the dock are the pilot's own return, still under the route's id.
+    assert returning and all(n.route_id == route.route_id and n.route_done for n in returning)
+    assert cl.trace.nav[-1].route_id == route.route_id and cl.trace.nav[-1].route_done
 
 
 def test_route_ending_at_dock_docks():

@@ -121,21 +121,6 @@ def test_lawnmower_mode_protocol():
     h.stop()
 
 
-def test_lawnmower_done_when_the_pilot_returns_after_the_route():
-    h = Harness(Planner, {"lake": "demo", "mode": "lawnmower", "lawnmower_spacing_m": 10.0,
-                          "energy": {"wh_per_m": 0.03}}, seed=7).start()
-    h.feed("battery", Battery(boat="b1", t=3.0, voltage_v=25.0, energy_wh=100.0, capacity_wh=250.0))
-    h.advance(2.0)
-    (route,) = h.published["route"]
-    h.feed("nav", _nav(h, 50.0, route.route_id))
-    h.feed("nav", _nav(h, 60.0, -1, mode="return"))  # a failsafe return: not the end
-    assert [s.state for s in h.published["status"]] == ["survey"]
-    h.feed("nav", _nav(h, 70.0, route.route_id))
-    h.feed("nav", _nav(h, 900.0, -1, done=True, mode="return"))
-    assert [(s.stage, s.state) for s in h.published["status"]][-1] == (4, "done")
-    h.stop()
-
-
 def test_lawnmower_done_when_the_pilot_docks_on_a_low_battery():
     h = Harness(Planner, {"lake": "demo", "mode": "lawnmower", "lawnmower_spacing_m": 10.0,
                           "energy": {"wh_per_m": 0.03}}, seed=7).start()

@@ -81,35 +81,12 @@ def test_full_mission_protocol():
     h.stop()
 
 
-def test_stage2_done_when_the_route_ends_short_of_the_dock_and_the_pilot_returns():
-    h = Harness(Planner, PARAMS, seed=3).start()
-    m = h.op.mission
-    r1 = h.published["route"][0]
-    h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
-    h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
-    h.feed("sites", _sites(m, np.random.default_rng(0))[0])
-    r2 = h.published["route"][-1]
-    h.feed("nav", _nav(h, 300.0, r2.route_id, leg=1))
-    assert h.published["status"][-1].state == "fine_survey"
-    # A failsafe return mid-route (no route, not done) ends nothing.
-    h.feed("nav", _nav(h, 301.0, -1, mode="return"))
-    assert h.published["status"][-1].state == "fine_survey"
-    h.feed("nav", _nav(h, 302.0, r2.route_id, leg=2))
-    # The last waypoint reached away from the dock: the pilot drives home on its own.
-    h.feed("nav", _nav(h, 900.0, -1, mode="return", done=True))
-    last = h.published["status"][-1]
-    assert last.stage == 4 and last.state == "done"
-    assert sorted(m.s.roi_done) == sorted(r.roi_id for r in h.published["stage2"][-1].rois)
-    h.stop()
-
-
 def test_stage2_done_when_the_pilot_docks_on_its_own_return():
     h = Harness(Planner, PARAMS, seed=3).start()
-    m = h.op.mission
     r1 = h.published["route"][0]
     h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
     h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
-    h.feed("sites", _sites(m, np.random.default_rng(0))[0])
+    h.feed("sites", _sites(h.op.mission, np.random.default_rng(0))[0])
     r2 = h.published["route"][-1]
     h.feed("nav", _nav(h, 300.0, r2.route_id, leg=1))
     h.feed("nav", _nav(h, 310.0, -1, mode="return"))  # battery low: the pilot heads home

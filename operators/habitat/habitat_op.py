@@ -33,7 +33,7 @@ from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Me
 from oboat.operator import Input, Operator, Output
 
 from .labels import read_marks_csv
-from .mission import HabitatMission, HabitatParams, State, load_learning
+from .mission import HabitatMission, HabitatParams, State
 
 
 class Habitat(Operator):
@@ -56,7 +56,6 @@ class Habitat(Operator):
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        load_learning()  # only active instances are built: see operators.habitat.mission
         # Built here, not in start(), so that restore() may come first.
         self.mission = HabitatMission(self.params, self.boat, seed=self.seed, log=self.log)
         self._since_save = 0

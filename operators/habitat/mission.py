@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 from typing import TYPE_CHECKING, Any, Literal, Optional, Union
 
 import msgspec
@@ -41,33 +40,15 @@ from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Me
 from operators.geodesy import LocalFrame
 
 from .detect import DetectParams, FishDetector
-from .labels import Track, estimate_offset_signals, label_samples
 from .features import DEFAULT_FEATURES
+from .labels import Track, estimate_offset_signals, label_samples
 
-# .model, .surface and .validate bring scikit-learn, and pandas through it:
-# about 150 MB per process. They are imported by load_learning() when an
-# instance is built, which the runtime does only on activation, so the boat's
-# standby process (it holds the shore instance's snapshots, no operator)
-# does without them.
+# .model, .surface and .validate bring scikit-learn, and pandas through it.
+# They are imported in the methods that fit: the boat's standby process
+# imports this module but builds no instance until it takes over, and an
+# instance needs them only at its first fit.
 if TYPE_CHECKING:
     from .model import HabitatClassifier
-
-
-def load_learning() -> threading.Thread:
-    """Start importing the model, validation and surface modules (scikit-learn).
-
-    Called when an instance is built, so that the import (seconds on a busy
-    machine) happens at activation, not in the middle of the first fit. It
-    runs in a thread of its own: a standby taking over is active at once, and
-    a fit that comes before the import is done waits for it (Python's import
-    lock).
-    """
-    def run():
-        from . import model, surface, validate  # noqa: F401
-
-    th = threading.Thread(target=run, name="habitat-learning-import", daemon=True)
-    th.start()
-    return th
 
 #: The WaterSample fields buffered (the model may use any of them).
 WATER_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")

@@ -131,9 +131,9 @@ def choose_k(points: np.ndarray, k_max: int = 8, seed: int = 0,
 def _kmeans(points: np.ndarray, k: int, seed: int) -> np.ndarray:
     if k <= 1:
         return np.zeros(len(points), dtype=int)
-    # Imported when first needed: scikit-learn adds about 80 MB of private
-    # memory to a process, and a standby planner on the boat never clusters
-    # unless it takes over before the ROIs are chosen.
+    # Imported when first needed: scikit-learn (and pandas through it) is the
+    # largest import of the planner, and a standby planner on the boat never
+    # clusters unless it takes over before the ROIs are chosen.
     from sklearn.cluster import KMeans
 
     return KMeans(n_clusters=k, n_init=4, random_state=seed).fit_predict(points)

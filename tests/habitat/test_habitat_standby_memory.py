@@ -1,8 +1,8 @@
-"""The boat's standby habitat process does not load scikit-learn; taking over does.
+"""The boat's standby habitat process does not load scikit-learn; the first fit does.
 
 The runtime builds an operator instance only when it becomes active, and the
 habitat operator imports its scikit-learn parts (and pandas, which
-scikit-learn imports) when built: about 150 MB a process.
+scikit-learn imports) where it fits a model.
 """
 
 import subprocess
@@ -13,7 +13,7 @@ from operators.habitat.habitat_op import OPERATOR
 
 STANDBY = """
 import sys, time
-from oboat.testing import running
+import numpy as np
 from oboat.session import open_client
 from oboat.runtime import Node
 from operators.habitat.habitat_op import OPERATOR
@@ -27,10 +27,10 @@ while node.role != "standby" and time.monotonic() < deadline:
 print(node.role, "sklearn" in sys.modules, flush=True)
 while node.role != "active" and time.monotonic() < deadline + 60:
     time.sleep(0.05)
-# The import runs in its own thread once the instance is built.
-while "sklearn.linear_model" not in sys.modules and time.monotonic() < deadline + 120:
-    time.sleep(0.05)
-print(node.role, "sklearn.linear_model" in sys.modules, flush=True)
+print(node.role, "sklearn" in sys.modules, flush=True)
+# The first fit imports it.
+node._op.mission._fit(np.random.default_rng(0).normal(size=(40, 4)), np.arange(40) % 2, "test")
+print("fitted", "sklearn" in sys.modules, flush=True)
 node.close()
 session.close()
 """
@@ -51,4 +51,4 @@ def test_standby_process_without_scikit_learn_until_it_takes_over(router):
     out, err = boat.communicate(timeout=90)
     assert boat.returncode == 0, err
     assert first.split() == ["standby", "False"]
-    assert out.split() == ["active", "True"]
+    assert out.split() == ["active", "False", "fitted", "True"]

@@ -129,16 +129,22 @@ def test_value_beats_tail_on_constructed_case():
     assert sum(rois[i].value for i in plan.visited) >= 10
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_fine_plan_budget_reserve_and_water(seed):
-    rng = np.random.default_rng(seed)
+def _island_case(rng, n_rois: int, max_radius_m: float):
+    """A 600 m island lake and ``n_rois`` ROIs centred in its water."""
     lake = island_lake(rng, 600.0)
     water = WaterMap(lake, 5.0)
     rois = []
-    while len(rois) < 7:
+    while len(rois) < n_rois:
         c = rng.uniform(20, [580, 400])
         if water.contains_point(c):
-            rois.append(_roi(len(rois), *c, rng.uniform(15, 50), rng.uniform(0.1, 5)))
+            rois.append(_roi(len(rois), *c, rng.uniform(15, max_radius_m), rng.uniform(0.1, 5)))
+    return lake, water, rois
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fine_plan_budget_reserve_and_water(seed):
+    rng = np.random.default_rng(seed)
+    lake, water, rois = _island_case(rng, 7, 50.0)
     dock = water.nearest_safe((10, 10))
     start = water.nearest_safe(rng.uniform(20, [580, 400]))
     full = plan_fine_survey(start, dock, rois, water, MODEL, 1e6, seed=seed)
@@ -200,13 +206,7 @@ def test_multipass_patterns_cross_the_first_pass():
 @pytest.mark.parametrize("seed", range(4))
 def test_extra_passes_spend_the_budget_left(seed):
     rng = np.random.default_rng(100 + seed)
-    lake = island_lake(rng, 600.0)
-    water = WaterMap(lake, 5.0)
-    rois = []
-    while len(rois) < 5:
-        c = rng.uniform(20, [580, 400])
-        if water.contains_point(c):
-            rois.append(_roi(len(rois), *c, rng.uniform(15, 40), rng.uniform(0.1, 5)))
+    lake, water, rois = _island_case(rng, 5, 40.0)
     dock = water.nearest_safe((10, 10))
     one = plan_fine_survey(dock, dock, rois, water, MODEL, 1e6, seed=seed)
     assert one.passes == {i: 1 for i in one.visited}

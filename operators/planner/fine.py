@@ -152,11 +152,12 @@ def multipass_patterns(pats: list[Pattern], passes: int, n_orientations: int,
     by_orient: dict[int, list[Pattern]] = {}
     for p in pats:
         by_orient.setdefault(p.orientation, []).append(p)
+    offsets = pass_order(n_orientations, passes)[1:]
     out = []
     for first in pats:
         pts, flags = [first.points_m], [first.lane]
         here = first.points_m[-1]
-        for off in pass_order(n_orientations, passes)[1:]:
+        for off in offsets:
             options = by_orient.get((first.orientation + off) % n_orientations)
             if not options:
                 continue
@@ -282,9 +283,8 @@ def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: Water
     dropped += [r.roi_id for r in usable if r.roi_id not in plan.visited]
     passes = {i: 1 for i in plan.visited}
     if max_passes > 1 and plan.visited and plan.fits:
-        plan, passes = _add_passes(start, dock, [r for r in usable if r.roi_id in plan.visited],
-                                   plan, pats, water, model, budget_wh, max_passes,
-                                   n_orientations)
+        plan, passes = _add_passes(start, dock, usable, plan, pats, water, model, budget_wh,
+                                   max_passes, n_orientations)
     return FinePlan(plan.waypoints_m, plan.lane, plan.visited, sorted(dropped), plan.energy_wh,
                     plan.length_m, plan.budget_wh, plan.fits, passes)
 
@@ -313,11 +313,12 @@ def _insert_left_out(start, dock, usable: list[RegionOfInterest], plan: FinePlan
     return plan
 
 
-def _add_passes(start, dock, visited: list[RegionOfInterest], plan: FinePlan, pats: dict,
+def _add_passes(start, dock, usable: list[RegionOfInterest], plan: FinePlan, pats: dict,
                 water: WaterMap, model: EnergyModel, budget_wh: float, max_passes: int,
                 n_orientations: int):
     """Spend what the plan leaves of the budget on more passes (see the module docstring)."""
-    order = sorted(visited, key=lambda r: plan.visited.index(r.roi_id))
+    by_id = {r.roi_id: r for r in usable}
+    order = [by_id[i] for i in plan.visited]
     passes = {r.roi_id: 1 for r in order}
     current = dict(pats)
     for level in range(2, max_passes + 1):

@@ -153,7 +153,8 @@ def _healthy_run(cfg_kw, motion, current_mps, seed, speeds=(1.5,), hull=HullPara
 
 
 def _link_down_run(down_at_s, down_s, seed):
-    """(thruster failures declared, no working set left, route done) with the motor link down."""
+    """(thruster failures declared, no working set left at some point, thrusters re-admitted,
+    no working set left at the end, route done) with the motor link down."""
     cl = ClosedLoop(cfg=SimConfig(current_ne_mps=(0.2, 0.0), seed=seed), start_en=START)
     cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
 
@@ -161,7 +162,9 @@ def _link_down_run(down_at_s, down_s, seed):
         c.link_on = not down_at_s <= c.t < down_at_s + down_s
 
     cl.run(900.0, until=lambda c: c.pilot.route_done, hook=hook)
-    return len(_detections(cl)), cl.pilot.active is None, cl.pilot.route_done
+    texts = [text for _, _, text in cl.trace.events]
+    return (len(_detections(cl)), any("no working thruster set left" in x for x in texts),
+            any("re-admitted" in x for x in texts), cl.pilot.active is None, cl.pilot.route_done)
 
 
 def _delay_cells(results) -> tuple[str, str]:
@@ -228,15 +231,16 @@ def bench_failures(console: Console) -> None:
     table = Table(title="Motor link down mid-route (ESC telemetry 5 Hz otherwise; the motion "
                         "test runs once it is 2 s old)")
     for col in ("link down s", "runs", "runs with a failure declared", "no working set left",
-                "routes done"):
+                "thrusters re-admitted", "no working set at the end", "routes done"):
         table.add_column(col, justify="right")
     for down_s in (20.0, 60.0):
         res = [_link_down_run(50.0 + 15.0 * seed, down_s, seed) for seed in range(4)]
         table.add_row(f"{down_s:.0f}", str(len(res)), str(sum(r[0] > 0 for r in res)),
-                      str(sum(r[1] for r in res)), str(sum(r[2] for r in res)))
+                      *(str(sum(r[i] for r in res)) for i in (1, 2, 3, 4)))
     console.print(table)
     console.print("Down from 50, 65, 80 or 95 s (seeds 0-3), 0.2 m/s current. Commands do not "
-                  "reach the thrusters, so the motion no longer follows them.")
+                  "reach the thrusters, so the motion no longer follows them; with no working set "
+                  f"left the pilot re-admits the thrusters after {PilotParams().retry_after_s:.0f} s.")
 
 
 def _follow_step_times(fence, telemetry_hz: float = 5.0) -> np.ndarray:

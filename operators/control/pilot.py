@@ -62,6 +62,7 @@ class PilotParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     heading_stop_after_s: float = 1.0
     command_stop_after_s: float = 120.0
     telemetry_timeout_s: float = 2.0
+    retry_after_s: float = 20.0
     low_battery_fraction: float = 0.2
     fence_horizon_s: float = 3.0
     fence_margin_m: float = 3.0
@@ -86,6 +87,8 @@ class PilotParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("low_battery_fraction must be in [0, 1)")
         if not self.fence_margin_m >= 0:
             raise ValueError("fence_margin_m must be >= 0")
+        if not (self.retry_after_s >= 0 and math.isfinite(self.retry_after_s)):
+            raise ValueError(f"retry_after_s must be >= 0 (0 = never), got {self.retry_after_s}")
 
 
 class PilotOutput(msgspec.Struct, frozen=True):
@@ -136,6 +139,7 @@ class Pilot:
         self.command_wd = Watchdog(params.command_stop_after_s, params.command_stop_after_s)
         self.failed: set[int] = set()
         self.active: Optional[list[int]] = sorted(params.active_thrusters)
+        self._no_set_since: Optional[float] = None
         self.offset_rad = self._facing(self.active, 0.0)
         # Pose
         self.pos_en: Optional[np.ndarray] = None
@@ -364,6 +368,32 @@ class Pilot:
             self._event("reconfigured", f"active thrusters {new}; they face "
                         f"{math.degrees(self.offset_rad):.0f} deg from the bow")
 
+    def _retry_thrusters(self, t_s: float) -> bool:
+        """With no working set left, re-admit every failed thruster after ``retry_after_s``.
+
+        A stopped boat has nothing to lose by trying, and the verdicts may be
+        wrong: a motor link outage or late data look like dead thrusters to
+        the motion test, and a fouled propeller can clear. A thruster that is
+        really dead is declared failed again by the detectors.
+        """
+        if self._no_set_since is None:
+            self._no_set_since = t_s
+        if not self.params.retry_after_s > 0 or \
+                t_s - self._no_set_since < self.params.retry_after_s:
+            return False
+        failed = sorted(self.failed)
+        self.failed.clear()
+        self.esc.failed.clear()
+        self.esc.score_s[:] = 0.0
+        self.motion.reset()
+        self.heading_ctl.reset()
+        self._no_set_since = None
+        self.active = sorted(self.params.active_thrusters)
+        self.offset_rad = self._facing(self.active, 0.0)
+        self._event("reconfigured", f"no working set for {self.params.retry_after_s:.0f} s: "
+                    f"thrusters {failed} re-admitted, active thrusters {self.active}")
+        return True
+
     # --------------------------------------------------------------------- step
     def step(self, t_s: float) -> PilotOutput:
         """One control step at mission time ``t_s``."""
@@ -401,7 +431,7 @@ class Pilot:
         n = self.B.shape[1]
         zero = np.zeros(n)
         p = self.params
-        if self.active is None:
+        if self.active is None and not self._retry_thrusters(t_s):
             return zero, "no working thruster set"
         hdg_lvl = self.heading_wd.level(t_s)
         gps_lvl = self.gps_wd.level(t_s)

@@ -179,6 +179,25 @@ def test_sensor_loss_stops_thrusters_within_half_a_second(signal):
     assert cl.trace.nav[-1].mode == "follow"
 
 
+def test_thrusters_retried_after_a_motor_link_outage_left_no_working_set():
+    # Without telemetry the motion test cannot tell a dead link from dead thrusters.
+    cl = ClosedLoop(cfg=SimConfig(current_ne_mps=(0.2, 0.0), seed=0), start_en=START)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+    down = (50.0, 110.0)
+
+    def hook(c):
+        c.link_on = not down[0] <= c.t < down[1]
+
+    cl.run(900.0, until=lambda c: c.pilot.route_done, hook=hook)
+    kinds = [(t, k, text) for t, k, text in cl.trace.events]
+    no_set = [t for t, k, text in kinds if k == "failsafe" and "no working thruster set" in text]
+    assert no_set and down[0] < no_set[0] < down[1], "the outage left no working set"
+    retries = [t for t, k, text in kinds if k == "reconfigured" and "re-admitted" in text]
+    assert retries and retries[0] - no_set[0] >= cl.pilot.params.retry_after_s - 0.2
+    assert cl.pilot.route_done and cl.pilot.active == [0, 1]
+    assert not cl.pilot.failed
+
+
 def test_no_command_after_route_end_stops_thrusters():
     cl = ClosedLoop(cfg=SimConfig(seed=6), start_en=(0.0, 0.0))
     cl.pilot.on_route(cl.route(np.array([[0.0, 15.0]])), 0.0)

@@ -20,6 +20,8 @@ from typing import Callable, Literal, Optional
 
 import msgspec
 
+from .serialport import open_serial, read_available
+
 ProbeKind = Literal["ph", "do", "ec", "rtd"]
 PROBE_KINDS = ("ph", "do", "ec", "rtd")
 
@@ -188,12 +190,6 @@ def reading_from_values(kind: str, values: tuple[float, ...]) -> EzoReading:
 # ------------------------------------------------------------------ driver
 
 
-def _default_open(url: str, baudrate: int, timeout_s: float):
-    import serial  # drivers may import serial; the pure part above does not
-
-    return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout_s)
-
-
 class EzoProbe:
     """Poll one EZO circuit on a serial URL.
 
@@ -224,7 +220,7 @@ class EzoProbe:
             raise ValueError(f"unknown EZO probe kind {kind!r}; expected one of {PROBE_KINDS}")
         self.url, self.kind, self.baudrate = url, kind, baudrate
         self.timeout_s, self.reply_timeout_s = timeout_s, reply_timeout_s
-        self._open_port = open_port or _default_open
+        self._open_port = open_port or open_serial
         self._port = None
         self._framer = EzoFramer()
         self.counts = {k: 0 for k in ("readings", "errors", "faults", "timeouts", "invalid",
@@ -259,10 +255,9 @@ class EzoProbe:
         got: list[EzoReply] = []
         deadline = time.monotonic() + budget_s
         while time.monotonic() < deadline:
-            data = self._port.read(1)  # blocks up to timeout_s; then take what is waiting
+            data = read_available(self._port)  # blocks up to timeout_s for the first byte
             if not data:
                 continue
-            data += self._port.read(self._port.in_waiting)
             for r in self._framer.feed(data):
                 got.append(r)
                 if done(r):

@@ -16,6 +16,7 @@ from oboat.operator import Operator
 
 from .nmea import NmeaDecoder, NmeaError, NmeaFramer, Sentence, parse_tod
 from .proprietary import decode_proprietary
+from .serialport import open_serial, read_available
 
 #: Where the time of day sits in sentences that carry one (field index).
 _TOD_FIELD = {"GGA": 0, "RMC": 0, "GLL": 4, "ZDA": 0, "GST": 0, "GNS": 0}
@@ -88,12 +89,6 @@ class NmeaPortParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("reconnect_s must be > 0")
 
 
-def open_serial(url: str, baud: int, timeout_s: float):
-    import serial
-
-    return serial.serial_for_url(url, baudrate=baud, timeout=timeout_s)
-
-
 class NmeaPortOperator(Operator):
     """Base of the NMEA driver operators. Subclasses define ``handle(record)``
     (called under ``self.lock`` for decoded standard records, and for Oboat's
@@ -155,9 +150,7 @@ class NmeaPortOperator(Operator):
                 with self.lock:
                     self.port = port
             try:
-                data = self.port.read(1)
-                if data:
-                    data += self.port.read(self.port.in_waiting)
+                data = read_available(self.port)
             except Exception as exc:  # noqa: BLE001 - link lost: reopen
                 self.log.warning("%s: %s; reconnecting", p.port, exc)
                 self.counts["reconnects"] += 1

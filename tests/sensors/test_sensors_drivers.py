@@ -36,6 +36,7 @@ class EmulatedPort:
     def __init__(self, handle):
         self.handle, self.rx = handle, bytearray()
         self.in_waiting = 0
+        self.timeout = 0.1  # pyserial's attribute; reads here never wait
 
     def write(self, data):
         self.rx += self.handle(data)

@@ -1,0 +1,38 @@
+"""Serial ports by URL, and reading what has arrived in one go.
+
+``serial_for_url`` gives the same object for a device (``/dev/ttyUSB0``),
+a TCP bridge (``socket://host:port``, the simulator's devices) and
+``loop://`` (tests).
+"""
+
+from __future__ import annotations
+
+#: Largest chunk taken from a port in one read, bytes.
+MAX_CHUNK_BYTES = 4096
+
+
+def open_serial(url: str, baud: int, timeout_s: float):
+    """Open a serial URL with a read timeout (s)."""
+    import serial  # drivers may import serial; the pure parsers do not
+
+    return serial.serial_for_url(url, baudrate=baud, timeout=timeout_s)
+
+
+def read_available(port, max_bytes: int = MAX_CHUNK_BYTES) -> bytes:
+    """Wait (up to the port's timeout) for a byte, then take what has arrived, without waiting.
+
+    ``in_waiting`` is no byte count on every backend: a ``socket://`` port
+    reports 1 when anything is waiting, so ``read(in_waiting)`` took the
+    simulator's NMEA one byte per call (an epoch of three sentences cost the
+    GPS driver about a hundred reads). The second read is non-blocking
+    instead: timeout 0 returns what the OS holds, up to ``max_bytes``.
+    """
+    data = port.read(1)
+    if not data or not port.in_waiting:
+        return data
+    timeout = port.timeout
+    port.timeout = 0
+    try:
+        return data + port.read(max_bytes)
+    finally:
+        port.timeout = timeout

@@ -12,6 +12,8 @@ hosts:
   boat-1: {boat: b1, connect: ["tcp/127.0.0.1:7447"]}
 
 operators:
+  # `nice: 10` on the batch work (model fits, planning, recording, drawing): on a busy CPU
+  # the simulator, the drivers and the pilot get the cores first (docs/dataflow.md).
   # The simulated lake and boat; serves the emulated serial devices on 127.0.0.1:5601-5614.
   world:    {run: operators.sim.world_op, on: shore,
              with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
@@ -36,12 +38,12 @@ operators:
   # A coarser stage 1 (30 m lanes) and tighter ROIs (p > 0.7, 8 clusters) leave the energy
   # to where the fish are, and up to 3 crossing passes per ROI spend what is left of it:
   # docs/planner.md, "The default mission's settings".
-  planner:  {run: operators.planner.planner_op, on: [shore, boat-1],
+  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10,
              with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
                     max_passes: 3}}
-  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
+  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
 
   # Every sample is kept on the boat and on shore.
-  store-boat:  {run: operators.recorder.recorder_op, on: boat-1, with: {path: out/demo-lake-boat.db}}
-  store-shore: {run: operators.recorder.recorder_op, on: shore,  with: {path: out/demo-lake.db}}
-  viz:         {run: operators.viz.viz_op, on: shore, with: {save: out/demo-lake.rrd, lake: demo}}
+  store-boat:  {run: operators.recorder.recorder_op, on: boat-1, nice: 10, with: {path: out/demo-lake-boat.db}}
+  store-shore: {run: operators.recorder.recorder_op, on: shore,  nice: 10, with: {path: out/demo-lake.db}}
+  viz:         {run: operators.viz.viz_op, on: shore, nice: 10, with: {save: out/demo-lake.rrd, lake: demo}}

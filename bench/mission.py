@@ -385,6 +385,10 @@ def main() -> int:
         flow_path, db = make_flow(src, tag, args.lake, args.seed, args.speedup)
         run = Run(tag, flow_path, db, ["oboat", "run", str(flow_path.relative_to(ROOT))])
         run_mission(run)
+        if not run.shore_db.exists():
+            console.print(f"{tag}: no mission store at {run.shore_db} (exit {run.exit_code}); "
+                          f"see {OUT / (tag + '.log')}")
+            return 1
         runs.append(run)
 
     flow = _load_yaml(runs[0].flow_path)

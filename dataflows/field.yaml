@@ -39,9 +39,9 @@ operators:
   # The survey area: the farm's lake as GeoJSON (polygon, islands as holes, dock point);
   # operator file paths are relative to the directory oboat runs in, TLS paths to this file.
   pilot:    {run: operators.control.pilot_op,  on: boat-1, with: {lake_geojson: dataflows/farm-lake.geojson}}
-  planner:  {run: operators.planner.planner_op, on: [shore, boat-1],
+  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10,
              with: {geojson: dataflows/farm-lake.geojson, spacing_m: 20.0, k: 5, threshold: 0.5}}
-  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
-  store-boat:  {run: operators.recorder.recorder_op, on: boat-1, with: {path: out/farm-survey-boat.db}}
-  store-shore: {run: operators.recorder.recorder_op, on: shore,  with: {path: out/farm-survey.db}}
-  viz:         {run: operators.viz.viz_op, on: shore, with: {save: out/farm-survey.rrd}}
+  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
+  store-boat:  {run: operators.recorder.recorder_op, on: boat-1, nice: 10, with: {path: out/farm-survey-boat.db}}
+  store-shore: {run: operators.recorder.recorder_op, on: shore, nice: 10,  with: {path: out/farm-survey.db}}
+  viz:         {run: operators.viz.viz_op, on: shore, nice: 10, with: {save: out/farm-survey.rrd}}

@@ -36,9 +36,9 @@ operators:
                   devices: {gps: 6601, heading: 6602, sonar: 6603, motor: 6604,
                             ph: 6610, do: 6611, ec: 6612, rtd: 6613, turbidity: 6614}}}
   # Fleet-wide shore store: every boat's messages (boat "*": oboat/*/...).
-  store-shore: {run: operators.recorder.recorder_op, on: shore, boat: "*",
+  store-shore: {run: operators.recorder.recorder_op, on: shore, nice: 10, boat: "*",
                 with: {path: out/fleet-lake.db}}
-  planner:     {run: operators.planner.fleet_op, on: shore, boat: fleet,
+  planner:     {run: operators.planner.fleet_op, on: shore, nice: 10, boat: fleet,
                 with: {boats: [b1, b2, b3], lost_after_s: 60,
                        planner: {lake: demo, energy: {wh_per_m: 0.03}}}}
 
@@ -53,8 +53,8 @@ operators:
   pilot-b1:   {run: operators.control.pilot_op,  on: boat-1,
                with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
-  habitat-b1: {run: operators.habitat.habitat_op, on: [shore, boat-1], boat: b1}
-  store-b1:   {run: operators.recorder.recorder_op, on: boat-1,
+  habitat-b1: {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10, boat: b1}
+  store-b1:   {run: operators.recorder.recorder_op, on: boat-1, nice: 10,
                with: {path: out/fleet-lake-b1.db, serve: true}}
 
   # ---- boat b2
@@ -68,8 +68,8 @@ operators:
   pilot-b2:   {run: operators.control.pilot_op,  on: boat-2,
                with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
-  habitat-b2: {run: operators.habitat.habitat_op, on: [shore, boat-2], boat: b2}
-  store-b2:   {run: operators.recorder.recorder_op, on: boat-2,
+  habitat-b2: {run: operators.habitat.habitat_op, on: [shore, boat-2], nice: 10, boat: b2}
+  store-b2:   {run: operators.recorder.recorder_op, on: boat-2, nice: 10,
                with: {path: out/fleet-lake-b2.db, serve: true}}
 
   # ---- boat b3
@@ -83,6 +83,6 @@ operators:
   pilot-b3:   {run: operators.control.pilot_op,  on: boat-3,
                with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
-  habitat-b3: {run: operators.habitat.habitat_op, on: [shore, boat-3], boat: b3}
-  store-b3:   {run: operators.recorder.recorder_op, on: boat-3,
+  habitat-b3: {run: operators.habitat.habitat_op, on: [shore, boat-3], nice: 10, boat: b3}
+  store-b3:   {run: operators.recorder.recorder_op, on: boat-3, nice: 10,
                with: {path: out/fleet-lake-b3.db, serve: true}}

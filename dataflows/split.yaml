@@ -49,11 +49,11 @@ operators:
   pilot:    {run: operators.control.pilot_op,  on: boat-1, with: {lake_geojson: lake.geojson}}
 
   # Planner and habitat model: active on shore, standby on the boat.
-  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], with: {geojson: lake.geojson}}
-  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1]}
+  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10, with: {geojson: lake.geojson}}
+  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
 
   # Every sample is kept on the boat; the shore's store catches up from it after a cut.
-  store-boat:  {run: operators.recorder.recorder_op, on: boat-1,
+  store-boat:  {run: operators.recorder.recorder_op, on: boat-1, nice: 10,
                 with: {path: out/lake-survey-boat.db, serve: true}}
-  store-shore: {run: operators.recorder.recorder_op, on: shore,
+  store-shore: {run: operators.recorder.recorder_op, on: shore, nice: 10,
                 with: {path: out/lake-survey.db, catch_up_from: store-boat, catch_up_period_s: 5.0}}

@@ -11,7 +11,7 @@ import importlib
 import importlib.util
 import re
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import msgspec
 import yaml
@@ -72,6 +72,10 @@ class OperatorSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     with_: dict[str, Any] = msgspec.field(default_factory=dict, name="with")
     boat: Optional[str] = None
     max_restarts: int = 5
+    #: CPU niceness the operator's process adds (Linux, 0-19): batch work
+    #: (model fits, planning, recording, drawing) yields the cores to the
+    #: control path when both want them.
+    nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 0
 
     @property
     def hosts(self) -> list[str]:

@@ -33,6 +33,8 @@ BACKOFF_MAX_S = 8.0
 STABLE_S = 30.0
 #: SIGTERM grace before SIGKILL at shutdown.
 STOP_GRACE_S = 1.5
+#: Thread-pool sizes of the numeric libraries, set to 1 in the workers' environment if unset.
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @dataclass
@@ -123,6 +125,10 @@ class Launcher:
     def _spawn(self, c: Child) -> None:
         env = dict(self.env)
         env["PYTHONUNBUFFERED"] = "1"
+        # One BLAS/OpenMP thread per process unless the user says otherwise: a model
+        # fit spreading over every core would starve the sensor and control processes.
+        for var in BLAS_THREAD_VARS:
+            env.setdefault(var, "1")
         c.proc = subprocess.Popen(
             c.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             env=env, text=True, bufsize=1, start_new_session=False,

@@ -62,6 +62,9 @@ def main(argv=None) -> int:
         log.error("cannot start %s: %s", args.operator, exc)
         return EXIT_CONFIG
 
+    if spec.nice:
+        # Before any thread exists: Linux applies niceness per thread, and new ones inherit it.
+        os.nice(spec.nice)
     stop = threading.Event()
 
     def on_signal(signum, frame):

@@ -131,8 +131,10 @@ def write_mission(directory: Path, *, name: str = "e2e", speedup: float = 40.0,
         "store-shore": {"run": "operators.recorder.recorder_op", "on": "shore",
                         "with": shore_rec},
     }
-    for spec in ops.values():
+    for op_id, spec in ops.items():
         spec["max_restarts"] = max_restarts
+        if op_id in ("planner", "habitat", "store-boat", "store-shore"):
+            spec["nice"] = 10  # as in the default dataflow
     flow = {"mission": {"name": name, "seed": 7, "clock": "sim", "timeout_s": timeout_s},
             "hosts": hosts, "operators": ops}
     path = directory / f"{name}.yaml"
@@ -492,11 +494,11 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
                   "with": {"lake": "small", "speedup": speedup, "echogram": False,
                            "heading_period_s": 0.2, "sonar_period_s": 0.5, "boats": list(boats),
                            "world": {"battery_wh": 250}, "devices": devices}},
-        "planner": {"run": "operators.planner.fleet_op", "on": "shore", "boat": "fleet",
+        "planner": {"run": "operators.planner.fleet_op", "on": "shore", "boat": "fleet", "nice": 10,
                     "with": {"boats": list(boats), "lost_after_s": lost_after_s,
                              "planner": {"lake": "small", "energy": {"wh_per_m": 0.03}}}},
         "store-shore": {"run": "operators.recorder.recorder_op", "on": "shore", "boat": "*",
-                        "with": {"path": str(store)}},
+                        "nice": 10, "with": {"path": str(store)}},
     }
     for k, b in enumerate(boats):
         host = f"boat-{k + 1}"
@@ -523,7 +525,8 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
                                               "gps_hold_after_s": 3.0, "gps_stop_after_s": 8.0,
                                               "telemetry_timeout_s": 6.0,
                                               "motion": {"window_s": 3.0}}}},
-            f"habitat-{b}": {"run": "operators.habitat.habitat_op", "on": "shore", "boat": b},
+            f"habitat-{b}": {"run": "operators.habitat.habitat_op", "on": "shore", "boat": b,
+                             "nice": 10},
         })
     flow = {"mission": {"name": "fleet", "seed": 7, "clock": "sim", "timeout_s": timeout_s,
                         "final_wait_s": final_wait_s},

@@ -27,6 +27,8 @@ BROKEN = {
     "unknown top-level field": (GOOD + "extra: 1\n", "unknown field `extra`"),
     "unknown operator field": (GOOD.replace("with: {rate_hz: 5}", "wiht: {rate_hz: 5}"),
                                "unknown field `wiht`"),
+    "niceness out of range": (GOOD.replace("with: {rate_hz: 5}", "nice: 20, with: {rate_hz: 5}"),
+                              "Expected `int` <= 19 - at `operators[...].nice`"),
     "undeclared host": (GOOD.replace("on: boat-1,", "on: boat-2,"),
                         "operators.src.on: host 'boat-2' is not declared"),
     "missing module": (GOOD.replace("tests.runtime.opmods.source", "operators.nothing_here"),

@@ -52,6 +52,31 @@ def test_two_operator_processes_exchange_typed_messages(tmp_path, router, launch
     assert len(la.pids()) == 2
 
 
+def _thread_nices(pid):
+    """Niceness of every thread of a process (Linux keeps it per thread)."""
+    nices = []
+    for task in psutil.Process(pid).threads():
+        stat = open(f"/proc/{pid}/task/{task.id}/stat").read()
+        nices.append(int(stat[stat.rindex(")") + 2:].split()[16]))
+    return nices
+
+
+def test_an_operator_runs_at_its_niceness_with_one_blas_thread(tmp_path, router, launched):
+    flow = _flow(tmp_path, router, """
+        src: {run: tests.runtime.opmods.source, on: boat-1, with: {rate_hz: 40}}
+        relay: {run: tests.runtime.opmods.relay, on: shore, nice: 7}
+        """)
+    client = router.client()
+    pongs = Collector(client, "oboat/b1/test/pong", Ping)
+    la = launched(flow)
+    wait_until(lambda: len(pongs.messages) >= 5, 20, what="5 pongs")  # sessions open, threads up
+    by_op = {c.operator: c.proc.pid for c in la.children}
+    relay, src = _thread_nices(by_op["relay"]), _thread_nices(by_op["src"])
+    assert len(relay) > 3 and set(relay) == {7}, relay  # Zenoh's threads too
+    assert set(src) == {0}, src
+    assert psutil.Process(by_op["relay"]).environ().get("OPENBLAS_NUM_THREADS") == "1"
+
+
 def test_malformed_payload_is_dropped_counted_and_operator_keeps_serving(tmp_path, router, launched):
     flow = _flow(tmp_path, router, "relay: {run: tests.runtime.opmods.relay, on: shore}")
     client = router.client()

@@ -116,6 +116,13 @@ class Operator:
     inputs: ClassVar[dict[str, Input]] = {}
     outputs: ClassVar[dict[str, Output]] = {}
     queryables: ClassVar[dict[str, Queryable]] = {}
+    #: Run the input handlers, snapshot merges and query handlers on a thread
+    #: of the operator's own, in arrival order, instead of on Zenoh's threads.
+    #: For operators whose handlers can take seconds (a model fit, a plan): a
+    #: Zenoh thread held that long stops the session reading its link, the
+    #: link is dropped after its lease, and the operator's liveliness token
+    #: with it, so a standby would take over from a live instance.
+    own_thread: ClassVar[bool] = False
 
     def __init__(self, *, name: str, boat: str, host: str, params: Any, seed: int,
                  binding: Binding, placement: Sequence[str] = ()):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import heapq
 import json
 import logging
+import queue
 import threading
 import time
 import typing
@@ -96,6 +97,8 @@ class Node(Binding):
         #: History inputs heard while not active: the newest message per (input, key).
         self._held: dict[tuple[str, str], Any] = {}
         self._held_lock = threading.Lock()
+        #: Work for the operator's own thread (``Operator.own_thread``): (what, *args).
+        self._inbox: Optional[queue.SimpleQueue] = queue.SimpleQueue() if cls.own_thread else None
 
     # ------------------------------------------------------------------ start
     def start(self) -> "Node":
@@ -150,6 +153,10 @@ class Node(Binding):
         th = threading.Thread(target=self._timer_loop, name=f"{self.name}-timers", daemon=True)
         th.start()
         self._threads.append(th)
+        if self._inbox is not None:
+            th = threading.Thread(target=self._inbox_loop, name=f"{self.name}-inbox", daemon=True)
+            th.start()
+            self._threads.append(th)
 
         if len(self.placement) == 1:
             self._elect()
@@ -198,17 +205,34 @@ class Node(Binding):
                 self._log_drop(key, exc)
                 return
             self.received[key] += 1
-            op = self._op
-            if op is None:
-                self._hold(iname, key, msg)
-                return
-            with op.lock:
-                if self._op is not op:
-                    self._hold(iname, key, msg)
-                    return
-                self._deliver(op, iname, key, msg)
+            if self._inbox is not None:
+                self._inbox.put(("input", iname, key, msg))
+            else:
+                self._take_input(iname, key, msg)
 
         return callback
+
+    def _take_input(self, iname: str, key: str, msg: Any) -> None:
+        op = self._op
+        if op is None:
+            self._hold(iname, key, msg)
+            return
+        with op.lock:
+            if self._op is not op:
+                self._hold(iname, key, msg)
+                return
+            self._deliver(op, iname, key, msg)
+
+    def _inbox_loop(self) -> None:
+        """The operator's own thread: inputs, merges and queries in arrival order."""
+        handlers = {"input": self._take_input, "merge": self._merge_snapshot,
+                    "query": self._answer_query, "snapshot_query": self._answer_snapshot_query}
+        while not self._stop.is_set():
+            try:
+                what, *args = self._inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            handlers[what](*args)
 
     def _hold(self, iname: str, key: str, msg: Any) -> None:
         with self._held_lock:
@@ -228,23 +252,28 @@ class Node(Binding):
             log.exception("%s: error in %s on %s", self.name, handler_name, key)
 
     def _query_callback(self, qname: str) -> Callable:
-        handler_name = f"on_query_{qname}"
-
         def callback(query: zenoh.Query) -> None:
-            op = self._op
-            if op is None:
-                return  # standby: the active instance answers
-            params = {k: v for k, v in query.selector.parameters}
-            try:
-                with op.lock:
-                    replies = getattr(op, handler_name)(str(query.key_expr), params)
-                for rkey, payload in replies:
-                    query.reply(rkey, payload)
-            except Exception:
-                self.errors[handler_name] += 1
-                log.exception("%s: error in %s", self.name, handler_name)
+            if self._inbox is not None:
+                self._inbox.put(("query", qname, query))  # a Query can be answered later
+            else:
+                self._answer_query(qname, query)
 
         return callback
+
+    def _answer_query(self, qname: str, query: zenoh.Query) -> None:
+        handler_name = f"on_query_{qname}"
+        op = self._op
+        if op is None:
+            return  # standby: the active instance answers
+        params = {k: v for k, v in query.selector.parameters}
+        try:
+            with op.lock:
+                replies = getattr(op, handler_name)(str(query.key_expr), params)
+            for rkey, payload in replies:
+                query.reply(rkey, payload)
+        except Exception:
+            self.errors[handler_name] += 1
+            log.exception("%s: error in %s", self.name, handler_name)
 
     def query(self, key: str, params: dict, timeout_s: float) -> list:
         sel = keys.resolve(self.boat, key)
@@ -319,6 +348,13 @@ class Node(Binding):
                 self._latest_snapshot = snap
                 self._snapshot_arrival = time.monotonic()
             self._snapshot_cv.notify_all()
+        if self._inbox is not None:
+            self._inbox.put(("merge", snap))
+        else:
+            self._merge_snapshot(snap)
+
+    def _merge_snapshot(self, snap: Snapshot) -> None:
+        """Hand another instance's state to the active operator's ``merge``."""
         op = self._op
         if op is not None and self.cls.State is not None:
             try:
@@ -341,6 +377,12 @@ class Node(Binding):
         query.reply(query.key_expr, json.dumps(self.stats()))
 
     def _on_snapshot_query(self, query: zenoh.Query) -> None:
+        if self._inbox is not None:
+            self._inbox.put(("snapshot_query", query))
+        else:
+            self._answer_snapshot_query(query)
+
+    def _answer_snapshot_query(self, query: zenoh.Query) -> None:
         op = self._op
         if op is None or self.cls.State is None:
             return

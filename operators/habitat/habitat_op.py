@@ -39,6 +39,7 @@ from .mission import HabitatMission, HabitatParams, State
 class Habitat(Operator):
     Params = HabitatParams
     State = State
+    own_thread = True  # the fits at the end of each stage take seconds
     inputs = {
         "gps": Input("sensor/gps", GpsFix),
         "water": Input("sensor/water", WaterSample),

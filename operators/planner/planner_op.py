@@ -38,6 +38,8 @@ class MissionOperator(Operator):
     Subclasses declare the keys and make the mission in ``new_mission``.
     """
 
+    own_thread = True  # planning stage 2 (ROIs, routing, passes) can take seconds
+
     def __init__(self, **kw):
         super().__init__(**kw)
         self.mission = self.new_mission(rank=self.placement.index(self.host),

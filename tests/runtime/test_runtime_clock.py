@@ -9,16 +9,21 @@ def test_a_node_clock_stays_with_a_simulator_slower_than_its_speedup():
     # The simulator claims 40x but manages 20x: ticks every 20 ms of wall
     # time advance its time by 0.4 s, while interpolation runs at 40x.
     clock = SimClock()
-    t_sim, worst, last = 0.0, 0.0, 0.0
+    t_sim, last, lead = 0.0, 0.0, 0.0
     for _ in range(100):
         clock.tick(t_sim, speedup=40.0)
+        w0 = time.monotonic()
         time.sleep(0.02)
         now = clock.now()
+        waited_s = time.monotonic() - w0
         assert now >= last  # never backwards
         last = now
+        # Ahead of the last tick by this interval's extrapolation (40x the
+        # wall time since it, however long the sleep really took, give or
+        # take 5 ms of scheduling) or by the time already read, held: the
+        # overshoots do not add up (100 of them would be 40 s).
+        bound = max(40.0 * (waited_s + 0.005), lead - 0.4) + 0.05
+        lead = now - t_sim
+        assert lead <= bound, (now, t_sim, waited_s, bound)
         t_sim += 0.4
-        worst = max(worst, now - t_sim)
-    # Ahead by at most what one interval overshoots (40x * 20 ms = 0.8 s,
-    # plus sleep jitter), not by the 40 s that 100 accumulated overshoots make.
-    assert worst < 3.0, worst
     assert clock.now() < t_sim + 3.0

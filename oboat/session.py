@@ -22,6 +22,12 @@ def _set(conf: zenoh.Config, key: str, value) -> None:
 def base_config(multicast: bool = False, lease_ms: int = 0) -> zenoh.Config:
     conf = zenoh.Config()
     _set(conf, "scouting/multicast/enabled", bool(multicast))
+    # No shared memory: Zenoh would otherwise put every message over 3 KB
+    # (plans, predictions, snapshots) in a 16 MB pool per sending process,
+    # mapped by every receiver on the host. Our largest message is ~36 KB,
+    # too small for zero-copy to matter, and the pools cost 16-32 MB of RSS
+    # per operator (docs/runtime.md, "Shared memory").
+    _set(conf, "transport/shared_memory/enabled", False)
     if lease_ms > 0:
         # Keep-alives at a quarter of the lease (Zenoh's ratio).
         _set(conf, "transport/link/tx/lease", int(lease_ms))

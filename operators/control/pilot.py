@@ -197,6 +197,11 @@ class Pilot:
 
     def _start_hold(self, at_en, mode: str = "hold", why: str = "") -> None:
         self.hold_en = np.asarray(at_en, dtype=float).copy()
+        if self._last_step_t is not None:
+            # "No route for a set time" counts from when the boat was left
+            # without one: a route that took longer than the limit must not
+            # stop the thrusters the moment it ends.
+            self.command_wd.feed(self._last_step_t)
         self._holding_drive = False
         self._set_mode(mode, why)
 

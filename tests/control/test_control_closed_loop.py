@@ -200,15 +200,20 @@ def test_thrusters_retried_after_a_motor_link_outage_left_no_working_set():
 
 def test_no_command_after_route_end_stops_thrusters():
     cl = ClosedLoop(cfg=SimConfig(seed=6), start_en=(0.0, 0.0))
-    cl.pilot.on_route(cl.route(np.array([[0.0, 15.0]])), 0.0)
-    cl.run(60.0, until=lambda c: c.pilot.route_done)
+    limit = cl.pilot.params.command_stop_after_s
+    # A route that takes longer than the limit: the boat still holds at its end.
+    cl.pilot.on_route(cl.route(np.array([[0.0, 15.0], [0.0, -15.0], [0.0, 15.0], [0.0, -15.0],
+                                         [0.0, 15.0], [0.0, -15.0], [0.0, 0.0]])), 0.0)
+    cl.run(3 * limit, until=lambda c: c.pilot.route_done)
     assert cl.pilot.mode == "hold"
-    limit = cl.pilot.params.command_stop_after_s  # counted from the route message at t = 0
-    cl.run(limit + 2.0 - cl.t)
+    done_s = cl.t
+    assert done_s > limit
+    cl.run(done_s + limit + 2.0 - cl.t)
+    stops = [t for t, k, txt in cl.trace.events if k == "failsafe" and "no route" in txt]
+    # Counted from the route's end, not from the route message at t = 0.
+    assert stops and done_s + limit - 0.5 <= stops[0] <= done_s + limit + 0.5
     t, _, _, thrust = cl.trace.arrays()
-    late = t >= limit + 0.5
-    assert np.all(np.abs(thrust[late]).sum(axis=1) == 0)
-    assert any(k == "failsafe" and "no route" in txt for _, k, txt in cl.trace.events)
+    assert np.all(np.abs(thrust[t >= stops[0] + 0.5]).sum(axis=1) == 0)
 
 
 def test_geofence_refuses_outside_waypoints_and_holds_inside():

@@ -16,16 +16,19 @@ import itertools
 import math
 from typing import Optional, Sequence
 
+import daqp
 import numpy as np
-from scipy.optimize import lsq_linear
 
-#: Weight of the yaw row relative to the force rows in the second stage: large
-#: enough that the surge/sway fit never trades away the yaw moment chosen in
-#: stage one.
-_YAW_WEIGHT = 1.0e3
+#: Relative room given to the yaw moment when the QP with it as an equality
+#: is too close to degenerate for the solver.
+_YAW_BAND = 1.0e-9
+#: DAQP's constraint type "equality".
+_EQUALITY = 5
 #: Tiny thrust regulariser: picks the least-thrust solution when the thrusters
 #: are redundant, while keeping feasible demands exact to ~1e-6.
 _REG = 1.0e-4
+#: DAQP's exit flags for a solution (1 optimal, 2 optimal with soft constraints).
+_SOLVED = (1, 2)
 
 
 def _check(B, t_min_n, t_max_n, active):
@@ -99,19 +102,55 @@ def allocate_thrust(B, tau, t_min_n, t_max_n, active: Optional[Sequence[int]] = 
     n_lo, n_hi = yaw_range(Ba, la, ha)
     yaw = float(np.clip(tau[2], n_lo, n_hi))
     w = np.asarray(force_weights, dtype=float)
-    scale = max(1.0, float(np.abs(Ba[:2]).max(initial=0.0)))
-    # Yaw rows are scaled by the force scale so the weight is unit-free.
-    yaw_scale = _YAW_WEIGHT * scale / max(1e-9, float(np.abs(Ba[2]).max(initial=0.0)))
-    A = np.vstack([yaw_scale * Ba[2:3], w[:, None] * Ba[:2], _REG * np.eye(idx.size)])
-    b = np.concatenate([[yaw_scale * yaw], w * tau[:2], np.zeros(idx.size)])
-    if np.all(la == ha):
-        t = la.copy()
+    by = Ba[2]
+    tol = 1e-9 * max(1.0, n_hi - n_lo)
+    if yaw >= n_hi - tol or yaw <= n_lo + tol:
+        # The yaw limit itself: every thruster with a yaw arm sits at the
+        # bound that turns hardest that way (the one point that makes it), and
+        # only those without one are left for the forces. Handled apart
+        # because that optimum is a degenerate vertex of the QP.
+        arm = np.abs(by) > 1e-12 * max(1.0, float(np.abs(by).max()))
+        up = (by > 0) == (yaw >= n_hi - tol)
+        t = np.where(arm, np.where(up, ha, la), 0.0)
+        if not arm.all():
+            free = ~arm
+            t[free] = _fit_forces(Ba[:2, free], tau[:2] - Ba[:2, arm] @ t[arm],
+                                  la[free], ha[free], w)
     else:
-        # bvls needs strictly ordered bounds; fixed thrusters get a hair of room.
-        res = lsq_linear(A, b, bounds=(la, np.maximum(ha, la + 1e-12)), method="bvls")
-        t = np.clip(res.x, la, ha)
-    out[idx] = t
+        t = _fit_forces(Ba[:2], tau[:2], la, ha, w, yaw_row=by, yaw_nm=yaw)
+    out[idx] = np.clip(t, la, ha)
     return out
+
+
+def _fit_forces(Bxy, target, lo, hi, w, yaw_row=None, yaw_nm=0.0) -> np.ndarray:
+    """Thrusts within [lo, hi] that best make ``target`` [X, Y] (weights ``w``),
+    making exactly ``yaw_nm`` with ``yaw_row`` when given.
+
+    min |W (Bxy t - target)|^2 + REG^2 |t|^2 as 0.5 t'Ht + f't: a small dense
+    QP, which DAQP, a dual active-set solver made for embedded control,
+    solves in a few microseconds.
+    """
+    n = Bxy.shape[1]
+    if np.all(lo == hi):
+        return lo.copy()
+    Bw = w[:, None] * Bxy
+    H = 2.0 * (Bw.T @ Bw + _REG ** 2 * np.eye(n))
+    f = -2.0 * Bw.T @ (w * target)
+    if yaw_row is None:
+        t, _, flag, _ = daqp.solve(H, f, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
+    else:
+        A = np.ascontiguousarray(yaw_row.reshape(1, n))
+        sense = np.zeros(n + 1, dtype=np.int32)
+        sense[n] = _EQUALITY
+        t, _, flag, _ = daqp.solve(H, f, A, np.append(hi, yaw_nm), np.append(lo, yaw_nm), sense)
+        if flag not in _SOLVED:
+            # Near-degenerate: a hair of room around the yaw moment instead.
+            band = _YAW_BAND * max(1.0, abs(yaw_nm))
+            t, _, flag, _ = daqp.solve(H, f, A, np.append(hi, yaw_nm + band),
+                                       np.append(lo, yaw_nm - band), np.zeros(n + 1, dtype=np.int32))
+    if flag not in _SOLVED:
+        raise ArithmeticError(f"thrust allocation: DAQP exit flag {flag}")
+    return np.asarray(t, dtype=float)
 
 
 def facing_direction(B, t_min_n, t_max_n, active: Optional[Sequence[int]] = None,

@@ -58,6 +58,38 @@ def test_allocation_yaw_priority_when_saturated(seed):
     assert B[2] @ t2 == pytest.approx(yhi, rel=1e-3, abs=1e-6)
 
 
+def test_allocation_is_as_good_as_a_general_solver_and_makes_the_yaw_exactly():
+    # Reference: SciPy's SLSQP on the same problem (limits as bounds, the
+    # clipped yaw moment as an equality), demands feasible or far beyond.
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(300)
+    compared = 0
+    for _ in range(200):
+        n = int(rng.integers(2, 7))
+        B, lo, hi = random_config(rng, n)
+        tau = np.array([rng.uniform(-1, 1) * rng.choice([10, 100, 500]),
+                        rng.uniform(-1, 1) * rng.choice([10, 100, 500]),
+                        rng.uniform(-1, 1) * rng.choice([1, 10, 100])])
+        ylo, yhi = yaw_range(B, lo, hi)
+        yaw = float(np.clip(tau[2], ylo, yhi))
+        t = allocate_thrust(B, tau, lo, hi)
+        assert np.all(t >= lo - 1e-9) and np.all(t <= hi + 1e-9)
+        assert abs(B[2] @ t - yaw) <= 1e-6 * max(1.0, abs(yaw))
+
+        def cost(x):
+            return float(np.sum((B[:2] @ x - tau[:2]) ** 2))
+
+        ref = minimize(cost, np.clip(np.zeros(n), lo, hi), method="SLSQP",
+                       bounds=list(zip(lo, hi)),
+                       constraints=[{"type": "eq", "fun": lambda x: B[2] @ x - yaw}],
+                       options={"ftol": 1e-12, "maxiter": 500})
+        if ref.success and abs(B[2] @ ref.x - yaw) <= 1e-6 * max(1.0, abs(yaw)):
+            compared += 1
+            assert cost(t) <= ref.fun + 1e-6 * max(1.0, ref.fun)
+    assert compared >= 100  # SLSQP fails on some vertex optima
+
+
 def test_allocation_pair_surge_with_yaw_keeps_yaw():
     t = allocate_thrust(B3, [40.0, 0.0, 3.0], -10, 20, active=[0, 1])
     assert t[2] == 0.0

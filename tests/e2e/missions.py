@@ -579,7 +579,7 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
                                   timeout_s: float = 420.0) -> FleetRun:
     """Run the fleet mission, one launcher per host, and kill one boat's host in stage 2.
 
-    The boat with the most ROIs in the stage-2 plan is stopped (its host's
+    The boat with the most ROIs in the stage-2 plan in force is stopped (its host's
     launcher and every operator of it, SIGKILL) ``stop_after_s`` of mission
     time after that plan.
     """
@@ -613,11 +613,14 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
 
         stage2 = wait(lambda: next((p for p in fleet_plans(m.shore_store) if p.stage == 2), None),
                       timeout_s, "the stage-2 fleet plan")
-        stopped = max(stage2.shares, key=lambda s: len(s.roi_ids)).boat
         wait(lambda: store_mission_t(m.shore_store) >= stage2.t + stop_after_s, 120,
              "time to set off on stage 2")
+        # Chosen from the plan in force now, not the first stage-2 plan: a
+        # replan meanwhile (a boat behind its energy plan, on a busy machine)
+        # may have moved ROIs between boats.
         before = fleet_plans(m.shore_store)[-1]
-        host = hosts[1 + [s.boat for s in stage2.shares].index(stopped)]
+        stopped = max(before.shares, key=lambda s: len(s.roi_ids)).boat
+        host = hosts[1 + [s.boat for s in before.shares].index(stopped)]
         os.killpg(procs[host].pid, signal.SIGKILL)
         stopped_at = store_mission_t(m.shore_store)
         procs["shore"].wait(timeout=timeout_s)

@@ -19,14 +19,15 @@ from typing import Optional, Sequence
 import daqp
 import numpy as np
 
-#: Relative room given to the yaw moment when the QP with it as an equality
-#: is too close to degenerate for the solver.
-_YAW_BAND = 1.0e-9
 #: DAQP's constraint type "equality".
 _EQUALITY = 5
 #: Tiny thrust regulariser: picks the least-thrust solution when the thrusters
 #: are redundant, while keeping feasible demands exact to ~1e-6.
 _REG = 1.0e-4
+#: The regulariser of a second try when the solver fails on the first: with
+#: 3 or more thrusters the Hessian is nearly singular (the forces have rank 2),
+#: and near the yaw limit DAQP then calls some feasible problems infeasible.
+_REG_RETRY = 1.0e-2
 #: DAQP's exit flags for a solution (1 optimal, 2 optimal with soft constraints).
 _SOLVED = (1, 2)
 
@@ -103,54 +104,65 @@ def allocate_thrust(B, tau, t_min_n, t_max_n, active: Optional[Sequence[int]] = 
     yaw = float(np.clip(tau[2], n_lo, n_hi))
     w = np.asarray(force_weights, dtype=float)
     by = Ba[2]
+    arm = np.abs(by) > 1e-12 * max(1.0, float(np.abs(by).max()))
     tol = 1e-9 * max(1.0, n_hi - n_lo)
-    if yaw >= n_hi - tol or yaw <= n_lo + tol:
-        # The yaw limit itself: every thruster with a yaw arm sits at the
-        # bound that turns hardest that way (the one point that makes it), and
-        # only those without one are left for the forces. Handled apart
-        # because that optimum is a degenerate vertex of the QP.
-        arm = np.abs(by) > 1e-12 * max(1.0, float(np.abs(by).max()))
-        up = (by > 0) == (yaw >= n_hi - tol)
-        t = np.where(arm, np.where(up, ha, la), 0.0)
+    t = None
+    if n_lo + tol < yaw < n_hi - tol:
+        try:
+            t = _fit_forces(Ba[:2], tau[:2], la, ha, w, yaw_row=by, yaw_nm=yaw)
+        except ArithmeticError:
+            pass  # DAQP calls a few near-degenerate problems infeasible: below
+    if t is None:
+        # At the yaw limit the one point that makes it is a vertex: every
+        # thruster with a yaw arm at the bound that turns hardest that way.
+        # Between the limits, the point on the segment joining the two
+        # vertices makes the yaw exactly (the QP's degenerate cases, rare).
+        # Thrusters without a yaw arm are left for the forces.
+        v_hi, v_lo = _yaw_vertex(by, la, ha, arm, True), _yaw_vertex(by, la, ha, arm, False)
+        a = (yaw - n_lo) / (n_hi - n_lo) if n_hi > n_lo else 1.0
+        t = a * v_hi + (1.0 - a) * v_lo
         if not arm.all():
             free = ~arm
             t[free] = _fit_forces(Ba[:2, free], tau[:2] - Ba[:2, arm] @ t[arm],
                                   la[free], ha[free], w)
-    else:
-        t = _fit_forces(Ba[:2], tau[:2], la, ha, w, yaw_row=by, yaw_nm=yaw)
     out[idx] = np.clip(t, la, ha)
     return out
+
+
+def _yaw_vertex(by, lo, hi, arm, upper: bool) -> np.ndarray:
+    """Thrusts making the largest (``upper``) or smallest yaw moment: each
+    thruster with a yaw arm at the bound that turns that way, others at 0 N
+    within their limits."""
+    toward_hi = (by > 0) == upper
+    return np.where(arm, np.where(toward_hi, hi, lo), np.clip(0.0, lo, hi))
 
 
 def _fit_forces(Bxy, target, lo, hi, w, yaw_row=None, yaw_nm=0.0) -> np.ndarray:
     """Thrusts within [lo, hi] that best make ``target`` [X, Y] (weights ``w``),
     making exactly ``yaw_nm`` with ``yaw_row`` when given.
 
-    min |W (Bxy t - target)|^2 + REG^2 |t|^2 as 0.5 t'Ht + f't: a small dense
-    QP, which DAQP, a dual active-set solver made for embedded control,
-    solves in a few microseconds.
+    min |W (Bxy t - target)|^2 + reg^2 |t|^2 as 0.5 t'Ht + f't, a small dense
+    QP for DAQP, a dual active-set solver made for embedded control.
     """
     n = Bxy.shape[1]
     if np.all(lo == hi):
         return lo.copy()
     Bw = w[:, None] * Bxy
-    H = 2.0 * (Bw.T @ Bw + _REG ** 2 * np.eye(n))
-    f = -2.0 * Bw.T @ (w * target)
     if yaw_row is None:
-        t, _, flag, _ = daqp.solve(H, f, np.zeros((0, n)), hi, lo, np.zeros(n, dtype=np.int32))
+        A, upper, lower = np.zeros((0, n)), hi, lo
+        sense = np.zeros(n, dtype=np.int32)
     else:
         A = np.ascontiguousarray(yaw_row.reshape(1, n))
+        upper, lower = np.append(hi, yaw_nm), np.append(lo, yaw_nm)
         sense = np.zeros(n + 1, dtype=np.int32)
         sense[n] = _EQUALITY
-        t, _, flag, _ = daqp.solve(H, f, A, np.append(hi, yaw_nm), np.append(lo, yaw_nm), sense)
-        if flag not in _SOLVED:
-            # Near-degenerate: a hair of room around the yaw moment instead.
-            band = _YAW_BAND * max(1.0, abs(yaw_nm))
-            t, _, flag, _ = daqp.solve(H, f, A, np.append(hi, yaw_nm + band),
-                                       np.append(lo, yaw_nm - band), np.zeros(n + 1, dtype=np.int32))
-    if flag not in _SOLVED:
-        raise ArithmeticError(f"thrust allocation: DAQP exit flag {flag}")
-    return np.asarray(t, dtype=float)
+    for reg in (_REG, _REG_RETRY):
+        H = 2.0 * (Bw.T @ Bw + reg ** 2 * np.eye(n))
+        f = -2.0 * Bw.T @ (w * target)
+        t, _, flag, _ = daqp.solve(H, f, A, upper, lower, sense)
+        if flag in _SOLVED:
+            return np.asarray(t, dtype=float)
+    raise ArithmeticError(f"thrust allocation: DAQP exit flag {flag}")
 
 
 def facing_direction(B, t_min_n, t_max_n, active: Optional[Sequence[int]] = None,

@@ -90,6 +90,22 @@ def test_allocation_is_as_good_as_a_general_solver_and_makes_the_yaw_exactly():
     assert compared >= 100  # SLSQP fails on some vertex optima
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_allocation_near_the_yaw_limit_always_answers_with_the_yaw_exact(seed):
+    # Yaw demands just inside a limit make near-degenerate QPs, some of which
+    # the solver calls infeasible; the allocation must still answer.
+    rng = np.random.default_rng(500 + seed)
+    for _ in range(1000):
+        n = int(rng.integers(2, 7))
+        B, lo, hi = random_config(rng, n)
+        ylo, yhi = yaw_range(B, lo, hi)
+        gap = float(rng.choice([1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2])) * (yhi - ylo)
+        yaw = yhi - gap if rng.random() < 0.5 else ylo + gap
+        t = allocate_thrust(B, [rng.uniform(-500, 500), rng.uniform(-500, 500), yaw], lo, hi)
+        assert np.all(t >= lo - 1e-9) and np.all(t <= hi + 1e-9)
+        assert abs(B[2] @ t - yaw) <= 1e-6 * max(1.0, abs(yaw))
+
+
 def test_allocation_pair_surge_with_yaw_keeps_yaw():
     t = allocate_thrust(B3, [40.0, 0.0, 3.0], -10, 20, active=[0, 1])
     assert t[2] == 0.0

@@ -97,7 +97,7 @@ class Node(Binding):
         #: History inputs heard while not active: the newest message per (input, key).
         self._held: dict[tuple[str, str], Any] = {}
         self._held_lock = threading.Lock()
-        #: Work for the operator's own thread (``Operator.own_thread``): (what, *args).
+        #: Work for the operator's own thread (``Operator.own_thread``): (function, args).
         self._inbox: Optional[queue.SimpleQueue] = queue.SimpleQueue() if cls.own_thread else None
 
     # ------------------------------------------------------------------ start
@@ -205,10 +205,7 @@ class Node(Binding):
                 self._log_drop(key, exc)
                 return
             self.received[key] += 1
-            if self._inbox is not None:
-                self._inbox.put(("input", iname, key, msg))
-            else:
-                self._take_input(iname, key, msg)
+            self._dispatch(self._take_input, iname, key, msg)
 
         return callback
 
@@ -223,16 +220,25 @@ class Node(Binding):
                 return
             self._deliver(op, iname, key, msg)
 
+    def _dispatch(self, fn: Callable, *args) -> None:
+        """Run ``fn(*args)`` now, or on the operator's own thread (``Operator.own_thread``)."""
+        if self._inbox is None:
+            fn(*args)
+        else:
+            self._inbox.put((fn, args))
+
     def _inbox_loop(self) -> None:
         """The operator's own thread: inputs, merges and queries in arrival order."""
-        handlers = {"input": self._take_input, "merge": self._merge_snapshot,
-                    "query": self._answer_query, "snapshot_query": self._answer_snapshot_query}
         while not self._stop.is_set():
             try:
-                what, *args = self._inbox.get(timeout=0.2)
+                fn, args = self._inbox.get(timeout=0.2)
             except queue.Empty:
                 continue
-            handlers[what](*args)
+            try:
+                fn(*args)
+            except Exception:  # the thread must outlive one bad message
+                self.errors[fn.__name__] += 1
+                log.exception("%s: error in %s", self.name, fn.__name__)
 
     def _hold(self, iname: str, key: str, msg: Any) -> None:
         with self._held_lock:
@@ -253,10 +259,7 @@ class Node(Binding):
 
     def _query_callback(self, qname: str) -> Callable:
         def callback(query: zenoh.Query) -> None:
-            if self._inbox is not None:
-                self._inbox.put(("query", qname, query))  # a Query can be answered later
-            else:
-                self._answer_query(qname, query)
+            self._dispatch(self._answer_query, qname, query)  # a Query can be answered later
 
         return callback
 
@@ -348,10 +351,7 @@ class Node(Binding):
                 self._latest_snapshot = snap
                 self._snapshot_arrival = time.monotonic()
             self._snapshot_cv.notify_all()
-        if self._inbox is not None:
-            self._inbox.put(("merge", snap))
-        else:
-            self._merge_snapshot(snap)
+        self._dispatch(self._merge_snapshot, snap)
 
     def _merge_snapshot(self, snap: Snapshot) -> None:
         """Hand another instance's state to the active operator's ``merge``."""
@@ -377,10 +377,7 @@ class Node(Binding):
         query.reply(query.key_expr, json.dumps(self.stats()))
 
     def _on_snapshot_query(self, query: zenoh.Query) -> None:
-        if self._inbox is not None:
-            self._inbox.put(("snapshot_query", query))
-        else:
-            self._answer_snapshot_query(query)
+        self._dispatch(self._answer_snapshot_query, query)
 
     def _answer_snapshot_query(self, query: zenoh.Query) -> None:
         op = self._op

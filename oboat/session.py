@@ -152,8 +152,8 @@ def open_router(listen: list[str], connect: Optional[list[str]] = None,
     return zenoh.open(conf)
 
 
-def open_client(connect: list[str], multicast: bool = False) -> zenoh.Session:
-    conf = base_config(multicast)
+def open_client(connect: list[str], multicast: bool = False, lease_ms: int = 0) -> zenoh.Session:
+    conf = base_config(multicast, lease_ms)
     _set(conf, "mode", "client")
     _set(conf, "connect/endpoints", list(connect))
     return zenoh.open(conf)

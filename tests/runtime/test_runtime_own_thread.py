@@ -11,7 +11,7 @@ from oboat.clock import UtcClock
 from oboat.messages import Ping
 from oboat.operator import Input, Operator, Output
 from oboat.runtime import Node
-from oboat.session import _set, base_config, open_router, router_locators
+from oboat.session import _set, base_config, open_client, open_router, router_locators
 from oboat.testing import Collector, wait_until
 
 PLACEMENT = ["shore", "boat-1"]
@@ -41,13 +41,6 @@ class SlowFit(Operator):
                                   data=self.host.encode()))
 
 
-def _client(endpoints):
-    conf = base_config(lease_ms=LEASE_MS)
-    _set(conf, "mode", "client")
-    _set(conf, "connect/endpoints", list(endpoints))
-    return zenoh.open(conf)
-
-
 def _router():
     conf = base_config(lease_ms=LEASE_MS)
     _set(conf, "mode", "router")
@@ -64,14 +57,14 @@ def test_a_two_second_handler_on_its_own_thread_keeps_the_link_and_the_placement
     sessions, nodes = [], []
     try:
         for host in PLACEMENT:
-            s = _client(endpoints)
+            s = open_client(endpoints, lease_ms=LEASE_MS)
             sessions.append(s)
             nodes.append(Node(s, SlowFit, name="fit", boat="b1", host=host, params={}, seed=0,
                               clock=UtcClock(), placement=PLACEMENT).start())
         shore, boat = nodes
         wait_until(lambda: shore.role == "active" and boat.role == "standby", 15,
                    what="shore active, boat standby")
-        client = _client(endpoints)
+        client = open_client(endpoints, lease_ms=LEASE_MS)
         sessions.append(client)
         pongs = Collector(client, "oboat/b1/test/pong", Ping)
         pub = client.declare_publisher("oboat/b1/test/ping",

@@ -16,8 +16,9 @@ Outputs:
 Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
 explicit ``geofence`` [[lat, lon], ...] and ``dock`` [lat, lon]), the thrusters
 (default: the hull's), ``pilot`` (PilotParams: gains, look-ahead, acceptance
-radius, watchdogs, low-battery threshold), ``nav_period_s``; the control rate is
-10 Hz mission time.
+radius, watchdogs, low-battery threshold), ``nav_period_s``. The pilot steps at
+every heading message, and on a 10 Hz timer (mission time) when no heading came
+for FALLBACK_STEP_S.
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ from .pilot import Pilot, PilotParams
 
 #: Control period (s of mission time); the timer decorator needs a constant.
 CONTROL_PERIOD_S = 0.1
+#: The timer steps the pilot only when no heading update has for this long
+#: (mission time, more than one period of a 5 Hz compass): a step between two
+#: headings would only repeat the allocation, for a command that is not sent.
+FALLBACK_STEP_S = 0.25
 #: The timer sends a thruster command itself only when no heading update has
 #: for this long (mission time): watchdogs and lost sensors still reach the motors.
 FALLBACK_COMMAND_S = 0.5
@@ -197,9 +202,8 @@ class PilotOperator(Operator):
     # ---------------------------------------------------------------- outputs
     @timer(period_s=CONTROL_PERIOD_S)
     def tick(self):
-        # A heading message's step within the last period has already run the
-        # watchdogs: stepping again would only repeat the allocation.
-        if self.pilot is None or self.now() - self._last_step_t < CONTROL_PERIOD_S - TIME_SLACK_S:
+        # A heading message's recent step has already run the watchdogs.
+        if self.pilot is None or self.now() - self._last_step_t < FALLBACK_STEP_S - TIME_SLACK_S:
             return
         self._step(from_timer=True)
 

@@ -152,6 +152,9 @@ class _Boat:
         self.groundings = 0
         self.grounded = False
         self.odometer_m = 0.0
+        # (east_m, north_m, t_s, values): the water at the boat, kept while the
+        # boat and the time stand still (every probe reads it at each poll).
+        self.water_at: Optional[tuple] = None
 
 
 def _auto(lake: Lake, params: WorldParams):
@@ -336,8 +339,13 @@ class World:
 
     def water(self, boat: str) -> dict[str, float]:
         """True water values at the boat (ph, temp_c, do_mgl, turbidity_ntu, tds_ppm, ec_us_cm)."""
-        s = self._boat(boat).state
-        return {k: float(v) for k, v in self.fields.sample(s.east_m, s.north_m, self.t_s).items()}
+        b = self._boat(boat)
+        s = b.state
+        key = (s.east_m, s.north_m, self.t_s)
+        if b.water_at is None or b.water_at[:3] != key:
+            values = {k: float(v) for k, v in self.fields.sample(*key).items()}
+            b.water_at = key + (values,)
+        return dict(b.water_at[3])
 
     def water_reading(self, boat: str) -> dict[str, float]:
         """Water values as the probes read them: truth plus each probe's noise."""

@@ -59,8 +59,11 @@ def yaw_range(B, t_min_n, t_max_n, active: Optional[Sequence[int]] = None) -> tu
         ``lo_nm <= 0 <= hi_nm`` when 0 thrust is within the limits.
     """
     B, lo, hi, idx = _check(B, t_min_n, t_max_n, active)
-    b = B[2, idx]
-    a, c = b * lo[idx], b * hi[idx]
+    return _yaw_span(B[2, idx], lo[idx], hi[idx])
+
+
+def _yaw_span(b, lo, hi) -> tuple[float, float]:
+    a, c = b * lo, b * hi
     return float(np.minimum(a, c).sum()), float(np.maximum(a, c).sum())
 
 
@@ -100,7 +103,7 @@ def allocate_thrust(B, tau, t_min_n, t_max_n, active: Optional[Sequence[int]] = 
     if idx.size == 0:
         return out
     Ba, la, ha = B[:, idx], lo[idx], hi[idx]
-    n_lo, n_hi = yaw_range(Ba, la, ha)
+    n_lo, n_hi = _yaw_span(Ba[2], la, ha)
     yaw = float(np.clip(tau[2], n_lo, n_hi))
     w = np.asarray(force_weights, dtype=float)
     by = Ba[2]

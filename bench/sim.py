@@ -62,8 +62,9 @@ def with_queries(w: World, sim_s: float) -> float:
 
 
 def operator_loop(sim_s: float, lake: str) -> float:
-    h = Harness(WorldOp, {"lake": lake, "paced": False, "devices": {k: 0 for k in DEFAULT_PORTS}},
-                seed=7).start()
+    # Every device served but the motor controller: the command comes over Zenoh.
+    devices = {**{k: 0 for k in DEFAULT_PORTS}, "motor": -1}
+    h = Harness(WorldOp, {"lake": lake, "paced": False, "devices": devices}, seed=7).start()
     try:
         h.feed("thrusters", ThrusterCommand(
             boat="b1", t=0.0, thrust_n=CMD))

@@ -84,9 +84,10 @@ class Harness(Binding):
         ``key`` is the sample's key for a ``with_key`` input (default: the
         input's key resolved for the operator's boat).
         """
-        if input_name not in self.cls.inputs:
-            raise KeyError(f"{self.cls.__name__} has no input {input_name!r}")
-        inp = self.cls.inputs[input_name]
+        inputs = self.cls.inputs_for(self.op.params)
+        if input_name not in inputs:
+            raise KeyError(f"{self.cls.__name__} has no input {input_name!r} with these parameters")
+        inp = inputs[input_name]
         with self.op.lock:
             if inp.with_key:
                 from .keys import resolve

@@ -151,6 +151,15 @@ class Operator:
         return out
 
     @classmethod
+    def inputs_for(cls, params: Any) -> dict[str, Input]:
+        """The inputs subscribed with these parameters (default: every declared one).
+
+        An operator that needs an input only in some set-ups leaves it out
+        here, so its process is not woken by messages it would throw away.
+        """
+        return cls.inputs
+
+    @classmethod
     def check_declarations(cls) -> None:
         """Raise TypeError when a declared input has no ``on_<name>`` callback."""
         for name in cls.inputs:

@@ -109,7 +109,7 @@ class Node(Binding):
             else:
                 self._publishers[oname] = self._declare_output(keys.resolve(self.boat, out.key), out)
 
-        for iname, inp in self.cls.inputs.items():
+        for iname, inp in self.cls.inputs_for(self.params).items():
             key = keys.resolve(self.boat, inp.key)
             if inp.history:
                 import zenoh.ext as zext

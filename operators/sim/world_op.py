@@ -2,7 +2,12 @@
 
 Inputs:
     ``oboat/*/cmd/thrusters`` (ThrusterCommand): thrust per thruster for a
-    boat of this world (other boats' commands are ignored).
+    boat of this world (other boats' commands are ignored); subscribed only
+    when the motor controller is not emulated (``devices.motor: -1``). With
+    it, commands reach the hull the way they do on a real boat, through the
+    motors driver and the serial link: what the driver or the link loses never
+    arrives (the controller's 1 s command timeout is not emulated; it holds
+    the last command).
     ``sim/inject`` (Event): ``kind="fail_thruster"``, ``text="<index>"`` makes
     a thruster of ``msg.boat`` fail now.
 Outputs:
@@ -135,6 +140,12 @@ class WorldOp(Operator):
               "inject": Input("sim/inject", m.Event)}
     outputs = {"clock": Output("sim/clock", m.ClockTick),
                "truth": Output("sim/truth", m.TruePose)}
+
+    @classmethod
+    def inputs_for(cls, params: WorldOpParams) -> dict[str, Input]:
+        if params.devices.motor == -1:
+            return cls.inputs
+        return {k: v for k, v in cls.inputs.items() if k != "thrusters"}
 
     def start(self) -> None:
         p = self.params

@@ -120,6 +120,20 @@ def test_motor_controller_drives_the_boat_and_reports_a_failure(world):
         assert esc[0].rpm == 0 and esc[0].current_a < 0.1 and esc[1].rpm < -1000
 
 
+def test_with_an_emulated_motor_controller_commands_come_only_through_it():
+    h = start(devices={**{k: -1 for k in DEFAULT_PORTS}, "motor": 0})
+    try:
+        assert "thrusters" not in WorldOp.inputs_for(h.op.params)
+        with pytest.raises(KeyError, match="no input 'thrusters'"):
+            h.feed("thrusters", m.ThrusterCommand(boat="b1", t=0.0, thrust_n=[10.0, -10.0, 0.0]))
+        h.op.run_for(5.0)
+        assert h.published["truth"][-1].speed_mps == 0.0
+    finally:
+        h.stop()
+    assert "thrusters" in WorldOp.inputs_for(
+        WorldOp.decode_params({"devices": {"motor": -1}}))
+
+
 def test_zenoh_thruster_commands_truth_and_bad_input():
     h = start(devices={k: -1 for k in DEFAULT_PORTS})
     try:

@@ -1,13 +1,15 @@
 """Viz operator: the mission in Rerun (a headless ``.rrd`` by default, a live viewer on request).
 
 Inputs (each with its key, dispatched by message type):
-    sensor/gps (GpsFix), sensor/heading (Heading), state/nav (NavState),
+    sensor/gps (GpsFix), state/nav (NavState; its heading draws the boat's arrow),
     sim/truth (TruePose), sensor/battery (Battery), sensor/water
     (WaterSample), sensor/sonar and habitat/fish (FishEvent; depths and
     pings are ignored), plan/* (StagePlan, RoiSet), cmd/route (Route),
     habitat/map (ProbabilityMap), state/event (Event). Only the keys drawn
     are subscribed: thruster commands and telemetry, clock ticks and the
-    rest would cost a decode each and be thrown away.
+    rest would cost a decode each and be thrown away. The compass (5-10 Hz)
+    is not either: the arrow is drawn once per ``pose_period_s``, and the
+    NavState's heading is at most ``nav_period_s`` old.
 Outputs: (none)
 Parameters: VizParams
     ``save`` (``.rrd`` path, "" = none), ``live`` (also stream to a viewer),
@@ -117,7 +119,6 @@ class Viz(Operator):
     Params = VizParams
     inputs = {
         "gps": Input("sensor/gps", m.GpsFix, with_key=True),
-        "heading": Input("sensor/heading", m.Heading, with_key=True),
         "nav": Input("state/nav", m.NavState, with_key=True),
         "truth": Input("sim/truth", m.TruePose, with_key=True),
         "battery": Input("sensor/battery", m.Battery, with_key=True),
@@ -216,7 +217,7 @@ class Viz(Operator):
         self._at(msg.t)
         handler(msg)
 
-    on_gps = on_heading = on_nav = on_truth = on_battery = on_water = on_all
+    on_gps = on_nav = on_truth = on_battery = on_water = on_all
     on_sonar = on_fish = on_plans = on_route = on_map = on_event = on_all
 
     def _pose(self, path: str, t: float, lat: float, lon: float, heading_deg: Optional[float], rgba):
@@ -238,9 +239,6 @@ class Viz(Operator):
         if self.track.due():
             self._strip(self.track, "boat/track", BOAT_RGBA, 0.4)
         self._place_pending()
-
-    def _on_Heading(self, msg: m.Heading):
-        self.heading_deg = msg.heading_deg
 
     def _on_NavState(self, msg: m.NavState):
         self.heading_deg = msg.heading_deg

@@ -40,7 +40,14 @@ class KeyFilter:
     def __init__(self, include, exclude):
         self.include = tuple(include)
         self.exclude = tuple(exclude)
+        self._verdicts: dict[str, bool] = {}  # a mission has a few dozen keys
 
     def __call__(self, key: str) -> bool:
-        return any(key_matches(p, key) for p in self.include) and not any(
-            key_matches(p, key) for p in self.exclude)
+        verdict = self._verdicts.get(key)
+        if verdict is None:
+            verdict = any(key_matches(p, key) for p in self.include) and not any(
+                key_matches(p, key) for p in self.exclude)
+            if len(self._verdicts) >= 4096:
+                self._verdicts.clear()  # bounded, whatever keys arrive
+            self._verdicts[key] = verdict
+        return verdict

@@ -349,7 +349,8 @@ class StoreWriter:
         self.duplicates = 0  # rows ignored as already stored
         self.errors = 0  # rows that could not be stored (counted, never raised)
         self.last_error = ""
-        self._q: queue.Queue = queue.Queue()
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._wake = threading.Event()  # a full batch, or the stop
         self._ready = threading.Event()
         self._open_error: Optional[BaseException] = None
         self._mission = mission
@@ -362,10 +363,13 @@ class StoreWriter:
     def put(self, msg: Message, key: str) -> None:
         """Queue a message for storage (thread-safe, never blocks on disk)."""
         self._q.put((msg, key))
+        if self._q.qsize() >= self.max_rows:
+            self._wake.set()
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Store everything queued, commit, and close the file."""
         self._q.put(self._STOP)
+        self._wake.set()
         self._thread.join(timeout_s)
 
     def _run(self) -> None:
@@ -378,48 +382,38 @@ class StoreWriter:
             self._ready.set()
             return
         self._ready.set()
-        first_pending = None
         try:
-            while True:
-                timeout = None if first_pending is None else max(
-                    0.0, first_pending + self.flush_s - time.monotonic())
-                try:
-                    item = self._q.get(timeout=timeout)
-                except queue.Empty:
-                    item = None
-                if item is self._STOP:
-                    break
-                if item is not None:
-                    msg, key = item
-                    try:
-                        if store.insert(msg, key):
-                            if first_pending is None:
-                                first_pending = time.monotonic()
-                        else:
-                            self.duplicates += 1
-                    except (sqlite3.Error, TypeError, ValueError) as exc:
-                        self.errors += 1
-                        self.last_error = f"{key}: {exc}"
-                if store.pending and (store.pending >= self.max_rows
-                                      or time.monotonic() - first_pending >= self.flush_s):
+            stopping = False
+            while not stopping:
+                # One wake-up per batch, not one per message: at 30x a boat's
+                # mission sends the recorder some 800 messages a second.
+                self._wake.wait(self.flush_s)
+                self._wake.clear()
+                stopping = self._store_queued(store)
+                if store.pending:
                     self._commit(store)
-                    first_pending = None
-            # Drain what arrived before the stop.
-            while True:
-                try:
-                    item = self._q.get_nowait()
-                except queue.Empty:
-                    break
-                if item is not self._STOP:
-                    try:
-                        if not store.insert(*item):
-                            self.duplicates += 1
-                    except (sqlite3.Error, TypeError, ValueError) as exc:
-                        self.errors += 1
-                        self.last_error = f"{item[1]}: {exc}"
-            self._commit(store)
         finally:
             store.close()
+
+    def _store_queued(self, store: MissionStore) -> bool:
+        """Insert everything queued (committing every ``max_rows``); True at the stop."""
+        stopping = False
+        while True:
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                return stopping
+            if item is self._STOP:
+                stopping = True
+                continue
+            try:
+                if not store.insert(*item):
+                    self.duplicates += 1
+            except (sqlite3.Error, TypeError, ValueError) as exc:
+                self.errors += 1
+                self.last_error = f"{item[1]}: {exc}"
+            if store.pending >= self.max_rows:
+                self._commit(store)
 
     def _commit(self, store: MissionStore) -> None:
         n = store.pending

@@ -41,9 +41,17 @@ class RandomField:
         else:
             self.rate = np.zeros(n_features)
         self.norm = np.sqrt(2.0 / n_features)
+        self._omega_e = np.ascontiguousarray(self.omega[:, 0])
+        self._omega_n = np.ascontiguousarray(self.omega[:, 1])
 
     def __call__(self, east_m, north_m, t_s=0.0) -> np.ndarray:
         """Field value (about N(0, 1)) at points and time; broadcasts like numpy."""
+        if np.ndim(east_m) == 0 and np.ndim(north_m) == 0 and np.ndim(t_s) == 0:
+            # One point (every probe reading): the same sum without the broadcasting,
+            # whose overhead cost more than the 64 cosines.
+            arg = (float(east_m) * self._omega_e + float(north_m) * self._omega_n
+                   + self.phase + float(t_s) * self.rate)
+            return self.norm * np.cos(arg).sum()
         e = np.asarray(east_m, dtype=float)
         n = np.asarray(north_m, dtype=float)
         t = np.asarray(t_s, dtype=float)

@@ -20,7 +20,8 @@ Parameters: VizParams
     ``track_max_points``, ``redraw_growth``, ``max_gap_s``, ``pose_period_s``.
 
 Entity tree (east/north metres, timeline ``mission`` = mission time, s):
-``lake`` (shoreline strips, static), ``boat/pose`` (point + heading arrow),
+``lake`` (shoreline strips, static), ``boat/pose`` (heading arrow from the
+position; a point until a heading is known),
 ``boat/track``, ``truth/pose``, ``truth/track``, ``plan/stage1``,
 ``plan/stage2``, ``plan/route``, ``samples/<param>`` (points coloured by
 value), ``fish``, ``rois``, ``habitat/map/<roi>`` (cells coloured by fish
@@ -221,13 +222,16 @@ class Viz(Operator):
     on_sonar = on_fish = on_plans = on_route = on_map = on_event = on_all
 
     def _pose(self, path: str, t: float, lat: float, lon: float, heading_deg: Optional[float], rgba):
-        e, n = scene.to_local(self._ensure_frame(lat, lon), lat, lon)[0]
+        e, n = self._ensure_frame(lat, lon).to_local(lat, lon)
         if not self._due(path, t):
             return e, n
-        self.rec.log(path, rr.Points2D([[e, n]], colors=[rgba], radii=1.5))
-        if heading_deg is not None:
+        # One archetype per drawing (each log costs about as much as the rest of a
+        # fix): the heading arrow starts at the position, a point until a heading is known.
+        if heading_deg is None:
+            self.rec.log(path, rr.Points2D([[e, n]], colors=[rgba], radii=1.5))
+        else:
             self.rec.log(path, rr.Arrows2D(vectors=[scene.heading_vector(heading_deg, 6.0)],
-                                           origins=[[e, n]], colors=[rgba]))
+                                           origins=[[e, n]], colors=[rgba], radii=0.5))
         return e, n
 
     def _on_GpsFix(self, msg: m.GpsFix):

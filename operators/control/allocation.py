@@ -75,7 +75,8 @@ def allocate_thrust(B, tau, t_min_n, t_max_n, active: Optional[Sequence[int]] = 
     2 finds the thrusts, within limits, that make exactly that yaw moment and
     the best weighted least-squares fit of [X, Y]. When the demand is feasible
     the result makes it exactly; when it is not, yaw is met first and surge
-    and sway get what is left.
+    and sway get what is left. A controller that allocates at every step
+    keeps a :class:`ThrustAllocator` instead (the same result).
 
     Parameters
     ----------
@@ -95,41 +96,80 @@ def allocate_thrust(B, tau, t_min_n, t_max_n, active: Optional[Sequence[int]] = 
     thrust_n : array (N,)
         Thrust per thruster, newtons; 0 for inactive ones.
     """
-    B, lo, hi, idx = _check(B, t_min_n, t_max_n, active)
-    tau = np.asarray(tau, dtype=float).reshape(-1)
-    if tau.shape != (3,) or not np.all(np.isfinite(tau)):
-        raise ValueError(f"tau must be 3 finite numbers [X, Y, Nz], got {tau!r}")
-    out = np.zeros(B.shape[1])
-    if idx.size == 0:
+    return ThrustAllocator(B, t_min_n, t_max_n, force_weights).allocate(tau, active)
+
+
+class ThrustAllocator:
+    """:func:`allocate_thrust` for one thrust matrix and its limits.
+
+    What depends only on the active set (its columns, yaw range, the QP's
+    Hessian and constraint rows) is computed once per set and kept: at every
+    control step it cost more than the solve.
+
+    Parameters
+    ----------
+    B, t_min_n, t_max_n, force_weights
+        As for :func:`allocate_thrust`.
+    """
+
+    def __init__(self, B, t_min_n, t_max_n, force_weights=(1.0, 1.0)):
+        self.B, self.lo, self.hi, _ = _check(B, t_min_n, t_max_n, None)
+        self.w = np.asarray(force_weights, dtype=float)
+        self._sets: dict[Optional[tuple], "_ActiveSet"] = {}
+
+    def allocate(self, tau, active: Optional[Sequence[int]] = None) -> np.ndarray:
+        """Thrust per thruster (N) for ``tau`` [X_n, Y_n, Nz_nm]; 0 for inactive ones."""
+        key = None if active is None else tuple(sorted(set(int(i) for i in active)))
+        s = self._sets.get(key)
+        if s is None:
+            _, _, _, idx = _check(self.B, self.lo, self.hi, key)
+            s = self._sets[key] = _ActiveSet(self.B, self.lo, self.hi, idx, self.w)
+        tau = np.asarray(tau, dtype=float).reshape(-1)
+        if tau.shape != (3,) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"tau must be 3 finite numbers [X, Y, Nz], got {tau!r}")
+        out = np.zeros(self.B.shape[1])
+        if s.idx.size:
+            out[s.idx] = s.allocate(tau, self.w)
         return out
-    Ba, la, ha = B[:, idx], lo[idx], hi[idx]
-    n_lo, n_hi = _yaw_span(Ba[2], la, ha)
-    yaw = float(np.clip(tau[2], n_lo, n_hi))
-    w = np.asarray(force_weights, dtype=float)
-    by = Ba[2]
-    arm = np.abs(by) > 1e-12 * max(1.0, float(np.abs(by).max()))
-    tol = 1e-9 * max(1.0, n_hi - n_lo)
-    t = None
-    if n_lo + tol < yaw < n_hi - tol:
-        try:
-            t = _fit_forces(Ba[:2], tau[:2], la, ha, w, yaw_row=by, yaw_nm=yaw)
-        except ArithmeticError:
-            pass  # DAQP calls a few near-degenerate problems infeasible: below
-    if t is None:
-        # At the yaw limit the one point that makes it is a vertex: every
-        # thruster with a yaw arm at the bound that turns hardest that way.
-        # Between the limits, the point on the segment joining the two
-        # vertices makes the yaw exactly (the QP's degenerate cases, rare).
-        # Thrusters without a yaw arm are left for the forces.
-        v_hi, v_lo = _yaw_vertex(by, la, ha, arm, True), _yaw_vertex(by, la, ha, arm, False)
-        a = (yaw - n_lo) / (n_hi - n_lo) if n_hi > n_lo else 1.0
-        t = a * v_hi + (1.0 - a) * v_lo
-        if not arm.all():
-            free = ~arm
-            t[free] = _fit_forces(Ba[:2, free], tau[:2] - Ba[:2, arm] @ t[arm],
-                                  la[free], ha[free], w)
-    out[idx] = np.clip(t, la, ha)
-    return out
+
+
+class _ActiveSet:
+    """One active set's part of the allocation (see :func:`allocate_thrust`)."""
+
+    def __init__(self, B, lo, hi, idx, w):
+        self.idx = idx
+        if idx.size == 0:
+            return
+        self.Ba, self.la, self.ha = B[:, idx], lo[idx], hi[idx]
+        self.by = self.Ba[2]
+        self.n_lo, self.n_hi = _yaw_span(self.by, self.la, self.ha)
+        self.arm = np.abs(self.by) > 1e-12 * max(1.0, float(np.abs(self.by).max()))
+        self.tol = 1e-9 * max(1.0, self.n_hi - self.n_lo)
+        self.qp = _ForceQP(self.Ba[:2], self.la, self.ha, w, yaw_row=self.by)
+
+    def allocate(self, tau: np.ndarray, w: np.ndarray) -> np.ndarray:
+        yaw = min(max(float(tau[2]), self.n_lo), self.n_hi)
+        t = None
+        if self.n_lo + self.tol < yaw < self.n_hi - self.tol:
+            try:
+                t = self.qp.solve(tau[:2], yaw)
+            except ArithmeticError:
+                pass  # DAQP calls a few near-degenerate problems infeasible: below
+        if t is None:
+            # At the yaw limit the one point that makes it is a vertex: every
+            # thruster with a yaw arm at the bound that turns hardest that way.
+            # Between the limits, the point on the segment joining the two
+            # vertices makes the yaw exactly (the QP's degenerate cases, rare).
+            # Thrusters without a yaw arm are left for the forces.
+            by, la, ha, arm = self.by, self.la, self.ha, self.arm
+            v_hi, v_lo = _yaw_vertex(by, la, ha, arm, True), _yaw_vertex(by, la, ha, arm, False)
+            a = (yaw - self.n_lo) / (self.n_hi - self.n_lo) if self.n_hi > self.n_lo else 1.0
+            t = a * v_hi + (1.0 - a) * v_lo
+            if not arm.all():
+                free = ~arm
+                t[free] = _ForceQP(self.Ba[:2, free], la[free], ha[free], w).solve(
+                    tau[:2] - self.Ba[:2, arm] @ t[arm])
+        return np.clip(t, self.la, self.ha)
 
 
 def _yaw_vertex(by, lo, hi, arm, upper: bool) -> np.ndarray:
@@ -140,32 +180,43 @@ def _yaw_vertex(by, lo, hi, arm, upper: bool) -> np.ndarray:
     return np.where(arm, np.where(toward_hi, hi, lo), np.clip(0.0, lo, hi))
 
 
-def _fit_forces(Bxy, target, lo, hi, w, yaw_row=None, yaw_nm=0.0) -> np.ndarray:
-    """Thrusts within [lo, hi] that best make ``target`` [X, Y] (weights ``w``),
-    making exactly ``yaw_nm`` with ``yaw_row`` when given.
+class _ForceQP:
+    """Thrusts within [lo, hi] that best make a target [X, Y] (weights ``w``),
+    making exactly a yaw moment ``yaw_nm`` with ``yaw_row`` when one is given.
 
     min |W (Bxy t - target)|^2 + reg^2 |t|^2 as 0.5 t'Ht + f't, a small dense
-    QP for DAQP, a dual active-set solver made for embedded control.
+    QP for DAQP, a dual active-set solver made for embedded control. The
+    Hessian and constraints are built once; a solve sets the target and yaw.
     """
-    n = Bxy.shape[1]
-    if np.all(lo == hi):
-        return lo.copy()
-    Bw = w[:, None] * Bxy
-    if yaw_row is None:
-        A, upper, lower = np.zeros((0, n)), hi, lo
-        sense = np.zeros(n, dtype=np.int32)
-    else:
-        A = np.ascontiguousarray(yaw_row.reshape(1, n))
-        upper, lower = np.append(hi, yaw_nm), np.append(lo, yaw_nm)
-        sense = np.zeros(n + 1, dtype=np.int32)
-        sense[n] = _EQUALITY
-    for reg in (_REG, _REG_RETRY):
-        H = 2.0 * (Bw.T @ Bw + reg ** 2 * np.eye(n))
-        f = -2.0 * Bw.T @ (w * target)
-        t, _, flag, _ = daqp.solve(H, f, A, upper, lower, sense)
-        if flag in _SOLVED:
-            return np.asarray(t, dtype=float)
-    raise ArithmeticError(f"thrust allocation: DAQP exit flag {flag}")
+
+    def __init__(self, Bxy, lo, hi, w, yaw_row=None):
+        n = Bxy.shape[1]
+        self.lo, self.w = lo, w
+        self.fixed = bool(np.all(lo == hi))
+        self.Bw = w[:, None] * Bxy
+        self.H = {reg: 2.0 * (self.Bw.T @ self.Bw + reg ** 2 * np.eye(n))
+                  for reg in (_REG, _REG_RETRY)}
+        if yaw_row is None:
+            self.A = np.zeros((0, n))
+            self.upper, self.lower = hi.copy(), lo.copy()
+            self.sense = np.zeros(n, dtype=np.int32)
+        else:
+            self.A = np.ascontiguousarray(yaw_row.reshape(1, n))
+            self.upper, self.lower = np.append(hi, 0.0), np.append(lo, 0.0)
+            self.sense = np.zeros(n + 1, dtype=np.int32)
+            self.sense[n] = _EQUALITY
+
+    def solve(self, target, yaw_nm: float = 0.0) -> np.ndarray:
+        if self.fixed:
+            return self.lo.copy()
+        if self.A.shape[0]:
+            self.upper[-1] = self.lower[-1] = yaw_nm
+        f = -2.0 * self.Bw.T @ (self.w * target)
+        for reg in (_REG, _REG_RETRY):
+            t, _, flag, _ = daqp.solve(self.H[reg], f, self.A, self.upper, self.lower, self.sense)
+            if flag in _SOLVED:
+                return np.asarray(t, dtype=float)
+        raise ArithmeticError(f"thrust allocation: DAQP exit flag {flag}")
 
 
 def facing_direction(B, t_min_n, t_max_n, active: Optional[Sequence[int]] = None,

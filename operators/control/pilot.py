@@ -29,7 +29,7 @@ from oboat.messages import (Battery, GpsFix, Heading, MissionCommand, NavState, 
                             ThrusterStatus)
 from operators.geodesy import LocalFrame
 
-from .allocation import allocate_thrust, facing_direction, yaw_range
+from .allocation import ThrustAllocator, facing_direction, yaw_range
 from .failsafe import Geofence, Watchdog, battery_low
 from .los import LosGuidance, LosParams
 from .pid import HeadingController, HeadingGains, SpeedController, SpeedGains, wrap_pi
@@ -125,6 +125,7 @@ class Pilot:
         n = self.B.shape[1]
         self.t_min = np.broadcast_to(np.asarray(t_min_n, dtype=float), (n,)).copy()
         self.t_max = np.broadcast_to(np.asarray(t_max_n, dtype=float), (n,)).copy()
+        self.allocator = ThrustAllocator(self.B, self.t_min, self.t_max)
         if max(params.active_thrusters) >= n:
             raise ValueError(f"active_thrusters {params.active_thrusters} but only {n} thrusters")
         self.boat = boat
@@ -584,7 +585,7 @@ class Pilot:
             self.speed_ctl.reset()
             surge = 0.0
         tau = [surge * math.cos(self.offset_rad), surge * math.sin(self.offset_rad), yaw]
-        return allocate_thrust(self.B, tau, self.t_min, self.t_max, self.active)
+        return self.allocator.allocate(tau, self.active)
 
     def _motion_test(self, t_s: float, thrust: np.ndarray) -> None:
         """Log the command for the motion test; run the test while ESC telemetry is stale."""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from shapely.geometry import Point
 
-from operators.control.allocation import allocate_thrust, facing_direction, yaw_range
+from operators.control.allocation import ThrustAllocator, allocate_thrust, facing_direction, yaw_range
 from operators.control.failsafe import Geofence, Watchdog, battery_low
 from operators.control.los import LosGuidance, LosParams
 from operators.control.pid import HeadingController, HeadingGains, SpeedController, SpeedGains, wrap_pi
@@ -28,6 +28,21 @@ def random_config(rng, n):
 
 
 # ------------------------------------------------------------------ allocation
+@pytest.mark.parametrize("seed", range(5))
+def test_a_kept_allocator_answers_as_a_fresh_allocation_whatever_came_before(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 6))
+    B, lo, hi = random_config(rng, n)
+    alloc = ThrustAllocator(B, lo, hi)
+    for _ in range(60):
+        active = None if rng.random() < 0.3 else sorted(
+            rng.choice(n, size=int(rng.integers(1, n + 1)), replace=False).tolist())
+        # Feasible demands, demands past the yaw limit and plain random ones.
+        tau = rng.choice([B @ rng.uniform(lo, hi), rng.uniform(-60, 60, 3) * [1, 1, 10]])
+        want = allocate_thrust(B, tau, lo, hi, active)
+        assert np.array_equal(alloc.allocate(tau, active), want)
+
+
 @pytest.mark.parametrize("seed", range(20))
 def test_allocation_limits_and_exact_when_feasible(seed):
     rng = np.random.default_rng(seed)

@@ -84,6 +84,9 @@ class Node(Binding):
         self._lock = threading.RLock()  # guards role changes; op.lock guards callbacks
         self._op: Optional[Operator] = None
         self._declared: list[Any] = []
+        #: Inputs without history: (key, callback), subscribed while active (``_live``).
+        self._live_inputs: list[tuple[str, Callable]] = []
+        self._live: list[Any] = []
         self._publishers: dict[str, tuple[Any, tuple[type, ...], Any]] = {}
         self._threads: list[threading.Thread] = []
         self._alive: set[str] = set()
@@ -119,7 +122,10 @@ class Node(Binding):
                     history=zext.HistoryConfig(detect_late_publishers=True),
                     recovery=zext.RecoveryConfig(heartbeat=True), subscriber_detection=True))
             else:
-                self._declared.append(s.declare_subscriber(key, self._input_callback(iname, inp)))
+                # Declared while active only: a standby drops these anyway, and
+                # each would still wake its process (a boat's standbys took the
+                # 5 Hz GPS, the sonar and the NavStates for nothing).
+                self._live_inputs.append((key, self._input_callback(iname, inp)))
 
         for qname, q in self.cls.queryables.items():
             self._declared.append(s.declare_queryable(
@@ -437,6 +443,7 @@ class Node(Binding):
             self._instance = instance
             self.role = "active"
             self.activations += 1
+            self._live = [self.session.declare_subscriber(key, cb) for key, cb in self._live_inputs]
             log.info("%s@%s: active", self.name, self.host)
             try:
                 op.start()
@@ -449,8 +456,17 @@ class Node(Binding):
                 self._deliver(op, iname, key, msg)
         self._timer_wake.set()
 
+    def _undeclare_live(self) -> None:
+        live, self._live = self._live, []
+        for sub in live:
+            try:
+                sub.undeclare()
+            except Exception:  # already gone with the session
+                pass
+
     def _deactivate(self) -> None:
         op = self._op
+        self._undeclare_live()  # not under op.lock: a callback in flight may wait for it
         with op.lock:
             if self.cls.State is not None:
                 self.save_state(op.snapshot())
@@ -585,6 +601,7 @@ class Node(Binding):
                         log.exception("%s: error in stop", self.name)
             self._op = None
             self.role = "stopped"
+        self._undeclare_live()
         for th in self._threads:
             th.join(timeout=0.5)
         for d in reversed(self._declared):

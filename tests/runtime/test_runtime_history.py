@@ -5,7 +5,7 @@ from __future__ import annotations
 from oboat import codec, keys
 from oboat.messages import Ping, Snapshot
 from oboat.testing import Collector, running, wait_until
-from tests.runtime.ops import Announcer, Follower, Merger
+from tests.runtime.ops import Announcer, Follower, Merger, Relay
 
 
 def test_a_late_history_input_gets_the_newest_cached_message(router):
@@ -44,3 +44,21 @@ def test_an_active_instance_merges_a_snapshot_from_another_host(router):
         wait_until(lambda: ticks.messages[-1].seq > 1000, 10, what="count carried on")
         # Its own snapshots are not merged.
         assert shore._op.merged == [1000]
+
+
+def test_a_standby_subscribes_to_its_live_inputs_only_once_active(router):
+    client = router.client()
+    pongs = Collector(client, "oboat/b1/test/pong", Ping)
+    place = ["shore", "boat-1"]
+    with running(router, Relay, name="relay", host="shore", placement=place) as shore, \
+            running(router, Relay, name="relay", host="boat-1", placement=place) as boat:
+        wait_until(lambda: shore.role == "active" and boat.role == "standby", 10)
+        # A standby throws live inputs away: it does not take them from the link either.
+        assert len(shore._live) == 1 and boat._live == []
+        pub = client.declare_publisher("oboat/b1/test/ping")
+        shore.close()
+        wait_until(lambda: boat.role == "active", 15, what="takeover")
+        assert len(boat._live) == 1 and shore._live == []
+        wait_until(lambda: (pub.put(codec.encode(Ping(boat="b1", t=0.0, seq=5, sent_ns=0))),
+                            pongs.messages)[1], 10, interval_s=0.05, what="the new instance's answer")
+        assert {m.seq for m in pongs.messages} == {5}

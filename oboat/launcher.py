@@ -35,6 +35,14 @@ STABLE_S = 30.0
 STOP_GRACE_S = 1.5
 #: Thread-pool sizes of the numeric libraries, set to 1 in the workers' environment if unset.
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+#: Zenoh's thread pools in an operator process and in ``oboat run``'s own
+#: (``ZENOH_RUNTIME``, set unless the user set it): the receive, accept and network tasks run
+#: on the application pool, so a message reaches its Python callback without
+#: a hand-off between pools. The transmit pool stays apart, so a callback that
+#: waits (for the operator's lock) never holds up the process's own puts.
+#: Receiving a 5 Hz-like stream cost about a quarter less CPU per message
+#: (docs/runtime.md, "Zenoh's thread pools").
+WORKER_ZENOH_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 
 @dataclass
@@ -129,6 +137,7 @@ class Launcher:
         # fit spreading over every core would starve the sensor and control processes.
         for var in BLAS_THREAD_VARS:
             env.setdefault(var, "1")
+        env.setdefault("ZENOH_RUNTIME", WORKER_ZENOH_RUNTIME)
         c.proc = subprocess.Popen(
             c.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             env=env, text=True, bufsize=1, start_new_session=False,

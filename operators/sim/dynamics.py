@@ -233,17 +233,15 @@ def effective_thrust_n(thrust_n, hull: HullParams,
     Non-finite commands count as 0 N (a driver must never make the boat bolt).
     Missing entries are 0 N; extra entries are ignored.
     """
-    n = len(hull.thrusters)
-    cmd = np.zeros(n)
-    raw = np.asarray(thrust_n, dtype=float).ravel()[:n]
-    cmd[: raw.size] = np.where(np.isfinite(raw), raw, 0.0)
-    lo = np.array([t.min_thrust_n for t in hull.thrusters])
-    hi = np.array([t.max_thrust_n for t in hull.thrusters])
-    out = np.clip(cmd, lo, hi)
-    for k in failed:
-        if 0 <= k < n:
-            out[k] = 0.0
-    return out
+    raw = np.asarray(thrust_n, dtype=float).ravel().tolist()
+    # Plain floats: a few thrusters, every physics step (numpy's per-call overhead dominated).
+    out = []
+    for k, th in enumerate(hull.thrusters):
+        x = raw[k] if k < len(raw) else 0.0
+        if k in failed or not math.isfinite(x):
+            x = 0.0
+        out.append(min(max(x, th.min_thrust_n), th.max_thrust_n))
+    return np.array(out)
 
 
 def thrust_power_w(thrust_n, hull: HullParams) -> float:
@@ -251,10 +249,11 @@ def thrust_power_w(thrust_n, hull: HullParams) -> float:
 
     ``P = hotel + sum(k * |T|^1.5)``, reverse thrust times ``reverse_power_factor``.
     """
-    t = np.asarray(thrust_n, dtype=float).ravel()
-    k = np.where(t < 0, hull.power_coeff_w_per_n15 * hull.reverse_power_factor,
-                 hull.power_coeff_w_per_n15)
-    return float(hull.hotel_load_w + np.sum(k * np.abs(t) ** 1.5))
+    k_fwd = hull.power_coeff_w_per_n15
+    k_rev = k_fwd * hull.reverse_power_factor
+    return float(hull.hotel_load_w + sum(
+        (k_rev if x < 0 else k_fwd) * abs(x) ** 1.5
+        for x in np.asarray(thrust_n, dtype=float).ravel().tolist()))
 
 
 def thruster_power_w(thrust_n, hull: HullParams) -> np.ndarray:

@@ -98,3 +98,13 @@ def test_bathymetry_range_shallow_at_shore_and_zero_on_land(seed):
     slope = np.abs(np.diff(d, axis=1))[both] / 3.0
     assert slope.max() < 1.3 * 11.0 / 30.0
     assert np.median(slope) < 0.1
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_field_at_one_point_is_the_arrays_value_there(seed):
+    rng = np.random.default_rng(seed)
+    rf = RandomField(rng, rng.uniform(10, 200), drift_period_s=rng.uniform(60, 3600))
+    pts = rng.uniform(-500, 500, (40, 3))
+    at_once = rf(pts[:, 0], pts[:, 1], pts[:, 2])
+    one_by_one = np.array([rf(float(e), float(n), float(t)) for e, n, t in pts])
+    assert np.array_equal(at_once, one_by_one)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import threading
 import time
@@ -52,9 +51,6 @@ def cmd_run(args) -> int:
     from .worker import setup_logging
 
     setup_logging()
-    # The routers here and the mission watch: the same pools as the operators'
-    # (read when this process opens its first session, below).
-    os.environ.setdefault("ZENOH_RUNTIME", launcher.WORKER_ZENOH_RUNTIME)
     flow = _flow(args.dataflow)
     until = None
     if flow.mission.end_when_done and not args.no_end:

@@ -35,13 +35,15 @@ STABLE_S = 30.0
 STOP_GRACE_S = 1.5
 #: Thread-pool sizes of the numeric libraries, set to 1 in the workers' environment if unset.
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-#: Zenoh's thread pools in an operator process and in ``oboat run``'s own
-#: (``ZENOH_RUNTIME``, set unless the user set it): the receive, accept and network tasks run
+#: Zenoh's thread pools in an operator process (``ZENOH_RUNTIME``, set by the
+#: launcher unless the user set it): the receive, accept and network tasks run
 #: on the application pool, so a message reaches its Python callback without
 #: a hand-off between pools. The transmit pool stays apart, so a callback that
 #: waits (for the operator's lock) never holds up the process's own puts.
 #: Receiving a 5 Hz-like stream cost about a quarter less CPU per message
-#: (docs/runtime.md, "Zenoh's thread pools").
+#: (docs/runtime.md, "Zenoh's thread pools"). Not in the launcher's own
+#: routers: in the one run with them there, the netns e2e test's boat stalled
+#: for seconds when its link to the shore was cut.
 WORKER_ZENOH_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 

@@ -117,13 +117,22 @@ class ThrustAllocator:
         self.w = np.asarray(force_weights, dtype=float)
         self._sets: dict[Optional[tuple], "_ActiveSet"] = {}
 
-    def allocate(self, tau, active: Optional[Sequence[int]] = None) -> np.ndarray:
-        """Thrust per thruster (N) for ``tau`` [X_n, Y_n, Nz_nm]; 0 for inactive ones."""
+    def _set(self, active: Optional[Sequence[int]]) -> "_ActiveSet":
         key = None if active is None else tuple(sorted(set(int(i) for i in active)))
         s = self._sets.get(key)
         if s is None:
             _, _, _, idx = _check(self.B, self.lo, self.hi, key)
             s = self._sets[key] = _ActiveSet(self.B, self.lo, self.hi, idx, self.w)
+        return s
+
+    def reach(self, active: Optional[Sequence[int]] = None) -> tuple[float, float, float]:
+        """The active set's yaw range (lo, hi, N·m) and its largest zero-yaw force
+        (N): :func:`yaw_range` and :func:`facing_direction`'s force, kept per set."""
+        return self._set(active).reach
+
+    def allocate(self, tau, active: Optional[Sequence[int]] = None) -> np.ndarray:
+        """Thrust per thruster (N) for ``tau`` [X_n, Y_n, Nz_nm]; 0 for inactive ones."""
+        s = self._set(active)
         tau = np.asarray(tau, dtype=float).reshape(-1)
         if tau.shape != (3,) or not np.all(np.isfinite(tau)):
             raise ValueError(f"tau must be 3 finite numbers [X, Y, Nz], got {tau!r}")
@@ -139,10 +148,12 @@ class _ActiveSet:
     def __init__(self, B, lo, hi, idx, w):
         self.idx = idx
         if idx.size == 0:
+            self.reach = (0.0, 0.0, 0.0)
             return
         self.Ba, self.la, self.ha = B[:, idx], lo[idx], hi[idx]
         self.by = self.Ba[2]
         self.n_lo, self.n_hi = _yaw_span(self.by, self.la, self.ha)
+        self.reach = (self.n_lo, self.n_hi, facing_direction(self.Ba, self.la, self.ha)[1])
         self.arm = np.abs(self.by) > 1e-12 * max(1.0, float(np.abs(self.by).max()))
         self.tol = 1e-9 * max(1.0, self.n_hi - self.n_lo)
         self.qp = _ForceQP(self.Ba[:2], self.la, self.ha, w, yaw_row=self.by)

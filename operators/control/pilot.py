@@ -29,7 +29,7 @@ from oboat.messages import (Battery, GpsFix, Heading, MissionCommand, NavState, 
                             ThrusterStatus)
 from operators.geodesy import LocalFrame
 
-from .allocation import ThrustAllocator, facing_direction, yaw_range
+from .allocation import ThrustAllocator, facing_direction
 from .failsafe import Geofence, Watchdog, battery_low
 from .los import LosGuidance, LosParams
 from .pid import HeadingController, HeadingGains, SpeedController, SpeedGains, wrap_pi
@@ -142,7 +142,6 @@ class Pilot:
         self.active: Optional[list[int]] = sorted(params.active_thrusters)
         self._no_set_since: Optional[float] = None
         self.offset_rad = self._facing(self.active, 0.0)
-        self._reach_of: Optional[tuple] = None
         # Pose
         self.pos_en: Optional[np.ndarray] = None
         self.lat_deg = float("nan")
@@ -188,16 +187,6 @@ class Pilot:
 
     def _drop(self, what: str) -> None:
         self.dropped[what] = self.dropped.get(what, 0) + 1
-
-    def _reach(self) -> tuple[float, float, float]:
-        """The active set's yaw range (N·m) and largest zero-yaw force (N), kept
-        until the set changes: they cost more than the rest of a step."""
-        key = tuple(self.active)
-        if self._reach_of is None or self._reach_of[0] != key:
-            yaw_lo, yaw_hi = yaw_range(self.B, self.t_min, self.t_max, self.active)
-            f_max = facing_direction(self.B, self.t_min, self.t_max, self.active)[1]
-            self._reach_of = (key, (yaw_lo, yaw_hi, f_max))
-        return self._reach_of[1]
 
     def _facing(self, active, prefer_rad: float) -> float:
         return facing_direction(self.B, self.t_min, self.t_max, active, prefer_rad)[0]
@@ -572,7 +561,7 @@ class Pilot:
         # Turn before driving: full speed within turn_full_speed_deg, none past turn_no_speed_deg.
         lo_r, hi_r = math.radians(p.turn_full_speed_deg), math.radians(p.turn_no_speed_deg)
         turn_scale = min(1.0, max(0.0, (hi_r - err) / (hi_r - lo_r)))
-        yaw_lo, yaw_hi, f_max = self._reach()
+        yaw_lo, yaw_hi, f_max = self.allocator.reach(self.active)
         yaw = self.heading_ctl.update(heading_ref_rad, self.heading_rad, dt, self.rate_radps,
                                       (yaw_lo, yaw_hi))
         fwd = self._forward_speed_mps()

@@ -41,6 +41,8 @@ def test_a_kept_allocator_answers_as_a_fresh_allocation_whatever_came_before(see
         tau = rng.choice([B @ rng.uniform(lo, hi), rng.uniform(-60, 60, 3) * [1, 1, 10]])
         want = allocate_thrust(B, tau, lo, hi, active)
         assert np.array_equal(alloc.allocate(tau, active), want)
+        assert alloc.reach(active) == (*yaw_range(B, lo, hi, active),
+                                       facing_direction(B, lo, hi, active)[1])
 
 
 @pytest.mark.parametrize("seed", range(20))

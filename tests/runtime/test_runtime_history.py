@@ -62,3 +62,22 @@ def test_a_standby_subscribes_to_its_live_inputs_only_once_active(router):
         wait_until(lambda: (pub.put(codec.encode(Ping(boat="b1", t=0.0, seq=5, sent_ns=0))),
                             pongs.messages)[1], 10, interval_s=0.05, what="the new instance's answer")
         assert {m.seq for m in pongs.messages} == {5}
+
+
+class DeafRelay(Relay):
+    """A relay whose parameters leave its input out (``Operator.inputs_for``)."""
+
+    @classmethod
+    def inputs_for(cls, params):
+        return {}
+
+
+def test_an_input_left_out_by_inputs_for_is_not_subscribed(router):
+    client = router.client()
+    pongs = Collector(client, "oboat/b1/test/pong", Ping)
+    with running(router, DeafRelay, name="deaf") as deaf, running(router, Relay, name="relay"):
+        pub = client.declare_publisher("oboat/b1/test/ping")
+        # The plain relay's answer shows the pings get through.
+        wait_until(lambda: (pub.put(codec.encode(Ping(boat="b1", t=0.0, seq=1, sent_ns=0))),
+                            pongs.messages)[1], 10, interval_s=0.05, what="the plain relay's answer")
+        assert deaf._live == [] and not deaf.received

@@ -126,8 +126,6 @@ def test_with_an_emulated_motor_controller_commands_come_only_through_it():
         assert "thrusters" not in WorldOp.inputs_for(h.op.params)
         with pytest.raises(KeyError, match="no input 'thrusters'"):
             h.feed("thrusters", m.ThrusterCommand(boat="b1", t=0.0, thrust_n=[10.0, -10.0, 0.0]))
-        h.op.run_for(5.0)
-        assert h.published["truth"][-1].speed_mps == 0.0
     finally:
         h.stop()
     assert "thrusters" in WorldOp.inputs_for(

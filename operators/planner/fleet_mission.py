@@ -194,7 +194,9 @@ class FleetMission:
         old = self.s.sites.get(sp.boat)
         if old is None or sp.t >= old.t:
             self.s.sites[sp.boat] = sp
-        return self._maybe_stage2(sp.t)
+        # Stamped now, not at the fit's time: a fit that took long would date
+        # the stage-2 plan before the losses it already accounts for.
+        return self._maybe_stage2(max(sp.t, self.s.last_check_t))
 
     def check_lost(self, t: float, period_s: float = 1.0) -> list[tuple[str, Any]]:
         """Declare lost every boat in the mission silent for ``lost_after_s``.

@@ -277,3 +277,11 @@ def test_a_planner_that_stalled_does_not_count_its_stall_as_the_boats_silence():
         for b in ("b1", "b2"):
             h.feed("nav", _nav(h, b, h.now()))
     assert [s.boat for s in h.published["status"] if s.state == "lost"] == ["b3"]
+
+
+def test_the_stage2_plan_is_stamped_when_made_not_when_the_sites_were_fitted():
+    h = _start()
+    _through_stage1(h)  # the sites are stamped 0 s, the planner's clock is past 5 s
+    plan = h.published["plan"][-1]
+    assert plan.stage == 2
+    assert plan.t >= h.now() - 1.0, (plan.t, h.now())

@@ -31,6 +31,9 @@ log = logging.getLogger("oboat.runtime")
 ELECTION_GRACE_S = 5.0
 #: How long a new active instance waits for the old one's final snapshot.
 HANDOVER_WAIT_S = 2.0
+#: A put that takes longer than this (wall s) is counted and logged as
+#: blocked: a reliable (BLOCK) subscriber downstream is not reading.
+PUT_BLOCKED_S = 0.25
 
 
 def _types_of(typ: Any) -> tuple[type, ...]:
@@ -77,6 +80,8 @@ class Node(Binding):
         self.dropped: Counter = Counter()
         self.errors: Counter = Counter()
         self.sent: Counter = Counter()
+        self.blocked: Counter = Counter()  # puts that took over PUT_BLOCKED_S, per output
+        self.blocked_s = 0.0  # wall seconds those puts took
         self.role = "starting"
         self.activations = 0
 
@@ -510,11 +515,19 @@ class Node(Binding):
         if not isinstance(msg, types):
             raise TypeError(f"output {output!r} takes {[t.__name__ for t in types]}, "
                             f"got {type(msg).__name__}")
+        payload = codec.encode(msg)
+        t0 = time.monotonic()
         if per_type is None:
-            pub.put(codec.encode(msg))
+            pub.put(payload)
         else:
-            pub.put(codec.encode(msg), encoding=per_type[type(msg)])
+            pub.put(payload, encoding=per_type[type(msg)])
+        took = time.monotonic() - t0
         self.sent[output] += 1
+        if took > PUT_BLOCKED_S:
+            self.blocked[output] += 1
+            self.blocked_s += took
+            log.warning("%s: a put on %s blocked for %.2f s (%d so far)", self.name, output,
+                        took, sum(self.blocked.values()))
 
     def _make_snapshot(self, state: Any) -> Snapshot:
         self._snapshot_seq += 1
@@ -581,6 +594,7 @@ class Node(Binding):
             "operator": self.name, "boat": self.boat, "host": self.host, "role": self.role,
             "activations": self.activations, "received": dict(self.received),
             "dropped": dict(self.dropped), "errors": dict(self.errors), "sent": dict(self.sent),
+            "blocked": dict(self.blocked), "blocked_s": round(self.blocked_s, 3),
         }
 
     # ------------------------------------------------------------------ stop

@@ -495,7 +495,10 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
                            "heading_period_s": 0.2, "sonar_period_s": 0.5, "boats": list(boats),
                            "world": {"battery_wh": 250}, "devices": devices}},
         "planner": {"run": "operators.planner.fleet_op", "on": "shore", "boat": "fleet", "nice": 10,
+                    # The model fits run at nice 10 beside ~20 processes at
+                    # nice 0: at 15x they take hundreds of mission seconds.
                     "with": {"boats": list(boats), "lost_after_s": lost_after_s,
+                             "sites_wait_s": 1200.0,
                              "planner": {"lake": "small", "energy": {"wh_per_m": 0.03}}}},
         "store-shore": {"run": "operators.recorder.recorder_op", "on": "shore", "boat": "*",
                         "nice": 10, "with": {"path": str(store)}},
@@ -589,8 +592,12 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")]))
     run = [sys.executable, "-m", "oboat.cli", "run", str(m.path), "--host"]
+    # A process group per host, to kill one host's processes at once; not a
+    # session per host: Linux schedules each session as one group (autogroup),
+    # and the shore's niced model fits then took whole seconds of CPU from the
+    # boats' drivers (docs/runtime.md, "Niceness").
     kw = dict(stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-              cwd=str(directory), start_new_session=True)
+              cwd=str(directory), process_group=0)
     hosts = ["shore", "boat-1", "boat-2", "boat-3"]
     procs: dict[str, subprocess.Popen] = {}
     outs = {}
@@ -619,8 +626,14 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
         # replan meanwhile (a boat behind its energy plan, on a busy machine)
         # may have moved ROIs between boats.
         before = fleet_plans(m.shore_store)[-1]
-        stopped = max(before.shares, key=lambda s: len(s.roi_ids)).boat
-        host = hosts[1 + [s.boat for s in before.shares].index(stopped)]
+        live = [s for s in before.shares if not s.lost and s.roi_ids]
+        if not live:
+            raise RuntimeError(f"no boat left to stop: {before.detail!r}, shares "
+                               f"{[(s.boat, s.roi_ids, s.lost) for s in before.shares]}"
+                               f" (logs in {directory})")
+        stopped = max(live, key=lambda s: len(s.roi_ids)).boat
+        host = next(h for h, spec in yaml.safe_load(m.path.read_text())["hosts"].items()
+                    if spec.get("boat") == stopped)
         os.killpg(procs[host].pid, signal.SIGKILL)
         stopped_at = store_mission_t(m.shore_store)
         procs["shore"].wait(timeout=timeout_s)

@@ -3,8 +3,9 @@ stopped in stage 2 and its ROIs are reassigned and visited by the others.
 
 One launcher per host (as on four machines); the stopped boat's launcher and
 every operator of it are killed with SIGKILL. A boat is lost after 30 s of
-silence: ``bench/fleet.py`` printed gaps of up to 11.9 s of mission time
-between a boat's NavStates at 15x on 2 cores.
+silence: ``bench/fleet.py`` printed gaps of up to 1.3 s of mission time
+between a boat's NavStates at 15x on 2 cores, with every launcher in one
+session (up to 44.4 s with a session per launcher: ``docs/dataflow.md``).
 """
 
 from __future__ import annotations

@@ -46,12 +46,49 @@ def cmd_check(args) -> int:
     return 0
 
 
+def set_aside_mission_files(flow, hosts: Optional[list[str]] = None) -> list[tuple[Path, Path]]:
+    """Rename the files an earlier mission left where this one's operators write.
+
+    For each operator placed on ``hosts`` (all when None), each of its
+    ``mission_files`` that exists becomes ``<stem>.<its mtime, UTC>`` plus
+    the suffix, together with SQLite's ``-wal`` and ``-shm`` beside it.
+    Returns (old, new) for each file moved.
+    """
+    from . import dataflow as df
+
+    moved: list[tuple[Path, Path]] = []
+    seen: set[Path] = set()
+    for name, _host in df.placement(flow, hosts):
+        cls = df.operator_class(flow, name)
+        for f in cls.mission_files(cls.decode_params(flow.operators[name].with_)):
+            path = Path(f)
+            if path.resolve() in seen or not path.exists():
+                continue
+            seen.add(path.resolve())
+            stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(path.stat().st_mtime))
+            new = path.with_name(f"{path.stem}.{stamp}{path.suffix}")
+            k = 2
+            while new.exists():
+                new = path.with_name(f"{path.stem}.{stamp}-{k}{path.suffix}")
+                k += 1
+            for side in ("", "-wal", "-shm"):
+                old = Path(f"{path}{side}")
+                if old.exists():
+                    old.rename(f"{new}{side}")
+            moved.append((path, new))
+    return moved
+
+
 def cmd_run(args) -> int:
     from . import launcher
     from .worker import setup_logging
 
     setup_logging()
     flow = _flow(args.dataflow)
+    if not args.append:
+        # One file per mission: a second run must not add its rows to the first one's.
+        for old, new in set_aside_mission_files(flow, args.host):
+            print(f"an earlier mission's {old} is now {new}")
     until = None
     if flow.mission.end_when_done and not args.no_end:
         from .mission_watch import MissionWatch
@@ -332,6 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", action="append", help="run only this host's part (repeatable)")
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, s")
     p.add_argument("--no-end", action="store_true", help="keep running when the mission is done")
+    p.add_argument("--append", action="store_true",
+                   help="go on writing the mission files already there (a host restarted "
+                        "mid-mission); by default an earlier mission's are renamed first")
     p.set_defaults(fn=cmd_run)
 
     p = sub.add_parser("check", help="validate a dataflow and print what runs where")

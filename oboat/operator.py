@@ -160,6 +160,15 @@ class Operator:
         return cls.inputs
 
     @classmethod
+    def mission_files(cls, params: Any) -> list[str]:
+        """Files this operator writes for one mission (default: none).
+
+        ``oboat run`` moves an existing one aside before it starts the
+        operator, so that a new mission does not append to an earlier one's.
+        """
+        return []
+
+    @classmethod
     def check_declarations(cls) -> None:
         """Raise TypeError when a declared input has no ``on_<name>`` callback."""
         for name in cls.inputs:

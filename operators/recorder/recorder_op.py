@@ -121,6 +121,10 @@ class Recorder(Operator):
     outputs = {}
     queryables = {"store": Queryable("store/**")}
 
+    @classmethod
+    def mission_files(cls, params: RecorderParams) -> list[str]:
+        return [params.path]
+
     def start(self):
         p = self.params
         self.keep = KeyFilter([keys.resolve(self.boat, k) for k in p.include],

@@ -3,7 +3,8 @@
 The machine's speed drifts by tens of percent within an hour, so two
 ``bench/mission.py`` runs minutes apart cannot show what a change saved.
 This bench runs the default dataflow (``dataflow.yaml``, speedup 30) of both
-checkouts in turn, alternating, for ``--rounds`` rounds. In each run it
+checkouts in turn, alternating, for ``--rounds`` rounds, with the stores and
+the recording in a temporary directory. In each run it
 takes every process's CPU time (user + system, psutil) at two wall times
 after launch (``--window``, by default 8 s and 45 s: stage 1's survey, when
 every sensor stream and the pilot run), and reads the mission time at both
@@ -20,6 +21,7 @@ import argparse
 import collections
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -101,12 +103,38 @@ def wait_port_free(port: int, timeout_s: float = 30.0) -> None:
     sys.exit(f"port {port} still in use")
 
 
+def bench_flow(checkout: Path, out: Path) -> Path:
+    """The checkout's ``dataflow.yaml`` with its stores and recording in ``out``, no report.
+
+    So that the runs leave nothing in the checkout's ``out/`` (where ``oboat
+    run`` would rename the user's mission store first).
+    """
+    import yaml
+
+    from oboat import dataflow
+
+    src = checkout / "dataflow.yaml"
+    # The dataflow's own YAML rules: plain YAML 1.1 would read the key "on" as true.
+    flow = dataflow.read_yaml(src.read_text(), str(src))
+    flow["mission"].pop("report", None)
+    for name, op in flow["operators"].items():
+        with_ = op.get("with") or {}
+        for field in ("path", "save"):  # a recorder's store, the viewer's .rrd
+            if field in with_:
+                with_[field] = str(out / f"{name}-{Path(with_[field]).name}")
+    path = out / "dataflow.yaml"
+    path.write_text(yaml.safe_dump(flow, sort_keys=False))
+    return path
+
+
 def run_once(checkout: Path, window: tuple[float, float]) -> tuple[dict, float, float]:
     """CPU ms per mission s by process, mission s and wall s of the window."""
     for port in (7447, 5601, 5604):
         wait_port_free(port)
     env = dict(os.environ, PYTHONPATH=str(checkout))
-    proc = subprocess.Popen([sys.executable, "-m", "oboat.cli", "run", "dataflow.yaml"],
+    out = Path(tempfile.mkdtemp(prefix="oboat-ab-run-"))
+    proc = subprocess.Popen([sys.executable, "-m", "oboat.cli", "run",
+                             str(bench_flow(checkout, out))],
                             cwd=checkout, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     t0 = time.monotonic()
@@ -140,6 +168,7 @@ def run_once(checkout: Path, window: tuple[float, float]) -> tuple[dict, float, 
         except (ProcessLookupError, subprocess.TimeoutExpired):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def main() -> None:

@@ -446,9 +446,11 @@ class Node(Binding):
                     log.error("%s: snapshot from %s unusable: %s", self.name, snap.host, exc)
             self._op = op
             self._instance = instance
+            # Subscribed before the role says active: whoever waits for the role
+            # may publish at once.
+            self._live = [self.session.declare_subscriber(key, cb) for key, cb in self._live_inputs]
             self.role = "active"
             self.activations += 1
-            self._live = [self.session.declare_subscriber(key, cb) for key, cb in self._live_inputs]
             log.info("%s@%s: active", self.name, self.host)
             try:
                 op.start()

@@ -27,6 +27,7 @@ def test_a_put_that_blocked_is_counted_and_the_fast_ones_are_not(router):
     with running(router, Relay, name="relay") as node:
         wait_until(lambda: node.role == "active", 10)
         pub, types, per_type = node._publishers["pong"]
+        wait_until(lambda: pub.matching_status.matching, 10, what="the collector's subscription")
         node.publish("pong", Ping(boat="b1", t=1.0, seq=1, sent_ns=0))
         node._publishers["pong"] = (_SlowPublisher(pub, runtime.PUT_BLOCKED_S + 0.1),
                                     types, per_type)

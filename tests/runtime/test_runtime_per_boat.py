@@ -18,6 +18,8 @@ def test_per_boat_outputs_go_under_each_messages_boat(router):
     with running(router, Dispatcher, name="dispatch", boat="fleet", host="shore") as node:
         wait_until(lambda: node.role == "active", 10)
         pub = client.declare_publisher("oboat/fleet/test/ping")
+        # The node's subscription reaches this client through the router a moment later.
+        wait_until(lambda: pub.matching_status.matching, 10, what="the node's subscription")
         # Published from the input callback: the first message to a boat declares its publisher.
         for seq in (1, 2, 1, 3):
             pub.put(codec.encode(Ping(boat="fleet", t=float(seq), seq=seq, sent_ns=0)))

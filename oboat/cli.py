@@ -46,6 +46,11 @@ def cmd_check(args) -> int:
     return 0
 
 
+def _sqlite_files(path: Path) -> list[Path]:
+    """A database file and the ``-wal`` and ``-shm`` files SQLite keeps beside it."""
+    return [Path(f"{path}{side}") for side in ("", "-wal", "-shm")]
+
+
 def set_aside_mission_files(flow, hosts: Optional[list[str]] = None) -> list[tuple[Path, Path]]:
     """Rename the files an earlier mission left where this one's operators write.
 
@@ -71,10 +76,9 @@ def set_aside_mission_files(flow, hosts: Optional[list[str]] = None) -> list[tup
             while new.exists():
                 new = path.with_name(f"{path.stem}.{stamp}-{k}{path.suffix}")
                 k += 1
-            for side in ("", "-wal", "-shm"):
-                old = Path(f"{path}{side}")
+            for old, to in zip(_sqlite_files(path), _sqlite_files(new)):
                 if old.exists():
-                    old.rename(f"{new}{side}")
+                    old.rename(to)
             moved.append((path, new))
     return moved
 
@@ -289,7 +293,7 @@ def cmd_replay(args) -> int:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     db = out / "replay.db"
-    for old in (db, Path(f"{db}-wal"), Path(f"{db}-shm")):
+    for old in _sqlite_files(db):
         if old.exists():  # a second replay must not mix with the first one's rows
             print(f"replacing {old}")
             old.unlink()

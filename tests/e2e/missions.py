@@ -595,7 +595,7 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
     # A process group per host, to kill one host's processes at once; not a
     # session per host: Linux schedules each session as one group (autogroup),
     # and the shore's niced model fits then took whole seconds of CPU from the
-    # boats' drivers (docs/runtime.md, "Niceness").
+    # boats' drivers (docs/dataflow.md, "CPU priority").
     kw = dict(stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
               cwd=str(directory), process_group=0)
     hosts = ["shore", "boat-1", "boat-2", "boat-3"]
@@ -632,8 +632,10 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
                                f"{[(s.boat, s.roi_ids, s.lost) for s in before.shares]}"
                                f" (logs in {directory})")
         stopped = max(live, key=lambda s: len(s.roi_ids)).boat
-        host = next(h for h, spec in yaml.safe_load(m.path.read_text())["hosts"].items()
-                    if spec.get("boat") == stopped)
+        from oboat import dataflow as df
+
+        host = next(h for h, spec in df.load(m.path, check_modules=False).hosts.items()
+                    if spec.boat == stopped)
         os.killpg(procs[host].pid, signal.SIGKILL)
         stopped_at = store_mission_t(m.shore_store)
         procs["shore"].wait(timeout=timeout_s)

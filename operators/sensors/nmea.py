@@ -18,6 +18,7 @@ Units: degrees, metres, seconds, m/s; ``tod_s`` is UTC seconds of the day,
 from __future__ import annotations
 
 import datetime as _dt
+import re
 from typing import Optional, Union
 
 import msgspec
@@ -56,14 +57,25 @@ class Sentence(msgspec.Struct, frozen=True):
 
 def nmea_checksum(body: bytes) -> int:
     """XOR of every byte of ``body`` (the text strictly between ``$`` and ``*``)."""
-    c = 0
-    for b in body:
-        c ^= b
-    return c
+    # Fold the bytes as one integer, halving its width each time: log2(n) big-integer
+    # operations instead of a Python loop over every byte.
+    x = int.from_bytes(body, "little")
+    width = len(body)
+    while width > 1:
+        half = width // 2
+        x = (x & ((1 << (8 * half)) - 1)) ^ (x >> (8 * half))
+        width -= half
+    return x
+
+
+#: Bytes of a sentence's text (CR and LF end a line and never reach a line).
+_PRINTABLE = bytes(range(32, 127))
+#: Where a line ends or a sentence starts.
+_DELIMITER = re.compile(rb"[\r\n$]")
 
 
 def _is_printable(line: bytes) -> bool:
-    return all(32 <= b < 127 for b in line)
+    return not line.translate(None, _PRINTABLE)
 
 
 class NmeaFramer:
@@ -95,22 +107,33 @@ class NmeaFramer:
     def feed(self, data: bytes) -> list[Sentence]:
         """Add bytes; return the sentences completed by them."""
         out: list[Sentence] = []
-        for b in data:
-            if b in (10, 13):
-                self._end_line(out)
-            elif b == 36:  # '$' starts a sentence, whatever came before
+        start = 0
+        # The text between delimiters goes to the line in one piece; only the
+        # delimiters (CR, LF, '$') are looked at one by one.
+        for m in _DELIMITER.finditer(data):
+            at = m.start()
+            if at > start:
+                self._add(data, start, at)
+            if data[at] == 36:  # '$' starts a sentence, whatever came before
                 if self._buf or self._overflow:
                     self._end_line(out)
-                self._buf.append(b)
-            elif self._overflow:
-                continue
+                self._buf.append(36)
             else:
-                self._buf.append(b)
-                if len(self._buf) > self.max_line_bytes:
-                    self.dropped["too_long"] += 1
-                    self._buf.clear()
-                    self._overflow = True
+                self._end_line(out)
+            start = at + 1
+        if start < len(data):
+            self._add(data, start, len(data))
         return out
+
+    def _add(self, data: bytes, start: int, end: int) -> None:
+        if self._overflow:
+            return
+        if len(self._buf) + end - start > self.max_line_bytes:
+            self.dropped["too_long"] += 1
+            self._buf.clear()
+            self._overflow = True
+            return
+        self._buf += data[start:end]
 
     def _end_line(self, out: list[Sentence]) -> None:
         if self._overflow:

@@ -66,6 +66,50 @@ def test_any_chunking_gives_the_same_sentences():
     assert len(whole) == 98  # every sentence of the capture
 
 
+def test_checksum_is_the_xor_of_every_byte():
+    rng = random.Random(3)
+    for n in list(range(0, 40)) + [81, 255, 256]:
+        body = bytes(rng.randrange(256) for _ in range(n))
+        want = 0
+        for b in body:
+            want ^= b
+        assert nmea_checksum(body) == want, body
+
+
+def test_drops_and_sentences_do_not_depend_on_the_chunking():
+    # Good, corrupt, over-long, binary and cut lines with every line ending, fed
+    # whole, byte by byte and in random pieces: the same sentences and counts.
+    rng = random.Random(11)
+    pieces = [with_checksum("GPHDT,123.4,T"), b"$GPHDT,123.4,T*00\r\n", b"$GPHDT,1\xff3.4,T*00\n",
+              b"$GPXXX," + b"1," * 200 + b"*00\r\n", b"junk\r", b"$GPHDT,12", b"\r\n\r\n",
+              with_checksum("PGRME,15.0,M,45.0,M,25.0,M"), b"$" * 3, b"x" * 300 + b"\n"]
+    data = b"".join(rng.choice(pieces) for _ in range(400))
+    whole = NmeaFramer()
+    want = whole.feed(data) + whole.feed(b"\n")
+    one = NmeaFramer()
+    got = [s for i in range(len(data)) for s in one.feed(data[i:i + 1])] + one.feed(b"\n")
+    assert got == want and one.dropped == whole.dropped
+    assert whole.accepted == len(want) > 0
+    assert all(whole.dropped[r] > 0 for r in ("bad_checksum", "no_checksum", "too_long",
+                                                 "binary", "junk"))
+    for _ in range(5):
+        f, out, i = NmeaFramer(), [], 0
+        while i < len(data):
+            n = rng.randint(1, 90)
+            out += f.feed(data[i:i + n])
+            i += n
+        out += f.feed(b"\n")
+        assert out == want and f.dropped == whole.dropped
+
+
+def test_a_line_of_the_cap_is_framed_one_byte_more_is_too_long():
+    f = NmeaFramer(max_line_bytes=64)
+    f.feed(b"$" + b"A" * 63 + b"\r\n")
+    assert f.dropped["too_long"] == 0 and f.dropped["no_checksum"] == 1
+    f.feed(b"$" + b"A" * 64 + b"\r\n" + with_checksum("GPHDT,1.0,T"))
+    assert f.dropped["too_long"] == 1 and f.accepted == 1
+
+
 def test_drop_reasons_are_counted():
     d = NmeaDecoder()
     good = with_checksum("GPHDT,123.4,T")

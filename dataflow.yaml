@@ -14,24 +14,30 @@ hosts:
 operators:
   # `nice: 10` on the batch work (model fits, planning, recording, drawing): on a busy CPU
   # the simulator, the drivers and the pilot get the cores first (docs/dataflow.md).
-  # The simulated lake and boat; serves the emulated serial devices on 127.0.0.1:5601-5614.
+  # The simulated lake and boat, 50x faster than real time; serves the emulated serial
+  # devices on 127.0.0.1:5601-5614. The sensor rates are those of a low-cost boat (2 Hz
+  # GPS, 5 Hz compass, 2 Hz sounder), the ground truth is kept once a second, and the
+  # hull is integrated in 0.1 s steps: what lets 2 cores keep 50x (docs/benchmarks-mission.md).
   world:    {run: operators.sim.world_op, on: shore,
-             with: {lake: demo, speedup: 30, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
-                    world: {battery_wh: 250}}}
+             with: {lake: demo, speedup: 50, echogram: false, gps_period_s: 0.5,
+                    heading_period_s: 0.2, sonar_period_s: 0.5, truth_period_s: 1.0,
+                    world: {battery_wh: 250, physics_dt_s: 0.1}}}
 
   # Boat: drivers read the emulated devices through the same code as real serial ports.
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}
   heading:  {run: operators.sensors.heading,   on: boat-1, with: {port: "socket://127.0.0.1:5602"}}
   sonar:    {run: operators.sensors.sonar,     on: boat-1, with: {port: "socket://127.0.0.1:5603"}}
-  motors:   {run: operators.sensors.thrusters, on: boat-1, with: {port: "socket://127.0.0.1:5604"}}
+  # ESC telemetry twice a second (the controller answers every command, 5 a second).
+  motors:   {run: operators.sensors.thrusters, on: boat-1,
+             with: {port: "socket://127.0.0.1:5604", status_period_s: 0.5}}
   water:    {run: operators.sensors.water,     on: boat-1}
-  # Watchdog limits are mission time: at 30x a 1 s limit would be 33 ms of wall time,
-  # less than an operator process may wait for a core here; 3-8 s keep them meaningful
+  # Watchdog limits are mission time: at 50x a 1 s limit would be 20 ms of wall time,
+  # less than an operator process may wait for a core here; 5-13 s keep them meaningful
   # (telemetry_timeout_s: how old ESC telemetry may be before the motion test replaces it).
   pilot:    {run: operators.control.pilot_op,  on: boat-1,
-             with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
-                                        gps_hold_after_s: 3.0, gps_stop_after_s: 8.0,
-                                        telemetry_timeout_s: 6.0, motion: {window_s: 3.0}}}}
+             with: {lake: demo, pilot: {heading_hold_after_s: 5.0, heading_stop_after_s: 10.0,
+                                        gps_hold_after_s: 5.0, gps_stop_after_s: 13.0,
+                                        telemetry_timeout_s: 10.0, motion: {window_s: 3.0}}}}
 
   # Planner and habitat model: active on shore, standby on the boat.
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).

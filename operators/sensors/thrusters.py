@@ -1,10 +1,12 @@
 """Motor bridge operator: thrust commands to the motor controller, its telemetry back.
 
 Inputs:  cmd/thrusters (ThrusterCommand) -> ``$POTHR`` line on the serial port
-Outputs: sensor/thrusters (ThrusterStatus) from ``$POESC`` lines,
+Outputs: sensor/thrusters (ThrusterStatus) from ``$POESC`` lines, at most every
+         status_period_s (0: every batch),
          sensor/battery (Battery) from ``$POBAT`` lines, at most every battery_period_s
 Parameters: ThrustersParams (port URL or replay file, baud, n_thrusters,
-            max_thrust_n: commands are clamped to +-max)
+            max_thrust_n: commands are clamped to +-max, status_period_s,
+            battery_period_s: mission seconds)
 
 The controller answers every command with one ``$POESC`` per thruster and
 one ``$POBAT`` naming the command; a status is published for the newest batch
@@ -31,9 +33,14 @@ class ThrustersParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
     n_thrusters: int = 3
     max_thrust_n: float = 20.0
     battery_period_s: float = 1.0  # mission time between Battery messages
+    #: Mission time between ThrusterStatus messages; 0 publishes the answer to every command.
+    status_period_s: float = 0.0
 
     def __post_init__(self):
         super().__post_init__()
+        for k in ("battery_period_s", "status_period_s"):
+            if not (math.isfinite(getattr(self, k)) and getattr(self, k) >= 0):
+                raise ValueError(f"{k} must be a time >= 0 s, got {getattr(self, k)}")
         if not 1 <= self.n_thrusters <= 16:
             raise ValueError(f"n_thrusters must be 1..16, got {self.n_thrusters}")
         if not (math.isfinite(self.max_thrust_n) and self.max_thrust_n > 0):
@@ -58,6 +65,7 @@ class Thrusters(NmeaPortOperator):
         # command it answers, so failure detection compares like with like.
         self.sent: dict[int, list[float]] = {}
         self.last_battery_t = -math.inf
+        self.last_status_t = -math.inf
         self.pending = None  # (BatteryTelemetry, ThrusterStatus) of the newest batch
         self.unmatched = 0  # telemetry naming a command we do not know
         super().start()
@@ -109,7 +117,9 @@ class Thrusters(NmeaPortOperator):
             return
         rec, status = self.pending
         self.pending = None
-        self.publish("status", status)
+        if status.t - self.last_status_t >= self.params.status_period_s:
+            self.last_status_t = status.t
+            self.publish("status", status)
         # The pack changes slowly: one Battery a second is plenty.
         if status.t - self.last_battery_t >= self.params.battery_period_s:
             self.last_battery_t = status.t

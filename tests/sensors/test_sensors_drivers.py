@@ -376,6 +376,35 @@ def test_water_operator_rejects_bad_params_and_replays_csv(tmp_path):
     assert b.t - a.t >= 5.0
 
 
+def test_thruster_status_goes_out_at_most_every_status_period():
+    applied = []
+    emu = MotorControllerEmulator(1, applied.append, lambda: [(1000.0, 2.0, 15.0)],
+                                  lambda: (15.0, 100.0, 200.0))
+    with SerialServer(emu.handle) as srv:
+        h = Harness(thrusters.Thrusters, {"port": srv.url, "n_thrusters": 1,
+                                          "status_period_s": 1.0}).start()
+        try:
+            wait_connections(h, srv, 1)
+            deadline = time.monotonic() + 10
+            while h.op.port is None and time.monotonic() < deadline:
+                with h._cv:
+                    h._cv.wait(0.02)
+            for i in range(8):  # a command every 0.25 s of mission time, each answered
+                h.feed("cmd", ThrusterCommand(boat="b1", t=h.now(), thrust_n=[float(i)]))
+                deadline = time.monotonic() + 5
+                while len(applied) < i + 1 and time.monotonic() < deadline:
+                    with h._cv:
+                        h._cv.wait(0.01)
+                h.advance(0.25)
+            h.wait_published("battery", 2)
+        finally:
+            h.stop()
+    assert len(applied) == 8
+    ts = [st.t for st in h.published["status"]]
+    assert 2 <= len(ts) <= 3  # 2 s of answers 0.25 s apart, at most one a second
+    assert all(b - a >= 1.0 - 1e-9 for a, b in zip(ts, ts[1:]))
+
+
 def test_thruster_bridge_round_trip():
     applied = []
     emu = MotorControllerEmulator(

@@ -8,7 +8,10 @@ Measured side by side in one run, on the same seed:
 - the same for a three-boat fleet,
 - the world operator's own loop (paced: false, devices emitted to servers
   without clients), which is what runs at ``speedup``.
-Also: world construction time per lake. Target: >= 100x real time.
+Also: world construction time per lake, and the integration error of the
+hull's physics step (0.05 s, the library default, and 0.1 s, the default
+dataflow's) against 0.01 s steps over the same manoeuvres. Target: >= 100x
+real time.
 
 Usage: python3 bench/sim.py [--sim-s 300]
 """
@@ -21,8 +24,11 @@ import time
 from rich.console import Console
 from rich.table import Table
 
+import math
+
 from oboat.harness import Harness
 from oboat.messages import ThrusterCommand
+from operators.sim.dynamics import BoatState, HullParams, step_boat
 from operators.sim.world import World, WorldParams
 from operators.sim.world_op import DEFAULT_PORTS, WorldOp
 
@@ -75,6 +81,27 @@ def operator_loop(sim_s: float, lake: str) -> float:
         h.stop()
 
 
+def manoeuvre_error(dt_s: float, ref_dt_s: float = 0.01, sim_s: float = 120.0):
+    """Position (m) and heading (deg) error after ``sim_s`` of hard manoeuvres, vs ``ref_dt_s``.
+
+    Full thrust that switches between two yaw-heavy settings every 10 s, in a
+    current and a wind: the worst case for the step, not a survey's straight lanes.
+    """
+    hull = HullParams()
+
+    def run(dt):
+        s, t = BoatState(), 0.0
+        for _ in range(int(round(sim_s / dt))):
+            thrust = [20.0, -5.0, 10.0] if (t % 20.0) < 10.0 else [-10.0, 20.0, 5.0]
+            s = step_boat(s, thrust, hull, dt, (0.05, 0.02), (1.0, 2.0), set())
+            t += dt
+        return s, t
+
+    (a, _), (b, _) = run(dt_s), run(ref_dt_s)
+    dpsi = math.degrees(math.remainder(a.heading_rad - b.heading_rad, 2 * math.pi))
+    return math.hypot(a.north_m - b.north_m, a.east_m - b.east_m), abs(dpsi), b
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sim-s", type=float, default=300.0, help="sim seconds per measurement")
@@ -111,7 +138,15 @@ def main() -> None:
         o = operator_loop(args.sim_s, lake)
         rt.add_row(lake, f"{p:,.0f}x", f"{q:,.0f}x", f"{f:,.0f}x", f"{o:,.0f}x", f"{q / p:.2f}")
     con.print(rt)
-    con.print("target: >= 100x real time (the default speedup is 30x)")
+    con.print("target: >= 100x real time (the default dataflow's speedup is 50x)")
+
+    acc = Table(title="Physics step: error after 120 s of full-thrust manoeuvres, vs 0.01 s steps")
+    for col in ("step s", "position error m", "heading error deg", "end point from start m"):
+        acc.add_column(col, justify="right")
+    for dt in (0.05, 0.1):
+        pos, hdg, ref = manoeuvre_error(dt)
+        acc.add_row(f"{dt:g}", f"{pos:.2f}", f"{hdg:.2f}", f"{math.hypot(ref.north_m, ref.east_m):.1f}")
+    con.print(acc)
 
 
 if __name__ == "__main__":

@@ -47,7 +47,12 @@ operators:
                     max_passes: 3, mode: lawnmower, lawnmower_spacing_m: 10.0}}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
 
-  # Every sample is kept on the boat and on shore.
+  # Every sample is kept on the boat and on shore. The shore's store subscribes to the
+  # mission's data only: the control loop's traffic (compass, thruster commands, ESC
+  # telemetry, 12 messages a second) stays in the boat's store and off the shore link.
   store-boat:  {run: operators.recorder.recorder_op, on: boat-1, nice: 10, with: {path: out/baseline-boat.db}}
-  store-shore: {run: operators.recorder.recorder_op, on: shore,  nice: 10, with: {path: out/baseline.db}}
+  store-shore: {run: operators.recorder.recorder_op, on: shore,  nice: 10,
+                with: {path: out/baseline.db,
+                       include: [sensor/gps, sensor/water, sensor/sonar, sensor/battery, cmd/route,
+                                 cmd/mission, state/**, plan/**, habitat/**, sim/truth]}}
   viz:         {run: operators.viz.viz_op, on: shore, nice: 10, with: {save: out/baseline.rrd, lake: demo}}

@@ -88,13 +88,14 @@ class Harness(Binding):
         if input_name not in inputs:
             raise KeyError(f"{self.cls.__name__} has no input {input_name!r} with these parameters")
         inp = inputs[input_name]
+        handler = getattr(self.op, f"on_{inp.handler or input_name}")
         with self.op.lock:
             if inp.with_key:
                 from .keys import resolve
 
-                getattr(self.op, f"on_{input_name}")(msg, key or resolve(self.op.boat, inp.key))
+                handler(msg, key or resolve(self.op.boat, inp.key))
             else:
-                getattr(self.op, f"on_{input_name}")(msg)
+                handler(msg)
 
     def advance(self, dt_s: float, step_s: Optional[float] = None) -> None:
         """Advance mission time by ``dt_s``, firing due timers in time order."""

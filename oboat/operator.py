@@ -29,12 +29,16 @@ class Input:
     publishers' caches (``Output.history``) or as heard while it stood by,
     before any live one. Older messages may still arrive later (another
     publisher's cache), so the operator ignores what is older than it holds.
+
+    ``handler`` names the callback, ``on_<handler>``, when it is not
+    ``on_<name>``: inputs made from parameters (``inputs_for``) share one.
     """
 
     key: str
     type: Any
     with_key: bool = False
     history: bool = False
+    handler: str = ""
 
 
 @dataclass(frozen=True)
@@ -171,9 +175,10 @@ class Operator:
     @classmethod
     def check_declarations(cls) -> None:
         """Raise TypeError when a declared input has no ``on_<name>`` callback."""
-        for name in cls.inputs:
-            if not callable(getattr(cls, f"on_{name}", None)):
-                raise TypeError(f"{cls.__name__}: input {name!r} has no on_{name} method")
+        for name, inp in cls.inputs.items():
+            handler = inp.handler or name
+            if not callable(getattr(cls, f"on_{handler}", None)):
+                raise TypeError(f"{cls.__name__}: input {name!r} has no on_{handler} method")
         for name in cls.queryables:
             if not callable(getattr(cls, f"on_query_{name}", None)):
                 raise TypeError(f"{cls.__name__}: queryable {name!r} has no on_query_{name} method")

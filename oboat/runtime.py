@@ -117,7 +117,8 @@ class Node(Binding):
             else:
                 self._publishers[oname] = self._declare_output(keys.resolve(self.boat, out.key), out)
 
-        for iname, inp in self.cls.inputs_for(self.params).items():
+        self._inputs = self.cls.inputs_for(self.params)
+        for iname, inp in self._inputs.items():
             key = keys.resolve(self.boat, inp.key)
             if inp.history:
                 import zenoh.ext as zext
@@ -258,9 +259,10 @@ class Node(Binding):
                 self._held[(iname, key)] = msg
 
     def _deliver(self, op: Operator, iname: str, key: str, msg: Any) -> None:
-        handler_name = f"on_{iname}"
+        inp = self._inputs[iname]
+        handler_name = f"on_{inp.handler or iname}"
         try:
-            if self.cls.inputs[iname].with_key:
+            if inp.with_key:
                 getattr(op, handler_name)(msg, key)
             else:
                 getattr(op, handler_name)(msg)

@@ -3,7 +3,8 @@
 Inputs:
     ``**`` (any catalogue message, with its key): everything under
     ``oboat/<boat>/`` (``oboat/*/`` for a fleet-wide recorder with boat ``*``),
-    filtered by ``include``/``exclude``.
+    filtered by ``include``/``exclude``; without ``**`` among ``include``, one
+    subscription per include pattern instead.
 Outputs: (none)
 Parameters: RecorderParams
     ``path`` (mission file, default ``out/mission.db``), ``mission`` (name kept
@@ -120,6 +121,18 @@ class Recorder(Operator):
     inputs = {"all": Input("**", AnyMessage, with_key=True)}
     outputs = {}
     queryables = {"store": Queryable("store/**")}
+
+    @classmethod
+    def inputs_for(cls, params: RecorderParams) -> dict[str, Input]:
+        # One subscription per include pattern unless one takes everything: keys
+        # the recorder would not keep then never reach its process (nor cross a
+        # link to it). Overlapping patterns deliver a message twice; its uid
+        # keeps it once in the store.
+        if "**" in params.include:
+            return cls.inputs
+        return {("all" if i == 0 else f"all_{i}"): Input(p, AnyMessage, with_key=True,
+                                                         handler="all")
+                for i, p in enumerate(params.include)}
 
     @classmethod
     def mission_files(cls, params: RecorderParams) -> list[str]:

@@ -5,7 +5,7 @@ import pytest
 
 from oboat import codec
 from oboat.harness import Harness
-from oboat.messages import ClockTick, Depth, FishEvent, GpsFix, WaterSample
+from oboat.messages import ClockTick, Depth, FishEvent, GpsFix, Heading, ThrusterCommand, WaterSample
 from oboat.testing import running, wait_until
 from operators.recorder.recorder_op import Recorder
 from operators.recorder.store import MissionStore
@@ -87,3 +87,33 @@ def test_end_to_end_every_published_message_is_stored(tmp_path, router):
     assert st.counts_by_type() == {"Depth": n, "FishEvent": 1, "GpsFix": n, "WaterSample": n}
     assert [m.t for m in st.messages("WaterSample")] == [float(i) for i in range(n)]
     assert st.last("GpsFix").t == n - 1
+
+
+def test_include_patterns_are_the_subscriptions(tmp_path, router):
+    # Without "**" among the patterns, keys outside them never reach the
+    # recorder's process: the runtime counts nothing received on them.
+    path = tmp_path / "shore.db"
+    client = router.client()
+    pubs = {k: client.declare_publisher(f"oboat/b1/{k}") for k in
+            ("sensor/gps", "sensor/heading", "plan/stage1", "cmd/thrusters")}
+    params = {"path": str(path), "flush_s": 0.05, "include": ["sensor/gps", "plan/**"]}
+    assert set(Recorder.inputs_for(Recorder.decode_params(params))) == {"all", "all_1"}
+    with running(router, Recorder, name="recorder", params=params) as node:
+        reader = MissionStore(path, readonly=True)
+
+        def put_all(t):
+            pubs["sensor/gps"].put(codec.encode(GpsFix(boat="b1", t=t, lat_deg=1.0, lon_deg=2.0)))
+            pubs["sensor/heading"].put(codec.encode(Heading(boat="b1", t=t, heading_deg=9.0)))
+            pubs["plan/stage1"].put(codec.encode(FishEvent(boat="b1", t=t, note="plan-key")))
+            pubs["cmd/thrusters"].put(codec.encode(ThrusterCommand(boat="b1", t=t, thrust_n=[1.0])))
+
+        wait_until(lambda: (put_all(-1.0), reader.count() >= 2)[1], 10, interval_s=0.05,
+                   what="subscriptions live")
+        for i in range(50):
+            put_all(float(i))
+        wait_until(lambda: reader.count() >= 102, 10, what="every fix and plan stored")
+        received = dict(node.received)
+    assert received.get("oboat/b1/sensor/heading", 0) == 0
+    assert received.get("oboat/b1/cmd/thrusters", 0) == 0
+    assert received["oboat/b1/sensor/gps"] >= 51 and received["oboat/b1/plan/stage1"] >= 51
+    assert MissionStore(path, readonly=True).counts_by_type() == {"GpsFix": 51, "FishEvent": 51}

@@ -237,18 +237,24 @@ class Launcher:
 def run(flow: df.Dataflow, hosts: Optional[list[str]] = None,
         until: Optional[Callable[["Launcher"], bool]] = None, timeout_s: float = 0.0) -> int:
     """Run until Ctrl-C/SIGTERM, ``until(launcher)`` is true, or the timeout; return an exit code."""
-    stop = threading.Event()
+    stopping = []
     reason = {"code": 0}
 
     def on_signal(signum, frame):
-        stop.set()
+        # No lock here (Event.set takes one): a second signal that lands while the
+        # first handler holds it would deadlock the main thread. ``timeout`` and a
+        # double Ctrl-C both send two.
+        stopping.append(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     launcher = Launcher(flow, hosts)
     try:
         launcher.start()
         t0 = time.monotonic()
-        while not stop.wait(0.2):
+        while not stopping:
+            time.sleep(0.2)
+            if stopping:
+                break
             if until is not None and until(launcher):
                 break
             if timeout_s and time.monotonic() - t0 > timeout_s:

@@ -8,6 +8,7 @@ import textwrap
 import time
 
 import psutil
+import pytest
 import zenoh
 
 from oboat import codec, dataflow as df, keys
@@ -105,6 +106,34 @@ def test_crashing_operator_is_restarted_and_the_restart_logged(tmp_path, router,
     wait_until(lambda: [p.seq for p in pings.messages].count(1) >= 2, 20, what="second life")
     wait_until(lambda: any("gave up after 2 restarts" in e for e in la.events), 30, what="give up")
     assert any("died (exit code 3)" in line for line in la.lines)
+
+
+def test_a_burst_of_sigterms_stops_the_launcher_and_its_operators(tmp_path, router):
+    # ``timeout`` sends SIGTERM to the launcher and to its group: two signals at
+    # once. The handler once took a lock (Event.set), and a launcher hung with a
+    # second handler waiting on the first one's lock. That window is too narrow
+    # for this burst to hit reliably (it passed on the old handler too); it checks
+    # that any number of signals ends the launcher and leaves no operator behind.
+    flow = _flow(tmp_path, router, "src: {run: tests.runtime.opmods.source, on: boat-1}")
+    proc = subprocess.Popen([sys.executable, "-m", "oboat.cli", "run", flow.source, "--no-end"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    me = psutil.Process(proc.pid)
+    kids = wait_until(lambda: len(me.children(recursive=True)) == 1 and me.children(recursive=True),
+                      20, what="the operator process")
+    try:
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+            pytest.fail("the launcher hung after a burst of SIGTERMs")
+    # 0, or killed by a SIGTERM of the burst after it restored the default handler.
+    assert proc.returncode in (0, -signal.SIGTERM)
+    gone, alive = psutil.wait_procs(kids, timeout=5)
+    assert not alive, f"orphans left: {alive}"
 
 
 def test_ctrl_c_stops_everything_within_2s(tmp_path, router):

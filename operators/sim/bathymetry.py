@@ -9,6 +9,8 @@ points on land have depth 0.
 
 from __future__ import annotations
 
+import math
+
 import msgspec
 import numpy as np
 
@@ -75,6 +77,30 @@ class Bathymetry:
         self.grid_depth_m = np.where(water, depth, 0.0)
         self.grid_water = water
         self.grid_east_m, self.grid_north_m = es, ns
+
+    def depth_at_m(self, east_m: float, north_m: float) -> float:
+        """:meth:`depth_m` at one point, in plain floats (the sonar's ping under the boat).
+
+        The same bilinear read and water mask; numpy's per-call overhead on
+        one point cost more than the rest of a sonar ping.
+        """
+        g = self.grid_depth_m
+        fx = (east_m - self._e0) / self._c
+        fy = (north_m - self._n0) / self._c
+        ix = min(max(math.floor(fx), 0), g.shape[1] - 2)
+        iy = min(max(math.floor(fy), 0), g.shape[0] - 2)
+        tx = min(max(fx - ix, 0.0), 1.0)
+        ty = min(max(fy - iy, 0.0), 1.0)
+        wsum = val = 0.0
+        for c, w in ((g[iy, ix], (1 - tx) * (1 - ty)), (g[iy, ix + 1], tx * (1 - ty)),
+                     (g[iy + 1, ix], (1 - tx) * ty), (g[iy + 1, ix + 1], tx * ty)):
+            if c > 0:  # land cells hold 0: the water corners carry the value
+                wsum += w
+                val += w * float(c)
+        val = val / wsum if wsum > 0 else 0.0
+        if not self.lake.contains_point(east_m, north_m):
+            return 0.0
+        return max(val, self.params.min_depth_m)
 
     def depth_m(self, east_m, north_m) -> np.ndarray:
         """Depth at points, metres (0 on land, bilinear inside; vectorised).

@@ -93,6 +93,10 @@ class Lake:
         n = np.asarray(north_m, dtype=float)
         return shapely.contains_xy(self.polygon, e, n)
 
+    def contains_point(self, east_m: float, north_m: float) -> bool:
+        """:meth:`contains` for one point (no arrays made)."""
+        return bool(shapely.contains_xy(self.polygon, east_m, north_m))
+
     def shore_distance_m(self, east_m, north_m) -> np.ndarray:
         """Distance to the nearest shore (lake edge or island), metres (vectorised)."""
         e = np.asarray(east_m, dtype=float)

@@ -275,7 +275,7 @@ class World:
                     thrust[:] = 0.0
                 cn, ce = self.current.at(s.east_m, s.north_m)
                 new = step_boat(s, thrust, hull, h, (float(cn), float(ce)), wind, b.failed)
-                if self.lake.contains(new.east_m, new.north_m):
+                if self.lake.contains_point(new.east_m, new.north_m):
                     b.odometer_m += math.hypot(new.east_m - s.east_m, new.north_m - s.north_m)
                     b.grounded = False
                     b.state = new
@@ -360,7 +360,7 @@ class World:
     def bottom_depth_m(self, boat: str) -> float:
         """True water depth under the boat, metres from the surface."""
         s = self._boat(boat).state
-        return float(self.bathymetry.depth_m(s.east_m, s.north_m))
+        return self.bathymetry.depth_at_m(s.east_m, s.north_m)
 
     def depth_below_transducer_m(self, boat: str) -> float:
         """What the sounder reports (DBT), metres: depth minus transducer depth, with noise."""
@@ -377,7 +377,7 @@ class World:
         """
         b = self._boat(boat)
         s, sp = b.state, self.params.sonar
-        bottom = float(self.bathymetry.depth_m(s.east_m, s.north_m))
+        bottom = self.bathymetry.depth_at_m(s.east_m, s.north_m)
         hits = schools_in_beam(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, sp,
                                bottom)
         fish = detect_fish(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, b.rng,

@@ -101,6 +101,22 @@ def test_bathymetry_range_shallow_at_shore_and_zero_on_land(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_depth_at_one_point_is_the_arrays_value_there(seed):
+    # On land, in open water and across the shore's cells (grid corners on land).
+    lake = make_lake("demo", seed)
+    b = Bathymetry(lake, seed=seed)
+    e0, n0, e1, n1 = lake.bounds_en
+    rng = np.random.default_rng(seed)
+    e, n = rng.uniform(e0 - 20, e1 + 20, 3000), rng.uniform(n0 - 20, n1 + 20, 3000)
+    at_once = b.depth_m(e, n)
+    one_by_one = np.array([b.depth_at_m(float(x), float(y)) for x, y in zip(e, n)])
+    assert np.array_equal(at_once, one_by_one)
+    assert 0.2 < np.mean(at_once > 0) < 0.9
+    shore = lake.shore_distance_m(e, n) < b.params.cell_m
+    assert np.count_nonzero(shore & (at_once > 0)) > 10
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_a_field_at_one_point_is_the_arrays_value_there(seed):
     rng = np.random.default_rng(seed)
     rf = RandomField(rng, rng.uniform(10, 200), drift_period_s=rng.uniform(60, 3600))

@@ -93,6 +93,11 @@ class Geofence:
             inner = max(inner.geoms, key=lambda g: g.area)
         self.inner = inner
         shapely.prepare(self.polygon)
+        self._boundary = self.polygon.boundary  # the shores, islands' included
+        shapely.prepare(self._boundary)
+        # A point inside the fence and its distance to the nearest shore: any
+        # stretch within that disc is in the water (see ``guard``).
+        self._clear: Optional[tuple[float, float, float]] = None
 
     def contains(self, east_m: float, north_m: float) -> bool:
         return bool(self.polygon.contains(Point(east_m, north_m)))
@@ -111,6 +116,29 @@ class Geofence:
         q = nearest_points(self.inner, p)[0]
         return (float(q.x), float(q.y))
 
+    def _in_clear_water(self, east_m: float, north_m: float, reach_m: float) -> bool:
+        """Whether every point within ``reach_m`` of the boat is surely inside.
+
+        Exact, not an estimate: a disc around an inside point whose radius is
+        that point's distance to the shore holds only water, and the boat's
+        reach lies in it when ``|boat - centre| + reach < radius``. The centre
+        moves to the boat (one distance query) only once the boat is 1 m away
+        from it, so near the shore the exact test runs without a query per step.
+        """
+        c = self._clear
+        if c is not None:
+            moved = math.hypot(east_m - c[0], north_m - c[1])
+            if moved + reach_m < c[2]:
+                return True
+            if moved < 1.0:
+                return False
+        if not shapely.contains_xy(self.polygon, east_m, north_m):
+            self._clear = None
+            return False
+        d = float(shapely.distance(self._boundary, Point(east_m, north_m)))
+        self._clear = (float(east_m), float(north_m), d)
+        return reach_m < d
+
     def guard(self, east_m: float, north_m: float, course_rad: float, reach_m: float
               ) -> Optional[tuple[float, float]]:
         """Check the stretch ahead; None when it is in the water, else a hold point.
@@ -122,6 +150,8 @@ class Geofence:
         reach_m : how far ahead to check, m
         """
         reach = max(0.0, float(reach_m))
+        if self._in_clear_water(east_m, north_m, reach):
+            return None
         end = (east_m + reach * math.sin(course_rad), north_m + reach * math.cos(course_rad))
         if reach > 1e-6:
             ahead = LineString([(east_m, north_m), end])

@@ -344,6 +344,34 @@ def test_watchdog_levels():
         Watchdog(3.0, 1.0)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_geofence_guard_agrees_with_shapely_along_a_random_track(seed):
+    # The clear-water shortcut is exact: along a wandering track (open water,
+    # the shore, an island, outside), every verdict is the polygon's own.
+    from shapely.geometry import LineString, Polygon
+
+    from operators.sim.lake import make_lake
+
+    lake = make_lake("demo", seed)
+    fence = Geofence(lake.polygon, margin_m=3.0)
+    poly = Polygon(lake.polygon)
+    rng = np.random.default_rng(seed)
+    e0, n0, e1, n1 = lake.bounds_en
+    e, n = lake.dock_en
+    held = 0
+    for _ in range(3000):
+        if rng.random() < 0.01:  # a jump anywhere, land included
+            e, n = rng.uniform(e0 - 10, e1 + 10), rng.uniform(n0 - 10, n1 + 10)
+        e, n = e + rng.normal(0, 0.6), n + rng.normal(0, 0.6)
+        course, reach = rng.uniform(0, 2 * np.pi), rng.choice([0.0, rng.uniform(0, 25)])
+        end = (e + reach * np.sin(course), n + reach * np.cos(course))
+        want = poly.contains(LineString([(e, n), end])) if reach > 1e-6 else fence.contains(e, n)
+        got = fence.guard(e, n, course, reach)
+        assert (got is None) == want, (e, n, course, reach)
+        held += got is not None
+    assert 0 < held < 3000
+
+
 def test_geofence_outside_and_guard():
     fence = Geofence([(0, 0), (100, 0), (100, 100), (0, 100)], margin_m=3.0)
     assert fence.outside([(50, 50), (150, 50), (-1, 5)]) == [1, 2]

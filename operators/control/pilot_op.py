@@ -41,9 +41,11 @@ from .pilot import Pilot, PilotParams
 #: Control period (s of mission time); the timer decorator needs a constant.
 CONTROL_PERIOD_S = 0.1
 #: The timer steps the pilot only when no heading update has for this long
-#: (mission time, more than one period of a 5 Hz compass): a step between two
-#: headings would only repeat the allocation, for a command that is not sent.
-FALLBACK_STEP_S = 0.25
+#: (mission time, 1.75 periods of a 5 Hz compass): a step between two headings
+#: would only repeat the allocation, for a command that is not sent. At 50x a
+#: compass message 1 ms late in wall time is 0.05 s late in mission time; with
+#: 0.25 s the timer stepped between many pairs of headings in the default mission.
+FALLBACK_STEP_S = 0.35
 #: The timer sends a thruster command itself only when no heading update has
 #: for this long (mission time): watchdogs and lost sensors still reach the motors.
 FALLBACK_COMMAND_S = 0.5

@@ -41,10 +41,10 @@ def test_operator_follows_and_publishes():
     h.advance(1.0)
     navs = h.published["nav"]
     # The heading message's step at 0 (idle); with no heading since, the timer
-    # steps once FALLBACK_STEP_S has passed (the tick at 0.3), and NavState goes
-    # out at once when following starts; then one per nav_period_s (0.5 s), at
-    # the first step after it (0.9).
-    assert [round(n.t, 3) for n in navs] == [0.0, 0.3, 0.9]
+    # steps once FALLBACK_STEP_S has passed (the ticks at 0.4 and 0.8), and
+    # NavState goes out at once when following starts; then one per
+    # nav_period_s (0.5 s), at the first step after it (1.2, after this second).
+    assert [round(n.t, 3) for n in navs] == [0.0, 0.4]
     assert navs[0].mode == "idle"
     assert navs[-1].mode == "follow" and navs[-1].route_id == 1
     assert navs[-1].distance_to_go_m == pytest.approx(70.0, abs=1.0)
@@ -60,10 +60,10 @@ def test_nav_period_sets_the_nav_rate_and_the_timer_steps_only_without_heading()
     feed_pose(h, frame)
     h.advance(1.0)
     # No heading after t = 0: the timer steps every FALLBACK_STEP_S (on its 0.1 s
-    # ticks: 0.3 s), NavState goes out at every step, and the motors get a command
+    # ticks: 0.4 s), NavState goes out at every step, and the motors get a command
     # at the first step FALLBACK_COMMAND_S after the last one.
-    assert [round(n.t, 3) for n in h.published["nav"]] == [0.0, 0.3, 0.6, 0.9]
-    assert [round(c.t, 3) for c in h.published["thrust"]] == [0.0, 0.6]
+    assert [round(n.t, 3) for n in h.published["nav"]] == [0.0, 0.4, 0.8]
+    assert [round(c.t, 3) for c in h.published["thrust"]] == [0.0, 0.8]
     with pytest.raises(Exception, match="nav_period_s"):
         PilotOperator.decode_params({"geofence": FENCE, "nav_period_s": -1})
 

@@ -11,7 +11,7 @@ side-by-side table of distance, energy, samples, fish-positive samples (a
 water sample within 5 s of a FishEvent, the habitat label tolerance), their
 rate per km and the map error against the simulator's hidden truth.
 
-Usage: python3 bench/mission.py [--lake demo] [--seed 7] [--speedup 50] [--skip-baseline]
+Usage: python3 bench/mission.py [--lake demo] [--seed 7] [--speedup 60] [--skip-baseline]
 """
 
 from __future__ import annotations
@@ -366,7 +366,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lake", default="demo")
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--speedup", type=float, default=50.0)
+    ap.add_argument("--speedup", type=float, default=60.0)
     ap.add_argument("--skip-baseline", action="store_true")
     args = ap.parse_args()
     # "oboat run" and "python -m oboat.cli run" (how tests launch missions) both load the machine.

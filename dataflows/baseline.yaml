@@ -15,12 +15,13 @@ hosts:
 operators:
   # `nice: 10` on the batch work (model fits, planning, recording, drawing): on a busy CPU
   # the simulator, the drivers and the pilot get the cores first (docs/dataflow.md).
-  # The simulated lake and boat, 50x faster than real time; serves the emulated serial
-  # devices on 127.0.0.1:5601-5614. The sensor rates are those of a low-cost boat (2 Hz
-  # GPS, 5 Hz compass, 2 Hz sounder), the ground truth is kept once a second, and the
-  # hull is integrated in 0.1 s steps: what lets 2 cores keep 50x (docs/benchmarks-mission.md).
+  # The simulated lake and boat, up to 60x faster than real time (it slows down when the
+  # CPU cannot keep up); serves the emulated serial devices on 127.0.0.1:5601-5614. The
+  # sensor rates are those of a low-cost boat (2 Hz GPS, 5 Hz compass, 2 Hz sounder), the
+  # ground truth is kept once a second, and the hull is integrated in 0.1 s steps: what
+  # lets 2 cores run the mission at 50x and more (docs/benchmarks-mission.md).
   world:    {run: operators.sim.world_op, on: shore,
-             with: {lake: demo, speedup: 50, echogram: false, gps_period_s: 0.5,
+             with: {lake: demo, speedup: 60, echogram: false, gps_period_s: 0.5,
                     heading_period_s: 0.2, sonar_period_s: 0.5, truth_period_s: 1.0,
                     world: {battery_wh: 250, physics_dt_s: 0.1}}}
 
@@ -32,7 +33,7 @@ operators:
   motors:   {run: operators.sensors.thrusters, on: boat-1,
              with: {port: "socket://127.0.0.1:5604", status_period_s: 0.5}}
   water:    {run: operators.sensors.water,     on: boat-1}
-  # Watchdog limits are mission time: at 50x a 1 s limit would be 20 ms of wall time,
+  # Watchdog limits are mission time: at 60x a 1 s limit would be 17 ms of wall time,
   # less than an operator process may wait for a core here; 5-13 s keep them meaningful
   # (telemetry_timeout_s: how old ESC telemetry may be before the motion test replaces it).
   pilot:    {run: operators.control.pilot_op,  on: boat-1,

@@ -12,6 +12,7 @@ water sample within 5 s of a FishEvent, the habitat label tolerance), their
 rate per km and the map error against the simulator's hidden truth.
 
 Usage: python3 bench/mission.py [--lake demo] [--seed 7] [--speedup 60] [--skip-baseline]
+       [--repeat]   (the default mission twice: do both runs find the same ROIs?)
 """
 
 from __future__ import annotations
@@ -362,12 +363,50 @@ def print_comparison(c2f: Result, base: Result) -> None:
                   _met(ratio >= TARGET_FISH_PER_KM_RATIO))
 
 
+def compare_rois(db_a: Path, db_b: Path, frame) -> None:
+    """The ROIs of two runs of one seed, matched by centre (the issue's "same ROIs")."""
+    from scipy.optimize import linear_sum_assignment
+
+    sets = []
+    for db in (db_a, db_b):
+        store = MissionStore(db, readonly=True)
+        try:
+            msg = store.last("RoiSet")
+        finally:
+            store.close()
+        sets.append([] if msg is None else msg.rois)
+    a, b = sets
+    table = Table(title="ROIs of two runs with the same seed, matched by centre")
+    for col in ("run 1 ROI", "run 2 ROI", "centre offset m", "radius m (run 1 / run 2)",
+                "centre inside the other"):
+        table.add_column(col, justify="right")
+    if not a or not b:
+        console.print(f"ROIs: {len(a)} in run 1, {len(b)} in run 2: nothing to match")
+        return
+    ea = np.array([frame.to_local(r.lat_deg, r.lon_deg) for r in a])
+    eb = np.array([frame.to_local(r.lat_deg, r.lon_deg) for r in b])
+    dist = np.hypot(ea[:, None, 0] - eb[None, :, 0], ea[:, None, 1] - eb[None, :, 1])
+    rows, cols = linear_sum_assignment(dist)
+    same = 0
+    for i, j in zip(rows, cols):
+        inside = dist[i, j] < min(a[i].radius_m, b[j].radius_m)
+        same += inside
+        table.add_row(str(a[i].roi_id), str(b[j].roi_id), f"{dist[i, j]:.1f}",
+                      f"{a[i].radius_m:.1f} / {b[j].radius_m:.1f}", "yes" if inside else "no")
+    console.print(table)
+    console.print(f"ROIs: {len(a)} in run 1, {len(b)} in run 2; {same} matched pairs with each "
+                  f"centre inside the other's circle; largest centre offset "
+                  f"{dist[rows, cols].max():.1f} m")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lake", default="demo")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--speedup", type=float, default=60.0)
     ap.add_argument("--skip-baseline", action="store_true")
+    ap.add_argument("--repeat", action="store_true",
+                    help="run the default mission a second time and compare the two runs' ROIs")
     args = ap.parse_args()
     # "oboat run" and "python -m oboat.cli run" (how tests launch missions) both load the machine.
     running = subprocess.run(["pgrep", "-f", "oboat( |\\.cli )run"], capture_output=True,
@@ -378,6 +417,8 @@ def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     console.print(f"bench/mission.py: lake {args.lake}, seed {args.seed}, speedup {args.speedup:g}")
     missions = [("c2f", ROOT / "dataflow.yaml")]
+    if args.repeat:
+        missions.append(("repeat", ROOT / "dataflow.yaml"))
     if not args.skip_baseline:
         missions.append(("lawnmower", ROOT / "dataflows" / "baseline.yaml"))
     runs: list[Run] = []
@@ -399,8 +440,11 @@ def main() -> int:
     results = [analyse(r.shore_db, world) for r in runs]
     for run, res in zip(runs, results):
         print_runtime(run, res)
-    if len(results) == 2:
-        print_comparison(*results)
+    by_tag = dict(zip([r.tag for r in runs], results))
+    if "c2f" in by_tag and "lawnmower" in by_tag:
+        print_comparison(by_tag["c2f"], by_tag["lawnmower"])
+    if args.repeat:
+        compare_rois(runs[0].shore_db, runs[1].shore_db, world.frame)
     return 0 if all(r.exit_code == 0 for r in runs) else 1
 
 

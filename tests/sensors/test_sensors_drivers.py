@@ -276,6 +276,16 @@ def wait_connections(h, srv, n, timeout_s=10.0):
             h._cv.wait(0.02)
 
 
+def wait_for(h, cond, what, timeout_s=10.0):
+    """Wait (wall clock, mission time held) until ``cond()``; raise on the deadline."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise TimeoutError(what)
+        with h._cv:
+            h._cv.wait(0.01)
+
+
 def test_gps_operator_over_a_socket_and_reconnects():
     with SerialServer() as srv:
         h = Harness(gps.Gps, {"port": srv.url, "reconnect_s": 0.1}).start()
@@ -385,16 +395,10 @@ def test_thruster_status_goes_out_at_most_every_status_period():
                                           "status_period_s": 1.0}).start()
         try:
             wait_connections(h, srv, 1)
-            deadline = time.monotonic() + 10
-            while h.op.port is None and time.monotonic() < deadline:
-                with h._cv:
-                    h._cv.wait(0.02)
+            wait_for(h, lambda: h.op.port is not None, "the port open")
             for i in range(8):  # a command every 0.25 s of mission time, each answered
                 h.feed("cmd", ThrusterCommand(boat="b1", t=h.now(), thrust_n=[float(i)]))
-                deadline = time.monotonic() + 5
-                while len(applied) < i + 1 and time.monotonic() < deadline:
-                    with h._cv:
-                        h._cv.wait(0.01)
+                wait_for(h, lambda: len(applied) == i + 1, f"command {i} applied", 5.0)
                 h.advance(0.25)
             h.wait_published("battery", 2)
         finally:
@@ -415,10 +419,7 @@ def test_thruster_bridge_round_trip():
                                           "max_thrust_n": 30.0}).start()
         try:
             wait_connections(h, srv, 1)
-            deadline = time.monotonic() + 10
-            while h.op.port is None and time.monotonic() < deadline:
-                with h._cv:
-                    h._cv.wait(0.02)
+            wait_for(h, lambda: h.op.port is not None, "the port open")
             h.feed("cmd", ThrusterCommand(boat="b1", t=0.0, thrust_n=[10.0, -50.0]))
             h.feed("cmd", ThrusterCommand(boat="b1", t=0.0, thrust_n=[1.0]))          # wrong size
             h.feed("cmd", ThrusterCommand(boat="b1", t=0.0, thrust_n=[math.nan, 1.0]))  # not finite

@@ -2,7 +2,7 @@
 
 The machine's speed drifts by tens of percent within an hour, so two
 ``bench/mission.py`` runs minutes apart cannot show what a change saved.
-This bench runs the default dataflow (``dataflow.yaml``, speedup 30) of both
+This bench runs the default dataflow (``dataflow.yaml``, at its own speedup) of both
 checkouts in turn, alternating, for ``--rounds`` rounds, with the stores and
 the recording in a temporary directory. In each run it
 takes every process's CPU time (user + system, psutil) at two wall times

@@ -19,12 +19,11 @@ Usage: python3 bench/sim.py [--sim-s 300]
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 from rich.console import Console
 from rich.table import Table
-
-import math
 
 from oboat.harness import Harness
 from oboat.messages import ThrusterCommand
@@ -95,9 +94,9 @@ def manoeuvre_error(dt_s: float, ref_dt_s: float = 0.01, sim_s: float = 120.0):
             thrust = [20.0, -5.0, 10.0] if (t % 20.0) < 10.0 else [-10.0, 20.0, 5.0]
             s = step_boat(s, thrust, hull, dt, (0.05, 0.02), (1.0, 2.0), set())
             t += dt
-        return s, t
+        return s
 
-    (a, _), (b, _) = run(dt_s), run(ref_dt_s)
+    a, b = run(dt_s), run(ref_dt_s)
     dpsi = math.degrees(math.remainder(a.heading_rad - b.heading_rad, 2 * math.pi))
     return math.hypot(a.north_m - b.north_m, a.east_m - b.east_m), abs(dpsi), b
 
@@ -138,7 +137,7 @@ def main() -> None:
         o = operator_loop(args.sim_s, lake)
         rt.add_row(lake, f"{p:,.0f}x", f"{q:,.0f}x", f"{f:,.0f}x", f"{o:,.0f}x", f"{q / p:.2f}")
     con.print(rt)
-    con.print("target: >= 100x real time (the default dataflow's speedup is 50x)")
+    con.print("target: >= 100x real time (the default dataflow asks for 60x)")
 
     acc = Table(title="Physics step: error after 120 s of full-thrust manoeuvres, vs 0.01 s steps")
     for col in ("step s", "position error m", "heading error deg", "end point from start m"):

@@ -251,7 +251,7 @@ def run(flow: df.Dataflow, hosts: Optional[list[str]] = None,
     try:
         launcher.start()
         t0 = time.monotonic()
-        while not stopping:
+        while True:
             time.sleep(0.2)
             if stopping:
                 break

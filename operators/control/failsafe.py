@@ -100,7 +100,7 @@ class Geofence:
         self._clear: Optional[tuple[float, float, float]] = None
 
     def contains(self, east_m: float, north_m: float) -> bool:
-        return bool(self.polygon.contains(Point(east_m, north_m)))
+        return bool(shapely.contains_xy(self.polygon, east_m, north_m))
 
     def outside(self, points_en: Sequence[Sequence[float]]) -> list[int]:
         """Indices of the points that are not inside the fence."""
@@ -132,7 +132,7 @@ class Geofence:
                 return True
             if moved < 1.0:
                 return False
-        if not shapely.contains_xy(self.polygon, east_m, north_m):
+        if not self.contains(east_m, north_m):
             self._clear = None
             return False
         d = float(shapely.distance(self._boundary, Point(east_m, north_m)))

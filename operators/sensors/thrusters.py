@@ -39,8 +39,9 @@ class ThrustersParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self):
         super().__post_init__()
         for k in ("battery_period_s", "status_period_s"):
-            if not (math.isfinite(getattr(self, k)) and getattr(self, k) >= 0):
-                raise ValueError(f"{k} must be a time >= 0 s, got {getattr(self, k)}")
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k} must be a time >= 0 s, got {v}")
         if not 1 <= self.n_thrusters <= 16:
             raise ValueError(f"n_thrusters must be 1..16, got {self.n_thrusters}")
         if not (math.isfinite(self.max_thrust_n) and self.max_thrust_n > 0):

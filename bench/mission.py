@@ -363,6 +363,31 @@ def print_comparison(c2f: Result, base: Result) -> None:
                   _met(ratio >= TARGET_FISH_PER_KM_RATIO))
 
 
+def print_timeline(tag: str, db: Path) -> None:
+    """The pilot's mode changes and failsafes, mission time: where a mission waited or held."""
+    store = MissionStore(db, readonly=True)
+    try:
+        events = sorted(store.messages("Event"), key=lambda e: e.t)
+    finally:
+        store.close()
+    t = Table(title=f"{tag}: modes and failsafes (mission s)")
+    for c in ("t s", "event", "lasted s"):
+        t.add_column(c, justify="right" if c != "event" else "left")
+    rows, open_rows = [], {}  # open_rows: failsafe text -> its row while it holds
+    for e in events:
+        if e.kind == "mode":
+            rows.append([e.t, e.text, ""])
+        elif e.kind == "failsafe":
+            open_rows[e.text] = [e.t, f"failsafe: {e.text}", "not cleared"]
+            rows.append(open_rows[e.text])
+        elif e.kind == "failsafe_cleared" and e.text.removesuffix(": cleared") in open_rows:
+            row = open_rows.pop(e.text.removesuffix(": cleared"))
+            row[2] = f"{e.t - row[0]:.1f}"
+    for at, text, lasted in rows:
+        t.add_row(f"{at:.1f}", text, lasted)
+    console.print(t)
+
+
 def compare_rois(db_a: Path, db_b: Path, frame) -> None:
     """The ROIs of two runs of one seed, matched by centre (the issue's "same ROIs")."""
     from scipy.optimize import linear_sum_assignment
@@ -440,6 +465,7 @@ def main() -> int:
     results = [analyse(r.shore_db, world) for r in runs]
     for run, res in zip(runs, results):
         print_runtime(run, res)
+        print_timeline(run.tag, run.shore_db)
     by_tag = dict(zip([r.tag for r in runs], results))
     if "c2f" in by_tag and "lawnmower" in by_tag:
         print_comparison(by_tag["c2f"], by_tag["lawnmower"])

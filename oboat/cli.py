@@ -89,10 +89,37 @@ def cmd_run(args) -> int:
 
     setup_logging()
     flow = _flow(args.dataflow)
+    lockstep = args.lockstep or flow.mission.clock == "lockstep"
+    if not lockstep and (args.charge or args.no_viz):
+        print("oboat run: --free-compute, --measured-compute and --no-viz need --lockstep",
+              file=sys.stderr)
+        return 2
+    if lockstep and args.host:
+        print("oboat run: --lockstep runs the whole dataflow in this process; drop --host",
+              file=sys.stderr)
+        return 2
+    if lockstep:
+        from .lockstep import LockstepError, check_runnable
+
+        skip = tuple(n for n, op in flow.operators.items()
+                     if args.no_viz and op.run.startswith("operators.viz"))
+        try:
+            check_runnable(flow, skip)
+        except LockstepError as exc:
+            print(f"oboat run: {exc}", file=sys.stderr)
+            return 2
     if not args.append:
         # One file per mission: a second run must not add its rows to the first one's.
         for old, new in set_aside_mission_files(flow, args.host):
             print(f"an earlier mission's {old} is now {new}")
+    if lockstep:
+        from .lockstep import run_flow
+
+        code, _, watch = run_flow(flow, skip=skip, charge=args.charge, timeout_s=args.timeout,
+                                  end_when_done=flow.mission.end_when_done and not args.no_end)
+        watch.print_summary()
+        _report(flow)
+        return code
     until = None
     if flow.mission.end_when_done and not args.no_end:
         from .mission_watch import MissionWatch
@@ -113,6 +140,11 @@ def cmd_run(args) -> int:
             watch.close()
     if watch is not None:
         watch.print_summary()
+    _report(flow)
+    return code
+
+
+def _report(flow) -> None:
     rep = flow.mission.report
     if rep is not None and Path(rep.store).exists():
         argv = [rep.store, "--out", rep.out]
@@ -121,7 +153,6 @@ def cmd_run(args) -> int:
         from operators.viz.cli import report_main
 
         report_main(argv)
-    return code
 
 
 def _session(args):
@@ -376,6 +407,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--append", action="store_true",
                    help="go on writing the mission files already there (a host restarted "
                         "mid-mission); by default an earlier mission's are renamed first")
+    p.add_argument("--lockstep", action="store_true",
+                   help="every operator in one process, mission time advanced by a scheduler: "
+                        "repeatable and as fast as the CPU allows (also mission.clock: lockstep)")
+    cost = p.add_mutually_exclusive_group()
+    cost.add_argument("--free-compute", dest="charge", action="store_const", const="free",
+                      help="lockstep: long jobs (fits, plans) cost no mission time")
+    cost.add_argument("--measured-compute", dest="charge", action="store_const",
+                      const="measured",
+                      help="lockstep: long jobs cost the wall time they took (runs then differ)")
+    p.add_argument("--no-viz", action="store_true",
+                   help="lockstep: leave out the viewer (operators running operators.viz...)")
     p.set_defaults(fn=cmd_run)
 
     p = sub.add_parser("check", help="validate a dataflow and print what runs where")

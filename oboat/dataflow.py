@@ -90,12 +90,49 @@ class ReportSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lake: str = ""  # a simulator lake: its shoreline on the maps
 
 
+class ComputeCost(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Mission time one declared job costs: ``job_s + per_sample_s * samples`` (s)."""
+
+    job_s: float = 0.0
+    per_sample_s: float = 0.0
+
+    def __post_init__(self):
+        for name in ("job_s", "per_sample_s"):
+            v = getattr(self, name)
+            if not (v >= 0 and v < 1e6):
+                raise ValueError(f"{name} must be in [0, 1e6) s, got {v}")
+
+
+def _default_costs() -> dict[str, ComputeCost]:
+    # Calibrated at 1x on the 2-core reference machine by bench/lockstep.py's
+    # "jobs" table (wall time of each fit and plan of the default mission);
+    # docs/simulator.md, "What long work costs".
+    return {"habitat-fit": ComputeCost(job_s=1.5, per_sample_s=0.002),
+            "plan": ComputeCost(job_s=1.0, per_sample_s=0.0),
+            "default": ComputeCost(job_s=1.0)}
+
+
+class ComputeSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What the operators' declared long jobs (fits, plans) cost in simulated time.
+
+    ``charge``: ``model`` (the default) charges ``costs[kind]``, the same in
+    every run; ``free`` charges nothing; ``measured`` charges the wall time the
+    job took on this machine, which makes runs differ.
+    """
+
+    charge: Literal["model", "free", "measured"] = "model"
+    costs: dict[str, ComputeCost] = msgspec.field(default_factory=_default_costs)
+
+
 class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str
     seed: int = 0
-    #: "sim": every operator follows the simulator's clock; "utc": the wall clock.
+    #: "sim": every operator follows the simulator's clock; "utc": the wall clock;
+    #: "lockstep": every operator in one process on one scheduler (docs/simulator.md).
     #: Default: "sim" when an operator runs a module of operators.sim.
-    clock: Optional[Literal["sim", "utc"]] = None
+    clock: Optional[Literal["sim", "utc", "lockstep"]] = None
+    #: The cost of long jobs in simulated time (lockstep).
+    compute: ComputeSpec = msgspec.field(default_factory=ComputeSpec)
     #: End `oboat run` when every boat's mission reports done.
     end_when_done: bool = True
     #: Wall-clock limit for `oboat run` (s); 0 = none.

@@ -24,8 +24,20 @@ PROGRESS_EVERY_S = 5.0
 
 
 class MissionWatch:
-    def __init__(self, flow: Dataflow, hosts: Optional[list[str]] = None):
+    """Parameters
+    ----------
+    flow : Dataflow
+    hosts : list of str, optional
+        The hosts being run (their boats are watched).
+    clock : callable, optional
+        What ``final_wait_s`` is counted in: wall time (the default), or
+        mission time in lockstep.
+    """
+
+    def __init__(self, flow: Dataflow, hosts: Optional[list[str]] = None,
+                 clock=time.monotonic):
         self.flow = flow
+        self._clock = clock
         names = hosts or list(flow.hosts)
         self.boats = sorted({flow.hosts[h].boat for h in names if flow.hosts[h].boat}) or flow.boats()
         self.status: dict[str, MissionStatus] = {}
@@ -45,7 +57,28 @@ class MissionWatch:
         self._last_progress = time.monotonic()
         self._session = None
         self._subs: list = []
+        self._attached = False
         self._lock = threading.Lock()
+
+    def inputs(self) -> list[tuple[str, object, object]]:
+        """(key, message type, handler) of everything the watch follows."""
+        return [
+            ("oboat/*/state/mission", MissionStatus, self._on_status),
+            ("oboat/*/habitat/metrics", Metrics, self._on_metrics),
+            ("oboat/*/plan/*", StagePlan, self._on_plan),
+            ("oboat/*/sim/truth", TruePose, self._on_truth),
+            ("oboat/*/sim/clock", ClockTick, self._on_clock),
+            ("oboat/*/state/nav", NavState, self._on_nav),
+            ("oboat/*/sensor/battery", Battery, self._on_battery),
+            ("oboat/*/sensor/water", WaterSample, self._on_water),
+            ("oboat/*/sensor/sonar", Depth | FishEvent, self._on_sonar),
+        ]
+
+    def attach(self, observe) -> None:
+        """Follow the mission through ``observe(key, type, handler)`` (a lockstep run's bus)."""
+        for key, typ, handler in self.inputs():
+            observe(key, typ, handler)
+        self._attached = True
 
     def _open(self, launcher) -> None:
         import zenoh
@@ -55,18 +88,9 @@ class MissionWatch:
         host = next(iter(launcher.routers), None) or launcher.hosts[0]
         self._session = zenoh.open(client_config(self.flow, host, launcher.endpoints.get(host)))
         s = self._session
-        self._subs = [
-            s.declare_subscriber("oboat/*/state/mission", self._cb(MissionStatus, self._on_status)),
-            s.declare_subscriber("oboat/*/habitat/metrics", self._cb(Metrics, self._on_metrics)),
-            s.declare_subscriber("oboat/*/plan/*", self._cb(StagePlan, self._on_plan)),
-            s.declare_subscriber("oboat/*/sim/truth", self._cb(TruePose, self._on_truth)),
-            s.declare_subscriber("oboat/*/sim/clock", self._cb(ClockTick, self._on_clock)),
-            s.declare_subscriber("oboat/*/state/nav", self._cb(NavState, self._on_nav)),
-            s.declare_subscriber("oboat/*/sensor/battery", self._cb(Battery, self._on_battery)),
-            s.declare_subscriber("oboat/*/sensor/water", self._cb(WaterSample, self._on_water)),
-            s.declare_subscriber("oboat/*/sensor/sonar",
-                                 self._cb(Depth | FishEvent, self._on_sonar)),
-        ]
+        self._subs = [s.declare_subscriber(key, self._cb(typ, handler))
+                      for key, typ, handler in self.inputs()]
+        self._attached = True
 
     @staticmethod
     def _cb(typ, handler):
@@ -85,7 +109,7 @@ class MissionWatch:
         with self._lock:
             self.status[st.boat] = st
             if st.state in ("done", "lost"):  # lost: the fleet planner gave up on it
-                self.done_at.setdefault(st.boat, time.monotonic())
+                self.done_at.setdefault(st.boat, self._clock())
 
     def _on_metrics(self, m: Metrics) -> None:
         with self._lock:
@@ -144,15 +168,15 @@ class MissionWatch:
     def progress(self, launcher) -> None:
         """Print the progress lines every PROGRESS_EVERY_S (called by the launcher's loop)."""
         now = time.monotonic()
-        if self._session is None or now - self._last_progress < PROGRESS_EVERY_S:
+        if not self._attached or now - self._last_progress < PROGRESS_EVERY_S:
             return
         self._last_progress = now
         launcher.say("\n".join(f"{'mission':<22}| {line}" for line in self.progress_lines()))
 
-    def done(self, launcher) -> bool:
-        if self._session is None:
+    def done(self, launcher=None) -> bool:
+        if not self._attached:
             self._open(launcher)
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             if not self.boats:
                 return False
@@ -163,7 +187,7 @@ class MissionWatch:
                          or self.status[b].state == "lost")
                 if not final and now - self.done_at[b] < self.flow.mission.final_wait_s:
                     return False
-        self.wall_end = now
+        self.wall_end = time.monotonic()
         return True
 
     def close(self) -> None:

@@ -8,6 +8,7 @@ to Zenoh.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from dataclasses import dataclass
@@ -82,8 +83,37 @@ def timer(period_s: float) -> Callable:
     return mark
 
 
+class Job:
+    """A declared long computation of an operator (a model fit, a stage plan).
+
+    Made by :meth:`Operator.job`. The operator calls :meth:`charge` once it
+    knows the work really happened and how big it was; a binding that runs
+    simulated time (lockstep) then charges mission time for it from the
+    mission's cost model (``mission.compute``, docs/simulator.md).
+    """
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self.charged = False
+        self.samples = 0
+
+    def charge(self, samples: int = 0) -> None:
+        """The job ran, on ``samples`` samples (what its cost grows with)."""
+        self.charged = True
+        self.samples = int(samples)
+
+
 class Binding:
     """What a running operator needs from its host; implemented by the runtime and the harness."""
+
+    #: True where the runtime advances mission time itself (lockstep): an
+    #: operator that is a clock source steps in mission time, not against the wall.
+    clock_driven = False
+
+    @contextlib.contextmanager
+    def job(self, kind: str):
+        """A long computation (see :class:`Job`); costs nothing where time is real."""
+        yield Job(kind)
 
     def now(self) -> float:  # pragma: no cover - interface
         raise NotImplementedError
@@ -232,6 +262,21 @@ class Operator:
         """Publish a snapshot of the current state for standby instances."""
         if self.State is not None:
             self._binding.save_state(self.snapshot())
+
+    def job(self, kind: str):
+        """Context manager around a long computation (a fit, a plan) of kind ``kind``.
+
+        ``with self.job("habitat-fit") as job: ...; job.charge(samples=n)``.
+        In lockstep the operator is then busy for the modelled cost of the
+        job in mission time: what it publishes after the job, and what it
+        receives meanwhile, comes that much later, as on a real computer.
+        """
+        return self._binding.job(kind)
+
+    @property
+    def clock_driven(self) -> bool:
+        """True in lockstep, where the runtime advances mission time."""
+        return self._binding.clock_driven
 
     def background(self, fn: Callable[[], None], name: str = "") -> None:
         """Run ``fn`` in its own thread; it should return when ``self.stopping``."""

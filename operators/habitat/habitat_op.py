@@ -93,14 +93,22 @@ class Habitat(Operator):
         for ev in self.mission.add_sonar(msg):
             self.publish("fish", ev)
 
+    def _fit(self, step, msg):
+        """Run a mission step that may fit models, as a declared job (lockstep charges it)."""
+        with self.job("habitat-fit") as job:
+            out = step(msg, self.now())
+            if any(name == "model" for name, _ in out):
+                job.charge(samples=self.mission.n_samples())
+        self._emit(out)
+
     def on_mission(self, msg: MissionStatus):
         changed = msg.stage != self.mission.stage
-        self._emit(self.mission.on_status(msg, self.now()))
+        self._fit(self.mission.on_status, msg)
         if changed or msg.state in ("survey_done", "done"):
             self._save()
 
     def on_rois(self, msg: RoiSet):
-        self._emit(self.mission.set_rois(msg, self.now()))
+        self._fit(self.mission.set_rois, msg)
         self._save()
 
     def _save(self):

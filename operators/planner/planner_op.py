@@ -100,12 +100,16 @@ class MissionOperator(Operator):
 
     # ---------------------------------------------------------- helpers
     def _run(self, what: str, fn, arg) -> None:
-        try:
-            out = fn(arg)
-        except ValueError as exc:
-            self.rejected[what] = self.rejected.get(what, 0) + 1
-            self.log.warning("%s: %s rejected: %s", self.name, what, exc)
-            return
+        # Planning a stage (ROIs, routing, passes) is the long work: a declared job.
+        with self.job("plan") as job:
+            try:
+                out = fn(arg)
+            except ValueError as exc:
+                self.rejected[what] = self.rejected.get(what, 0) + 1
+                self.log.warning("%s: %s rejected: %s", self.name, what, exc)
+                return
+            if any(isinstance(msg, StagePlan) for _, msg in out or ()):
+                job.charge()
         if out:
             self._emit(out)
 

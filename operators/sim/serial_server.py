@@ -6,6 +6,10 @@ talks to the device exactly as to a serial port. Bytes from a client go to
 controller) and the reply goes back to that client; :meth:`SerialServer.write`
 pushes unsolicited bytes (a GPS stream) to every connected client.
 
+In a lockstep run (``oboat.memports.active()``) the device is served on the
+run's in-memory net at the same address instead of a TCP socket, and the
+drivers' ``socket://`` URLs open in-memory links to it.
+
 Usage::
 
     with SerialServer(EzoEmulator("ph", lambda: 7.1).handle) as srv:
@@ -17,6 +21,8 @@ from __future__ import annotations
 import socket
 import threading
 from typing import Callable, Optional
+
+from oboat import memports
 
 
 class SerialServer:
@@ -35,6 +41,13 @@ class SerialServer:
     def __init__(self, handler: Optional[Callable[[bytes], bytes]] = None,
                  host: str = "127.0.0.1", port: int = 0):
         self.handler = handler
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        net = memports.active()
+        self._mem = net.serve(handler, host, port) if net is not None else None
+        if self._mem is not None:
+            self.host, self.port = host, self._mem.port
+            return
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._sock.bind((host, port))
@@ -44,15 +57,19 @@ class SerialServer:
         self._clients: list[socket.socket] = []
         self._lock = threading.Lock()
         self._device_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
-        self.connections = 0
+        self._connections = 0
 
     @property
     def url(self) -> str:
         return f"socket://{self.host}:{self.port}"
 
+    @property
+    def connections(self) -> int:
+        return self._mem.connections if self._mem is not None else self._connections
+
     def start(self) -> "SerialServer":
+        if self._mem is not None:
+            return self
         th = threading.Thread(target=self._accept_loop, name=f"serial-server-{self.port}",
                               daemon=True)
         th.start()
@@ -67,6 +84,9 @@ class SerialServer:
 
     def write(self, data: bytes) -> None:
         """Send ``data`` to every connected client (clients that fail are dropped)."""
+        if self._mem is not None:
+            self._mem.write(data)
+            return
         with self._lock:
             clients = list(self._clients)
         for c in clients:
@@ -77,6 +97,9 @@ class SerialServer:
 
     def disconnect_clients(self) -> None:
         """Close every client connection (tests of a driver's reconnect)."""
+        if self._mem is not None:
+            self._mem.disconnect_clients()
+            return
         with self._lock:
             clients, self._clients = self._clients, []
         for c in clients:
@@ -87,6 +110,9 @@ class SerialServer:
             c.close()
 
     def close(self) -> None:
+        if self._mem is not None:
+            self._mem.close()
+            return
         self._stop.set()
         self.disconnect_clients()
         for th in self._threads:
@@ -113,7 +139,7 @@ class SerialServer:
             c.settimeout(0.1)
             with self._lock:
                 self._clients.append(c)
-                self.connections += 1
+                self._connections += 1
             th = threading.Thread(target=self._client_loop, args=(c,), daemon=True)
             th.start()
             self._threads.append(th)

@@ -23,7 +23,9 @@ sonar DBT/DPT/MTW/$POFSH/$POECH, EZO pH/DO/EC/RTD, Modbus turbidity and the
 motor controller ($POTHR in, $POESC/$POBAT out). The bound URLs are in
 ``self.device_urls`` and logged at start.
 
-Time: the world advances its own sim time by stepping physics in a
+Time: in lockstep (``self.clock_driven``) the runtime owns mission time and
+the world steps physics every ``physics_dt_s`` of it. Otherwise the world
+advances its own sim time by stepping physics in a
 ``background`` loop paced against the wall clock: ``physics_dt_s`` of sim
 time every ``physics_dt_s / speedup`` s of wall time. This loop is the one
 place in Oboat that reads the wall clock (``time.monotonic``), because it
@@ -174,7 +176,8 @@ class WorldOp(Operator):
             self._emit_devices()  # the t = 0 epoch of every stream
         self._publish_tick()
         if p.paced:
-            self.background(self._pace_loop, "world-pacing")
+            self.background(self._step_loop if self.clock_driven else self._pace_loop,
+                            "world-pacing")
 
     # ------------------------------------------------------------- devices
     def _serve_boat(self, boat: str, k: int) -> None:
@@ -284,6 +287,18 @@ class WorldOp(Operator):
     def _publish_tick(self, running: bool = True) -> None:
         self.publish("clock", m.ClockTick(boat=self.boat, t=self.world.t_s,
                                           speedup=self.params.speedup, running=running))
+
+    def _step_loop(self) -> None:
+        """Lockstep: the runtime owns mission time; step physics every ``physics_dt_s`` of it."""
+        dt = self.world.params.physics_dt_s
+        next_tick = self.world.t_s
+        while self.sleep(dt):
+            with self.lock:
+                self.world.step(dt)
+                self._emit_devices()
+            if self.world.t_s >= next_tick:  # a tick per mission second: progress, not the clock
+                self._publish_tick()
+                next_tick += 1.0
 
     def _pace_loop(self) -> None:
         p = self.params

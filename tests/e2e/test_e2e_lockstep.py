@@ -1,0 +1,88 @@
+"""Whole missions in lockstep: the same seed gives the same mission, and the
+default dataflow runs end to end (each run is its own ``oboat run --lockstep``
+process, so that nothing but the seed is shared, string hashing included)."""
+
+from __future__ import annotations
+
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from .missions import write_mission
+
+ROOT = Path(__file__).resolve().parents[2]
+#: What a mission is made of (the issue's list): every stored message on these keys.
+MISSION_KEYS = ("sensor/", "cmd/", "state/", "plan/", "habitat/")
+#: Pilot events that mean something went wrong on the boat.
+FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
+
+
+def _lockstep_mission(tmp: Path, name: str) -> Path:
+    m = write_mission(tmp, name=name)
+    raw = yaml.safe_load(m.path.read_text())
+    raw["mission"]["clock"] = "lockstep"
+    # The default dataflow's rates (2 Hz GPS, 0.1 s physics): what the CI budget allows.
+    raw["operators"]["world"]["with"].update(gps_period_s=0.5, truth_period_s=1.0)
+    raw["operators"]["world"]["with"]["world"]["physics_dt_s"] = 0.1
+    m.path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return m.path
+
+
+def _oboat_run(path: Path, *args: str, timeout_s: float = 240) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, "-m", "oboat.cli", "run", str(path), *args],
+                          cwd=path.parent, capture_output=True, text=True, timeout=timeout_s)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc
+
+
+def _content(db: Path) -> list[tuple[str, str, bytes]]:
+    with sqlite3.connect(db) as c:
+        rows = c.execute("SELECT key, type, payload FROM messages ORDER BY id").fetchall()
+    return [r for r in rows if any(f"/{k}" in r[0] for k in MISSION_KEYS)]
+
+
+def _events(db: Path) -> list[tuple[str, str]]:
+    import msgspec
+
+    from oboat.messages import Event
+
+    with sqlite3.connect(db) as c:
+        rows = c.execute("SELECT payload FROM messages WHERE type = 'Event' ORDER BY id").fetchall()
+    evs = [msgspec.msgpack.decode(p, type=Event) for (p,) in rows]
+    return [(e.kind, e.text) for e in evs]
+
+
+def test_two_lockstep_runs_of_one_seed_store_the_same_mission(tmp_path):
+    stores = []
+    for run in ("a", "b"):
+        path = _lockstep_mission(tmp_path / run, "ls")
+        out = _oboat_run(path).stdout
+        assert "stage 4 done" in out, out[-2000:]
+        stores.append((tmp_path / run / "ls-shore.db", tmp_path / run / "ls-boat.db"))
+    for i, side in enumerate(("shore", "boat")):
+        a, b = _content(stores[0][i]), _content(stores[1][i])
+        assert len(a) > 5000, f"{side} store too small to mean anything: {len(a)}"
+        types = {t for _, t, _ in a}
+        assert {"GpsFix", "WaterSample", "ThrusterCommand" if side == "boat" else "Route",
+                "NavState", "StagePlan", "HabitatModel", "SitePredictions"} <= types
+        first = next((k for k, (x, y) in enumerate(zip(a, b)) if x != y), None)
+        assert first is None and len(a) == len(b), (
+            f"{side} stores differ at row {first}: {a[first][:2] if first is not None else ''} "
+            f"({len(a)} vs {len(b)} rows)")
+    faults = [e for e in _events(stores[0][1]) if e[0] in FAULT_EVENTS]
+    assert faults == [], f"failsafes on a healthy mission: {faults}"
+
+
+def test_the_default_dataflow_runs_end_to_end_in_lockstep(tmp_path):
+    text = (ROOT / "dataflow.yaml").read_text().replace("out/", f"{tmp_path}/")
+    path = tmp_path / "dataflow.yaml"
+    path.write_text(text)
+    out = _oboat_run(path, "--lockstep", timeout_s=300).stdout
+    assert "stage 4 done" in out, out[-3000:]
+    assert (tmp_path / "report" / "report.html").exists()
+    assert (tmp_path / "demo-lake.rrd").stat().st_size > 100_000
+    faults = [e for e in _events(tmp_path / "demo-lake-boat.db") if e[0] in FAULT_EVENTS]
+    assert faults == [], f"failsafes on a healthy mission: {faults}"

@@ -38,15 +38,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from oboat import dataflow  # noqa: E402
-from oboat.messages import HabitatModel  # noqa: E402
-from operators.habitat.labels import label_samples  # noqa: E402
-from operators.habitat.features import features_matrix  # noqa: E402
-from operators.habitat.model import HabitatClassifier  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
+from operators.sim.evaluate import MissionResult as Result  # noqa: E402
+from operators.sim.evaluate import evaluate_mission as analyse  # noqa: E402
 from operators.sim.world import World, WorldParams  # noqa: E402
 
 OUT = ROOT / "out" / "bench"
-LABEL_TOLERANCE_S = 5.0  # the habitat operator's default label tolerance
 SAMPLE_PERIOD_S = 0.5
 MAPS_EVERY = 10  # the boat-alone estimate reads every mapping: every 10th sample (5 s)
 BOAT_HOST = "boat-1"
@@ -201,86 +198,6 @@ def run_mission(run: Run) -> None:
     start = next((i for i, ln in enumerate(lines) if re.match(r"mission \S+: ", ln)), None)
     run.summary = lines[start:start + 12] if start is not None else []
     console.print(f"  exit {run.exit_code}, {run.wall_s:.1f} s wall (log {log.relative_to(ROOT)})")
-
-
-# ---------------------------------------------------------------- analysing
-@dataclass
-class Result:
-    mission_s: float
-    distance_km: float
-    energy_wh: float
-    n_samples: int
-    n_fish_positive: int
-    n_model_samples: int
-    rmse_samples: float
-    rmse_lake: float
-    model_note: str
-
-    @property
-    def fish_per_km(self) -> float:
-        return self.n_fish_positive / self.distance_km if self.distance_km > 0 else float("nan")
-
-
-def analyse(db: Path, world: World) -> Result:
-    """The comparison figures of one mission, from its shore store and the simulator's truth."""
-    store = MissionStore(db, readonly=True)
-    try:
-        ticks = store.messages("ClockTick")
-        truth = store.messages("TruePose")
-        samples = store.messages("WaterSample")
-        fish = store.messages("FishEvent")
-        model_msg = store.last("HabitatModel")
-    finally:
-        store.close()
-    frame = world.frame
-    # The recorder keeps no clock ticks; the simulator's true pose runs to the end.
-    mission_s = max([m.t for m in ticks] + [p.t for p in truth], default=0.0)
-    tt = np.array([p.t for p in truth])
-    order = np.argsort(tt, kind="stable")
-    tt = tt[order]
-    lat = np.array([p.lat_deg for p in truth])[order]
-    lon = np.array([p.lon_deg for p in truth])[order]
-    e, n = frame.to_local(lat, lon)
-    distance_km = float(np.sum(np.hypot(np.diff(e), np.diff(n)))) / 1000.0
-    energy_wh = float(truth[order[0]].energy_wh - truth[order[-1]].energy_wh) if truth else 0.0
-
-    ts = np.array([s.t for s in samples])
-    labels = label_samples(ts, np.array([f.t for f in fish]), LABEL_TOLERANCE_S)
-
-    rmse_s = rmse_l = float("nan")
-    n_model = 0
-    note = "no model"
-    if model_msg is not None and len(samples) and len(truth) >= 2:
-        model = HabitatClassifier.from_message(model_msg)
-        cols = {name: np.array([np.nan if getattr(s, name) is None else getattr(s, name)
-                                for s in samples], float) for name in model_msg.feature_names}
-        X = features_matrix(cols, model_msg.feature_names)
-        # Where the boat truly was at each sample (true pose, interpolated).
-        se, sn = frame.to_local(np.interp(ts, tt, lat), np.interp(ts, tt, lon))
-        ok = np.all(np.isfinite(X), axis=1) & (ts >= tt[0]) & (ts <= tt[-1])
-        p_true = _truth_p(world, se[ok], sn[ok])
-        p_model = model.p_fish(X[ok])
-        n_model = int(ok.sum())
-        rmse_s = float(np.sqrt(np.mean((p_model - p_true) ** 2))) if n_model else float("nan")
-        rmse_l = _lake_rmse(world, model, model_msg)
-        note = f"v{model_msg.version}: {model_msg.trained_on}"
-    return Result(mission_s, distance_km, energy_wh, len(samples), int(labels.sum()), n_model,
-                  rmse_s, rmse_l, note)
-
-
-def _truth_p(world: World, east_m, north_m) -> np.ndarray:
-    """The hidden fish probability at points: the truth of the water at t = 0, where the
-    simulator places the fish (``make_truth`` / ``FishSchools`` use the t = 0 fields)."""
-    return world.truth.probability(world.fields.sample(east_m, north_m, 0.0))
-
-
-def _lake_rmse(world: World, model: HabitatClassifier, msg: HabitatModel) -> float:
-    """RMSE of the model over the truth's lake grid, fed the noise-free t = 0 water there."""
-    g = world.truth_grid
-    w = g["water"]
-    vals = world.fields.sample(g["east_m"][w], g["north_m"][w], 0.0)
-    X = features_matrix(vals, msg.feature_names)
-    return float(np.sqrt(np.mean((model.p_fish(X) - g["p"][w]) ** 2)))
 
 
 # ---------------------------------------------------------------- printing

@@ -286,6 +286,12 @@ def cmd_export(args) -> int:
     return export_main(args.rest)
 
 
+def cmd_sweep(args) -> int:
+    from operators.sim.sweep import main as sweep_main
+
+    return sweep_main(args.rest)
+
+
 def cmd_report(args) -> int:
     from operators.viz.cli import report_main
 
@@ -449,7 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append")
     p.set_defaults(fn=cmd_migrate)
     for name, fn, hlp in (("export", cmd_export, "export a mission store to CSV/Parquet"),
-                          ("report", cmd_report, "HTML report of a mission store")):
+                          ("report", cmd_report, "HTML report of a mission store"),
+                          ("sweep", cmd_sweep, "a grid of lockstep missions: seeds x lakes x "
+                                               "planners x parameters, sweep.csv and sweep.html")):
         p = sub.add_parser(name, help=hlp, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)
         p.set_defaults(fn=fn)
@@ -475,10 +483,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[list[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    # export/report take their own options (operators.recorder.cli, operators.viz.cli).
-    if argv and argv[0] in ("export", "report"):
-        ns = argparse.Namespace(rest=argv[1:])
-        return (cmd_export if argv[0] == "export" else cmd_report)(ns) or 0
+    # export/report/sweep take their own options (operators.recorder.cli,
+    # operators.viz.cli, operators.sim.sweep).
+    own = {"export": cmd_export, "report": cmd_report, "sweep": cmd_sweep}
+    if argv and argv[0] in own:
+        return own[argv[0]](argparse.Namespace(rest=argv[1:])) or 0
     args = build_parser().parse_args(argv)
     return args.fn(args) or 0
 

@@ -250,6 +250,7 @@ class LockstepNode(Binding):
     """One operator instance in a lockstep run (see the module docstring)."""
 
     clock_driven = True
+    hands_over = False
 
     def __init__(self, run: "LockstepRun", cls: type[Operator], *, name: str, boat: str,
                  host: str, params: Any, seed: int, placement: list[str]):
@@ -588,11 +589,12 @@ def specs_of(flow, skip: tuple[str, ...] = ()) -> list[dict]:
 
 def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
              timeout_s: Optional[float] = None, end_when_done: bool = True,
-             out: Callable[[str], None] = print):
+             max_mission_s: float = 0.0, out: Callable[[str], None] = print):
     """Run a whole dataflow in lockstep until its mission is done.
 
     Returns ``(exit_code, run, watch)``: 0 done (or stopped by Ctrl-C), 1 the
-    mission could not go on (nothing left to run), 2 the wall-time limit.
+    mission could not go on (nothing left to run), 2 the wall-time limit,
+    3 the mission-time limit ``max_mission_s`` (0: none).
     """
     from .mission_watch import MissionWatch
 
@@ -622,7 +624,8 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
         run.start()
         limit = flow.mission.timeout_s if timeout_s is None else timeout_s
         reason = run.run(until=lambda: bool(interrupted) or (end_when_done and watch.done()),
-                         timeout_wall_s=limit, tick=lambda: watch.progress(sayer))
+                         timeout_wall_s=limit, max_mission_s=max_mission_s,
+                         tick=lambda: watch.progress(sayer))
     finally:
         run.stop()
         for s, h in old.items():
@@ -631,11 +634,14 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
     out(f"{'lockstep':<22}| {reason} at t = {run.sched.t:.1f} s after {wall:.1f} s of wall time "
         f"({run.sched.t / max(wall, 1e-9):.0f}x), {run.published} messages, "
         f"{run.sched.switches} task switches")
+    for j in run.jobs:
+        out(f"{'lockstep':<22}| job {j['kind']} by {j['operator']} at t = {j['t_s']:.1f} s: "
+            f"{j['samples']} samples, {j['wall_s']:.3f} s of wall time, charged {j['charged_s']:.3f} s")
     for node in run.nodes:
         if node.errors or node.dropped:
             out(f"{'lockstep':<22}| {node.name}: errors {dict(node.errors)}, "
                 f"dropped {dict(node.dropped)}")
-    code = {"done": 0, "idle": 1, "timeout": 2}.get(reason, 0)
+    code = {"done": 0, "idle": 1, "timeout": 2, "mission time limit": 3}.get(reason, 0)
     if reason == "idle":
         out(f"{'lockstep':<22}| nothing left to run before the mission ended")
     return code, run, watch

@@ -109,6 +109,8 @@ class Binding:
     #: True where the runtime advances mission time itself (lockstep): an
     #: operator that is a clock source steps in mission time, not against the wall.
     clock_driven = False
+    #: False where no other instance can take over (lockstep): snapshots are not made.
+    hands_over = True
 
     @contextlib.contextmanager
     def job(self, kind: str):
@@ -260,7 +262,7 @@ class Operator:
 
     def save_state(self) -> None:
         """Publish a snapshot of the current state for standby instances."""
-        if self.State is not None:
+        if self.State is not None and self._binding.hands_over:
             self._binding.save_state(self.snapshot())
 
     def job(self, kind: str):

@@ -355,9 +355,13 @@ class HabitatMission:
         sel = self._complete(ds, ds["stage"] == 1)
         X, y = ds["X"][sel], ds["label"][sel]
         model = self._fit(X, y, "stage 1")
-        if model is None:
-            return []
         self.stage1_done = True
+        if model is None:
+            # No model (too few samples, or no fish seen): the planner still needs
+            # an answer to go on. With no sites it plans no ROIs and sends the boat
+            # home, instead of holding it on the lake for ever.
+            return [("sites", SitePredictions(boat=self.boat, t=now_s, model_version=0, stage=1,
+                                              lat_deg=[], lon_deg=[], p_fish=[], observed=[]))]
         self.model1 = self.model = model.to_message(
             boat=self.boat, t=now_s, version=1,
             trained_on=f"stage 1: {len(y)} samples, {int(y.sum())} with fish")

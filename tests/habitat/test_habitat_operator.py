@@ -197,6 +197,18 @@ def test_bad_inputs_are_dropped_and_counted():
     assert h.published["model"] == []
 
 
+def test_a_stage_1_without_fish_still_answers_the_planner_with_no_sites(mission):
+    # No fish heard: no model can be fitted, but the planner waits for sites
+    # at the end of stage 1; empty ones make it plan no ROIs and go home.
+    h = Harness(OPERATOR, PARAMS).start()
+    h.feed("mission", status(1, "survey", 0.0))
+    run(h, [(name, msg) for name, msg in mission["s1"] if name != "sonar"])
+    h.feed("mission", status(1, "survey_done", 1.0))
+    assert h.published["model"] == []
+    [sites] = h.published["sites"]
+    assert sites.stage == 1 and sites.model_version == 0 and sites.p_fish == []
+
+
 @pytest.mark.parametrize("bad", [{"features": ["ph", "salinity"]}, {"c": 0},
                                  {"clock_offset_s": "later"}, {"cv_folds": 1},
                                  {"unknown": 1}])

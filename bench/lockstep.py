@@ -1,0 +1,159 @@
+"""Lockstep against process mode, side by side in one run, on the default mission.
+
+Runs ``oboat run`` on copies of ``dataflow.yaml`` (stores, recording and report
+in a temporary directory): in lockstep with everything on, in lockstep with
+``--no-viz``, and in process mode (the dataflow's ``clock: sim`` at its
+speedup) unless ``--skip-process``. For each it prints wall and mission time,
+the real-time factor, the CPU time per mission second (this process's
+children: the launcher and every worker), the boat's waits (stage 1's last
+waypoint to stage 2's route; docked to the final model), the failsafes and
+thruster failures the pilot declared, and the ROIs visited. Then the jobs
+that lockstep charged (kind, samples, wall time at 1x in this single
+process, charged time), with the least-squares cost model ``job_s +
+per_sample_s * samples`` that they give: what ``mission.compute.costs``
+defaults to (docs/simulator.md).
+
+Usage: python3 bench/lockstep.py [--skip-process] [--rounds 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import resource
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from oboat.messages import Event, Metrics, Route  # noqa: E402
+
+TARGET_RTF = {"lockstep": 200.0, "lockstep --no-viz": 400.0}
+FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
+JOB_LINE = re.compile(r"job (\S+) by (\S+) at t = ([\d.]+) s: (\d+) samples, ([\d.]+) s of wall "
+                      r"time, charged ([\d.]+) s")
+console = Console(width=130)
+
+
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_mode(mode: str, tmp: Path) -> dict:
+    d = tmp / mode.replace(" ", "").replace("-", "")
+    d.mkdir(parents=True)
+    path = d / "dataflow.yaml"
+    path.write_text((ROOT / "dataflow.yaml").read_text().replace("out/", f"{d}/"))
+    argv = [sys.executable, "-m", "oboat.cli", "run", str(path)]
+    if mode.startswith("lockstep"):
+        argv.append("--lockstep")
+    if "no-viz" in mode:
+        argv.append("--no-viz")
+    cpu0, wall0 = _children_cpu_s(), time.monotonic()
+    proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)
+    wall = time.monotonic() - wall0
+    cpu = _children_cpu_s() - cpu0
+    res = {"mode": mode, "wall_s": wall, "cpu_s": cpu, "code": proc.returncode,
+           "jobs": [m.groups() for m in JOB_LINE.finditer(proc.stdout)]}
+    res.update(_from_store(d / "demo-lake-boat.db"))
+    m = re.search(r"visited ROIs (\[[^\]]*\])", proc.stdout)
+    res["visited"] = m.group(1) if m else "?"
+    if proc.returncode != 0:
+        console.print(proc.stdout[-2000:], proc.stderr[-2000:])
+    return res
+
+
+def _decode(rows, typ):
+    return [msgspec.msgpack.decode(p, type=typ) for (p,) in rows]
+
+
+def _from_store(db: Path) -> dict:
+    """Mission length, the two waits and the faults, from the boat's store."""
+    with sqlite3.connect(db) as c:
+        q = lambda t: c.execute("SELECT payload FROM messages WHERE type = ? ORDER BY id", (t,)).fetchall()  # noqa: E731
+        events, routes = _decode(q("Event"), Event), _decode(q("Route"), Route)
+        metrics = _decode(q("Metrics"), Metrics)
+        t_end = c.execute("SELECT max(t) FROM messages").fetchone()[0] or 0.0
+    done1 = next((e.t for e in events if e.kind == "route_done" and "route 1 " in e.text + " "), None)
+    stage2 = next((r.t for r in routes if r.stage == 2), None)
+    docked = next((e.t for e in events if e.kind == "docked"), None)
+    final = next((m.t for m in metrics if m.name == "final"), None)
+    faults = [e for e in events if e.kind in FAULT_EVENTS]
+    return {"mission_s": t_end,
+            "wait_stage2_s": (stage2 - done1) if None not in (done1, stage2) else float("nan"),
+            "wait_final_s": (final - docked) if None not in (docked, final) else float("nan"),
+            "faults": len(faults), "fault_kinds": sorted({e.kind for e in faults})}
+
+
+def fit_costs(jobs: list[tuple]) -> dict[str, tuple[float, float]]:
+    """Least squares ``wall = job_s + per_sample_s * samples`` per kind (clipped at 0)."""
+    out = {}
+    for kind in sorted({j[0] for j in jobs}):
+        n = np.array([float(j[3]) for j in jobs if j[0] == kind])
+        w = np.array([float(j[4]) for j in jobs if j[0] == kind])
+        if len(set(n.tolist())) >= 2:
+            slope, icpt = np.polyfit(n, w, 1)
+            out[kind] = (max(0.0, float(icpt)), max(0.0, float(slope)))
+        else:
+            out[kind] = (float(w.mean()), 0.0)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--skip-process", action="store_true")
+    ap.add_argument("--rounds", type=int, default=1)
+    args = ap.parse_args()
+    modes = ["lockstep", "lockstep --no-viz"] + ([] if args.skip_process else ["process (sim)"])
+    results = []
+    with tempfile.TemporaryDirectory(prefix="oboat-bench-lockstep-") as tmp:
+        for r in range(args.rounds):
+            for mode in modes:
+                console.print(f"round {r + 1}: {mode} ...")
+                results.append(run_mode(mode, Path(tmp) / f"r{r}"))
+    t = Table(title="default mission: lockstep vs process mode (same machine, one run)")
+    for col in ("mode", "exit", "mission s", "wall s", "RTF", "target", "CPU s / mission s",
+                "wait stage 1 -> 2, s", "wait docked -> final, s", "failsafes", "ROIs visited"):
+        t.add_column(col)
+    for r in results:
+        rtf = r["mission_s"] / r["wall_s"]
+        tgt = TARGET_RTF.get(r["mode"])
+        met = "" if tgt is None else (f">= {tgt:.0f}x " + ("[green]MET[/green]" if rtf >= tgt
+                                                            else "[red]NOT MET[/red]"))
+        t.add_row(r["mode"], str(r["code"]), f"{r['mission_s']:.0f}", f"{r['wall_s']:.1f}",
+                  f"{rtf:.1f}x", met, f"{r['cpu_s'] / max(r['mission_s'], 1e-9):.4f}",
+                  f"{r['wait_stage2_s']:.1f}", f"{r['wait_final_s']:.1f}",
+                  f"{r['faults']} {r['fault_kinds'] or ''}", r["visited"])
+    console.print(t)
+    base = next((r for r in results if r["mode"].startswith("process")), None)
+    for r in results:
+        if base is not None and r is not base:
+            console.print(f"{r['mode']}: {base['wall_s'] / r['wall_s']:.2f}x less wall time and "
+                          f"{(base['cpu_s'] / base['mission_s']) / (r['cpu_s'] / r['mission_s']):.2f}x "
+                          "less CPU per mission second than process mode")
+    jobs = [j for r in results if r["mode"].startswith("lockstep") for j in r["jobs"]]
+    jt = Table(title="jobs charged in lockstep (wall time measured at 1x in the lockstep process)")
+    for col in ("kind", "operator", "t s", "samples", "wall s", "charged s"):
+        jt.add_column(col)
+    for j in jobs:
+        jt.add_row(j[0], j[1], j[2], j[3], j[4], j[5])
+    console.print(jt)
+    for kind, (job_s, per_s) in fit_costs(jobs).items():
+        console.print(f"cost model from these jobs: {kind}: job_s {job_s:.3f}, "
+                      f"per_sample_s {per_s:.6f}")
+    return 0 if all(r["code"] == 0 for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

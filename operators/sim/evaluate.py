@@ -1,0 +1,130 @@
+"""How well a simulated mission did, judged against the simulator's hidden truth.
+
+:func:`evaluate_mission` reads a mission's shore store and the
+:class:`~operators.sim.world.World` that made it (same lake and seed) and
+returns a :class:`MissionResult`: distance and energy from the true pose,
+water samples and fish-positive ones (a sample within the habitat label
+tolerance of a FishEvent), the habitat map's error against the truth at the
+mission's own samples, over the whole lake grid and inside the true hotspots
+(p > 0.5), and the regions of interest found, visited and dropped. Used by
+``bench/mission.py`` and ``oboat sweep``.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Union
+
+import msgspec
+import numpy as np
+
+from operators.habitat.features import features_matrix
+from operators.habitat.labels import label_samples
+from operators.habitat.model import HabitatClassifier
+from operators.recorder.store import MissionStore
+
+from .world import World
+
+#: The habitat operator's default label tolerance, s.
+LABEL_TOLERANCE_S = 5.0
+#: Where the truth counts as a hotspot.
+HOTSPOT_P = 0.5
+_VISITED = re.compile(r"visited ROIs \[([^\]]*)\]")
+
+
+class MissionResult(msgspec.Struct, frozen=True):
+    """The figures of one mission (NaN where a figure cannot be had)."""
+
+    mission_s: float
+    distance_km: float
+    energy_wh: float
+    n_samples: int
+    n_fish_positive: int
+    n_model_samples: int
+    rmse_samples: float
+    rmse_lake: float
+    rmse_hotspots: float
+    rois_found: int
+    rois_visited: int
+    rois_dropped: int
+    model_note: str
+
+    @property
+    def fish_per_km(self) -> float:
+        return self.n_fish_positive / self.distance_km if self.distance_km > 0 else float("nan")
+
+
+def evaluate_mission(db: Union[str, Path], world: World) -> MissionResult:
+    """The figures of the mission stored in ``db`` (a shore store), against ``world``'s truth."""
+    store = MissionStore(db, readonly=True)
+    try:
+        ticks = store.messages("ClockTick")
+        truth = store.messages("TruePose")
+        samples = store.messages("WaterSample")
+        fish = store.messages("FishEvent")
+        model_msg = store.last("HabitatModel")
+        roi_sets = store.messages("RoiSet")
+        plans = [p for p in store.messages("StagePlan") if p.stage == 2]
+        status = store.messages("MissionStatus")
+    finally:
+        store.close()
+    frame = world.frame
+    # The recorder keeps no clock ticks; the simulator's true pose runs to the end.
+    mission_s = max([m.t for m in ticks] + [p.t for p in truth], default=0.0)
+    tt = np.array([p.t for p in truth])
+    order = np.argsort(tt, kind="stable")
+    tt = tt[order]
+    lat = np.array([p.lat_deg for p in truth])[order]
+    lon = np.array([p.lon_deg for p in truth])[order]
+    e, n = frame.to_local(lat, lon)
+    distance_km = float(np.sum(np.hypot(np.diff(e), np.diff(n)))) / 1000.0
+    energy_wh = float(truth[order[0]].energy_wh - truth[order[-1]].energy_wh) if truth else 0.0
+
+    ts = np.array([s.t for s in samples])
+    labels = label_samples(ts, np.array([f.t for f in fish]), LABEL_TOLERANCE_S)
+
+    rmse_s = rmse_l = rmse_h = float("nan")
+    n_model = 0
+    note = "no model"
+    if model_msg is not None and len(samples) and len(truth) >= 2:
+        model = HabitatClassifier.from_message(model_msg)
+        cols = {name: np.array([np.nan if getattr(s, name) is None else getattr(s, name)
+                                for s in samples], float) for name in model_msg.feature_names}
+        X = features_matrix(cols, model_msg.feature_names)
+        # Where the boat truly was at each sample (true pose, interpolated).
+        se, sn = frame.to_local(np.interp(ts, tt, lat), np.interp(ts, tt, lon))
+        ok = np.all(np.isfinite(X), axis=1) & (ts >= tt[0]) & (ts <= tt[-1])
+        p_true = truth_p(world, se[ok], sn[ok])
+        p_model = model.p_fish(X[ok])
+        n_model = int(ok.sum())
+        rmse_s = float(np.sqrt(np.mean((p_model - p_true) ** 2))) if n_model else float("nan")
+        rmse_l, rmse_h = lake_rmse(world, model, model_msg.feature_names)
+        note = f"v{model_msg.version}: {model_msg.trained_on}"
+    visited = 0
+    for st in status:
+        m = _VISITED.search(st.detail)
+        if m:
+            visited = len([x for x in m.group(1).split(",") if x.strip()])
+    dropped = {int(r) for p in plans for r in p.dropped_rois}
+    return MissionResult(mission_s, distance_km, energy_wh, len(samples), int(labels.sum()),
+                         n_model, rmse_s, rmse_l, rmse_h,
+                         len(roi_sets[-1].rois) if roi_sets else 0, visited, len(dropped), note)
+
+
+def truth_p(world: World, east_m, north_m) -> np.ndarray:
+    """The hidden fish probability at points: the truth of the water at t = 0, where the
+    simulator places the fish (``make_truth`` / ``FishSchools`` use the t = 0 fields)."""
+    return world.truth.probability(world.fields.sample(east_m, north_m, 0.0))
+
+
+def lake_rmse(world: World, model: HabitatClassifier, feature_names) -> tuple[float, float]:
+    """RMSE of the model over the truth's lake grid and over its hotspot cells
+    (truth p > HOTSPOT_P), fed the noise-free t = 0 water there."""
+    g = world.truth_grid
+    w = g["water"]
+    vals = world.fields.sample(g["east_m"][w], g["north_m"][w], 0.0)
+    err = model.p_fish(features_matrix(vals, list(feature_names))) - g["p"][w]
+    hot = g["p"][w] > HOTSPOT_P
+    return (float(np.sqrt(np.mean(err ** 2))),
+            float(np.sqrt(np.mean(err[hot] ** 2))) if hot.any() else float("nan"))

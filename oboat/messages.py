@@ -49,6 +49,10 @@ class GpsFix(Message, frozen=True):
     course_deg: Optional[float] = None
     alt_m: Optional[float] = None
     utc_s: Optional[float] = None  # UTC epoch seconds from the receiver, when known
+    #: False for simulator/manual-input fixes and unknown qualities: never steer on these.
+    navigable: bool = True
+    dead_reckoning: bool = False  # GGA quality 6 / mode E: an estimate, flagged
+    herr_m: Optional[float] = None  # receiver's horizontal error estimate (GST, PGRME), m
 
 
 class Heading(Message, frozen=True):
@@ -57,6 +61,7 @@ class Heading(Message, frozen=True):
     heading_deg: float
     rate_dps: Optional[float] = None  # rate of turn, deg/s, + to starboard
     true: bool = True
+    water_speed_mps: Optional[float] = None  # speed through the water (VHW), latest
 
 
 class WaterSample(Message, frozen=True):

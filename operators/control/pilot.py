@@ -222,9 +222,9 @@ class Pilot:
 
     # ------------------------------------------------------------------- inputs
     def on_gps(self, fix: GpsFix, t_s: Optional[float] = None) -> None:
-        """A position fix; invalid fixes (quality 0, mode 1, non-finite) are dropped."""
+        """A position fix; invalid fixes (quality 0, mode 1, not navigable, non-finite) are dropped."""
         t = fix.t if t_s is None else t_s
-        if fix.fix_quality == 0 or fix.mode < 2 or not (
+        if fix.fix_quality == 0 or fix.mode < 2 or not fix.navigable or not (
                 math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
             self._drop("gps")
             return

@@ -163,7 +163,8 @@ class PilotOperator(Operator):
     # ------------------------------------------------------------------ inputs
     def on_gps(self, msg: GpsFix):
         if self.pilot is None:
-            if not (msg.fix_quality and math.isfinite(msg.lat_deg) and math.isfinite(msg.lon_deg)):
+            if not (msg.fix_quality and msg.navigable and math.isfinite(msg.lat_deg)
+                    and math.isfinite(msg.lon_deg)):
                 return
             # No lake or fence given: the first fix is the frame origin.
             self._make_pilot(LocalFrame(msg.lat_deg, msg.lon_deg))

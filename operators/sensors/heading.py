@@ -1,8 +1,10 @@
-"""Heading operator: NMEA HDT / HDG / HDM (+ ROT) -> Heading.
+"""Heading operator: NMEA HDT / HDG / HDM / THS / $PASHR (+ ROT, VHW) -> Heading.
 
 Inputs:  (none)
 Outputs: sensor/heading (Heading), one per heading sentence, with the latest
-         rate of turn (ROT, deg/min -> deg/s) when one has been received
+         rate of turn (ROT, deg/min -> deg/s) and speed through the water
+         (VHW) when received. THS whose mode is not A (autonomous) or E
+         (estimated) is dropped and counted in ``counts["invalid"]``
 Parameters: HeadingParams (port URL or replay file, baud, speed factor,
             variation_deg to make magnetic headings true when the sentence lacks it)
 """
@@ -15,7 +17,7 @@ from typing import Optional
 from oboat.messages import Heading
 from oboat.operator import Output
 
-from .nmea import Hdg, Hdm, Hdt, Rot
+from .nmea import Hdg, Hdm, Hdt, Pashr, Rot, Ths, Vhw
 from .stream import NmeaPortOperator, NmeaPortParams
 
 
@@ -37,14 +39,29 @@ class HeadingOp(NmeaPortOperator):
 
     def start(self) -> None:
         self.rate_dps: Optional[float] = None
+        self.water_speed_mps: Optional[float] = None
         super().start()
+        self.counts["invalid"] = 0
 
     def handle(self, rec) -> None:
         var = self.params.variation_deg
         if isinstance(rec, Rot):
             self.rate_dps = rec.rate_dpm / 60.0 if rec.valid and rec.rate_dpm is not None else None
             return
+        if isinstance(rec, Vhw):
+            self.water_speed_mps = rec.speed_mps
+            return
         if isinstance(rec, Hdt):
+            heading, true = rec.heading_deg, True
+        elif isinstance(rec, Ths):
+            if rec.mode not in ("A", "E"):
+                self.counts["invalid"] += 1  # manual, simulator or not valid
+                return
+            heading, true = rec.heading_deg, True
+        elif isinstance(rec, Pashr):
+            if not rec.true:
+                self.counts["invalid"] += 1
+                return
             heading, true = rec.heading_deg, True
         elif isinstance(rec, Hdg):
             if rec.true_heading_deg is not None:
@@ -64,7 +81,8 @@ class HeadingOp(NmeaPortOperator):
         if heading is None:
             return
         self.publish("heading", Heading(boat=self.boat, t=self.now(), heading_deg=heading % 360.0,
-                                        rate_dps=self.rate_dps, true=true))
+                                        rate_dps=self.rate_dps, true=true,
+                                        water_speed_mps=self.water_speed_mps))
 
 
 OPERATOR = HeadingOp

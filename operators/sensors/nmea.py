@@ -18,6 +18,7 @@ Units: degrees, metres, seconds, m/s; ``tod_s`` is UTC seconds of the day,
 from __future__ import annotations
 
 import datetime as _dt
+import math
 import re
 from typing import Optional, Union
 
@@ -49,6 +50,7 @@ class Sentence(msgspec.Struct, frozen=True):
     talker: str
     kind: str
     fields: tuple[str, ...]
+    encapsulated: bool = False  # '!' sentence (AIS VDM/VDO): six-bit payload, not decoded
 
     @property
     def address(self) -> str:
@@ -71,7 +73,7 @@ def nmea_checksum(body: bytes) -> int:
 #: Bytes of a sentence's text (CR and LF end a line and never reach a line).
 _PRINTABLE = bytes(range(32, 127))
 #: Where a line ends or a sentence starts.
-_DELIMITER = re.compile(rb"[\r\n$]")
+_DELIMITER = re.compile(rb"[\r\n$!]")
 
 
 def _is_printable(line: bytes) -> bool:
@@ -114,10 +116,10 @@ class NmeaFramer:
             at = m.start()
             if at > start:
                 self._add(data, start, at)
-            if data[at] == 36:  # '$' starts a sentence, whatever came before
+            if data[at] in (36, 33):  # '$' or '!' starts a sentence, whatever came before
                 if self._buf or self._overflow:
                     self._end_line(out)
-                self._buf.append(36)
+                self._buf.append(data[at])
             else:
                 self._end_line(out)
             start = at + 1
@@ -150,7 +152,7 @@ class NmeaFramer:
             out.append(s)
 
     def _frame(self, line: bytes) -> Optional[Sentence]:
-        if line[0] != 36:
+        if line[0] not in (36, 33):
             if line.strip():
                 self.dropped["junk"] += 1
             return None
@@ -178,14 +180,14 @@ class NmeaFramer:
         if not (2 <= len(address) <= 10 and address.isalnum() and address.upper() == address):
             self.dropped["malformed"] += 1
             return None
-        if address[0] == "P":
+        if address[0] == "P" and line[0] == 36:
             talker, kind = "P", address[1:]
         elif len(address) == 5:
             talker, kind = address[:2], address[2:]
         else:
             self.dropped["malformed"] += 1
             return None
-        return Sentence(talker, kind, tuple(parts[1:]))
+        return Sentence(talker, kind, tuple(parts[1:]), encapsulated=line[0] == 33)
 
 
 # ------------------------------------------------------------------ fields
@@ -307,6 +309,7 @@ class Rmc(Record, frozen=True):
     day: Optional[int]  # days since 1970-01-01
     magvar_deg: Optional[float]  # + east
     faa_mode: str
+    nav_status: str = ""  # NMEA 4.1 navigational status (S safe, C caution, U unsafe, V not given)
 
 
 class Gll(Record, frozen=True):
@@ -329,6 +332,64 @@ class Gsa(Record, frozen=True):
     pdop: Optional[float]
     hdop: Optional[float]
     vdop: Optional[float]
+
+
+class Gns(Record, frozen=True):
+    """GNSS fix data: ``modes`` has one FAA mode letter per constellation
+    (GPS, GLONASS, Galileo, BeiDou, QZSS, NavIC)."""
+
+    tod_s: Optional[float]
+    lat_deg: Optional[float]
+    lon_deg: Optional[float]
+    modes: str
+    sats: Optional[int]
+    hdop: Optional[float]
+    alt_m: Optional[float]
+    geoid_sep_m: Optional[float]
+    nav_status: str = ""
+
+
+class Gst(Record, frozen=True):
+    """Pseudorange noise statistics: 1-sigma errors of the fix of ``tod_s`` (m)."""
+
+    tod_s: Optional[float]
+    rms_m: Optional[float]
+    lat_err_m: Optional[float]
+    lon_err_m: Optional[float]
+    alt_err_m: Optional[float]
+
+
+class Pgrme(Record, frozen=True):
+    """Garmin's estimated position errors (m): horizontal, vertical, spherical."""
+
+    hpe_m: Optional[float]
+    vpe_m: Optional[float]
+    epe_m: Optional[float]
+
+
+class Ths(Record, frozen=True):
+    """True heading with its mode (A autonomous, E estimated, M manual, S simulator, V invalid)."""
+
+    heading_deg: Optional[float]
+    mode: str
+
+
+class Pashr(Record, frozen=True):
+    """Attitude from an INS ($PASHR): heading (true when ``true``), roll and pitch (deg)."""
+
+    tod_s: Optional[float]
+    heading_deg: Optional[float]
+    true: bool
+    roll_deg: Optional[float]
+    pitch_deg: Optional[float]
+
+
+class Vhw(Record, frozen=True):
+    """Water speed and heading: ``speed_mps`` is speed through the water."""
+
+    heading_true_deg: Optional[float]
+    heading_mag_deg: Optional[float]
+    speed_mps: Optional[float]
 
 
 class Zda(Record, frozen=True):
@@ -378,7 +439,8 @@ class Mtw(Record, frozen=True):
     temp_c: Optional[float]
 
 
-AnyRecord = Union[Gga, Rmc, Gll, Vtg, Gsa, Zda, Hdt, Hdm, Hdg, Rot, Dbt, Dpt, Mtw]
+AnyRecord = Union[Gga, Rmc, Gll, Vtg, Gsa, Gns, Gst, Pgrme, Zda, Hdt, Hdm, Hdg, Ths, Pashr, Vhw,
+                  Rot, Dbt, Dpt, Mtw]
 
 
 def _valid(flag: str) -> bool:
@@ -405,7 +467,7 @@ def _rmc(f, t):
                speed_mps=None if kn is None else kn * KNOT_MPS,
                course_deg=parse_float(_f(f, 7)), day=parse_date(_f(f, 8)),
                magvar_deg=_signed(parse_float(_f(f, 9)), _f(f, 10), "W"),
-               faa_mode=_f(f, 11))
+               faa_mode=_f(f, 11), nav_status=_f(f, 12))
 
 
 def _gll(f, t):
@@ -435,6 +497,39 @@ def _gsa(f, t):
                hdop=parse_float(_f(f, 15)), vdop=parse_float(_f(f, 16)))
 
 
+def _gns(f, t):
+    modes = _f(f, 5)
+    if not modes.isalpha() and modes != "":
+        raise NmeaError(f"bad GNS mode {modes!r}")
+    return Gns(talker=t, tod_s=parse_tod(_f(f, 0)),
+               lat_deg=parse_latlon(_f(f, 1), _f(f, 2), True),
+               lon_deg=parse_latlon(_f(f, 3), _f(f, 4), False),
+               modes=modes, sats=parse_int(_f(f, 6)), hdop=parse_float(_f(f, 7)),
+               alt_m=parse_float(_f(f, 8)), geoid_sep_m=parse_float(_f(f, 9)),
+               nav_status=_f(f, 12))
+
+
+def _gst(f, t):
+    return Gst(talker=t, tod_s=parse_tod(_f(f, 0)), rms_m=parse_float(_f(f, 1)),
+               lat_err_m=parse_float(_f(f, 5)), lon_err_m=parse_float(_f(f, 6)),
+               alt_err_m=parse_float(_f(f, 7)))
+
+
+def _vhw(f, t):
+    kn, kmh = parse_float(_f(f, 4)), parse_float(_f(f, 6))
+    speed = kn * KNOT_MPS if kn is not None else (kmh * KMH_MPS if kmh is not None else None)
+    return Vhw(talker=t, heading_true_deg=parse_float(_f(f, 0)),
+               heading_mag_deg=parse_float(_f(f, 2)), speed_mps=speed)
+
+
+def _pashr(f, t):
+    if _f(f, 2) not in ("T", ""):
+        raise NmeaError(f"bad PASHR heading flag {_f(f, 2)!r}")
+    return Pashr(talker=t, tod_s=parse_tod(_f(f, 0)), heading_deg=parse_float(_f(f, 1)),
+                 true=_f(f, 2) == "T", roll_deg=parse_float(_f(f, 3)),
+                 pitch_deg=parse_float(_f(f, 4)))
+
+
 def _zda(f, t):
     d, m, y = parse_int(_f(f, 1)), parse_int(_f(f, 2)), parse_int(_f(f, 3))
     day = _days(y, m, d) if None not in (d, m, y) else None
@@ -459,6 +554,10 @@ _PARSERS = {
     "VTG": _vtg,
     "GSA": _gsa,
     "ZDA": _zda,
+    "GNS": _gns,
+    "GST": _gst,
+    "VHW": _vhw,
+    "THS": lambda f, t: Ths(talker=t, heading_deg=parse_float(_f(f, 0)), mode=_f(f, 1)),
     "HDT": lambda f, t: Hdt(talker=t, heading_deg=parse_float(_f(f, 0))),
     "HDM": lambda f, t: Hdm(talker=t, heading_deg=parse_float(_f(f, 0))),
     "HDG": _hdg,
@@ -470,6 +569,14 @@ _PARSERS = {
 }
 
 
+#: Third-party proprietary sentences decoded here (Oboat's own are in proprietary.py).
+_PROPRIETARY_PARSERS = {
+    "GRME": lambda f, t: Pgrme(talker=t, hpe_m=parse_float(_f(f, 0)), vpe_m=parse_float(_f(f, 2)),
+                               epe_m=parse_float(_f(f, 4))),
+    "ASHR": _pashr,
+}
+
+
 def decode_sentence(s: Sentence) -> Optional[AnyRecord]:
     """Decode a standard sentence into its record; ``None`` for unknown types.
 
@@ -478,9 +585,9 @@ def decode_sentence(s: Sentence) -> Optional[AnyRecord]:
     NmeaError
         When a known sentence has a field that cannot be decoded.
     """
-    if s.talker == "P":
+    if s.encapsulated:
         return None
-    parse = _PARSERS.get(s.kind)
+    parse = (_PROPRIETARY_PARSERS if s.talker == "P" else _PARSERS).get(s.kind)
     return None if parse is None else parse(s.fields, s.talker)
 
 
@@ -489,13 +596,18 @@ class NmeaDecoder:
     :class:`Sentence` when ``keep_proprietary``).
 
     ``dropped`` counts framing drops and ``malformed`` fields; ``unknown``
-    counts sentence types skipped (normal traffic, not an error).
+    counts sentence types skipped (normal traffic, not an error); ``ais``
+    counts AIS sentences (``!AIVDM``/``!AIVDO``, passed over: a boat's AIS
+    traffic, not its own fix); ``sentences`` counts accepted sentences by
+    address.
     """
 
     def __init__(self, max_line_bytes: int = MAX_LINE_BYTES, keep_proprietary: bool = True):
         self.framer = NmeaFramer(max_line_bytes)
         self.keep_proprietary = keep_proprietary
         self.unknown = 0
+        self.ais = 0
+        self.sentences: dict[str, int] = {}
 
     @property
     def dropped(self) -> dict[str, int]:
@@ -504,6 +616,14 @@ class NmeaDecoder:
     def feed(self, data: bytes) -> list[Union[AnyRecord, Sentence]]:
         out: list = []
         for s in self.framer.feed(data):
+            address = ("!" if s.encapsulated else "") + s.address
+            self.sentences[address] = self.sentences.get(address, 0) + 1
+            if s.encapsulated:
+                if s.kind in ("VDM", "VDO"):
+                    self.ais += 1
+                else:
+                    self.unknown += 1
+                continue
             try:
                 rec = decode_sentence(s)
             except NmeaError:
@@ -520,12 +640,27 @@ class NmeaDecoder:
 
 # -------------------------------------------------------------- fix merger
 
+#: GGA quality -> what it says. 1..5 fix, 6 dead reckoning, 7 manual input,
+#: 8 simulator; 0 no fix; anything else unknown (never navigable).
+_GGA_DEAD_RECKONING, _GGA_MANUAL, _GGA_SIMULATOR = 6, 7, 8
+#: FAA mode letter -> GGA-like quality (NMEA 2.3+: A autonomous, D differential,
+#: P precise, R RTK fixed, F RTK float, E estimated, M manual, S simulator).
+_FAA_QUALITY = {"A": 1, "D": 2, "P": 3, "R": 4, "F": 5, "E": 6, "M": 7, "S": 8}
+#: HDOP values outside this range are receivers' "unknown" (99.0, 99.99, 0).
+HDOP_RANGE = (0.01, 89.99)
+#: Which position wins when the sentences of one time disagree (lower first).
+POSITION_PRIORITY = {"Gga": 0, "Gns": 1, "Rmc": 2, "Gll": 3}
+
 
 class Epoch(msgspec.Struct, kw_only=True):
     """Everything one receiver epoch said about the fix.
 
     ``mode`` follows gpsd (1 no fix, 2 2D, 3 3D); ``lat_deg``/``lon_deg`` are
     None without a fix; ``utc_s`` is None until a date is known (RMC/ZDA).
+    ``navigable`` is False for simulator or manual-input fixes and for an
+    unknown GGA quality; ``dead_reckoning`` flags estimated fixes; ``herr_m``
+    is the receiver's horizontal error estimate (GST, PGRME); ``conflict_m``
+    is the spread of the positions sent for this time (m, 0 when one).
     """
 
     tod_s: Optional[float] = None
@@ -541,145 +676,288 @@ class Epoch(msgspec.Struct, kw_only=True):
     alt_m: Optional[float] = None
     faa_mode: str = ""
     kinds: list[str] = []
+    navigable: bool = False
+    dead_reckoning: bool = False
+    herr_m: Optional[float] = None
+    conflict_m: float = 0.0
 
 
-_FIX_KINDS = (Gga, Rmc, Gll, Vtg, Gsa, Zda)
+_FIX_KINDS = (Gga, Rmc, Gll, Vtg, Gsa, Gns, Gst, Pgrme, Zda)
+
+
+def valid_hdop(hdop: Optional[float]) -> Optional[float]:
+    """HDOP, or None when outside :data:`HDOP_RANGE` (the receivers' "unknown")."""
+    if hdop is None or not HDOP_RANGE[0] <= hdop <= HDOP_RANGE[1]:
+        return None
+    return hdop
+
+
+def _spread_m(points: list[tuple[float, float]]) -> float:
+    """Largest distance (m, equirectangular) between any two of ``points`` (lat, lon deg)."""
+    out = 0.0
+    for i, (la1, lo1) in enumerate(points):
+        for la2, lo2 in points[i + 1:]:
+            k = math.cos(math.radians((la1 + la2) / 2.0))
+            d_lon = (lo2 - lo1 + 180.0) % 360.0 - 180.0
+            out = max(out, 111_320.0 * math.hypot(la2 - la1, d_lon * k))
+    return out
+
+
+class _Evidence:
+    """What the sentences of one epoch say, gathered before they decide together."""
+
+    def __init__(self):
+        self.says_fix = False      # a sentence positively reports a fix
+        self.says_no_fix = False   # a status field says invalid / no fix
+        self.gga_quality: Optional[int] = None    # the first GGA's, when it had one
+        self.letter_quality: Optional[int] = None  # from the first FAA mode letter
+        self.dead_reckoning = False
+        self.not_navigable = False
+        self.positions: list[tuple[int, float, float]] = []  # (priority, lat, lon)
+        self.alt_m: Optional[float] = None
+        self.gsa_mode: Optional[int] = None
+        self.sats: Optional[int] = None
+        self.gns_sats: Optional[int] = None
+
+    def quality_says(self, q: int) -> None:
+        if q == _GGA_DEAD_RECKONING:
+            self.dead_reckoning = True
+        elif q > 5:
+            self.not_navigable = True  # manual, simulator or an unknown quality
+
+    def mode_letter(self, letter: str) -> bool:
+        """An FAA mode letter; False when it says "not valid"."""
+        if letter == "N":
+            return False
+        if letter in _FAA_QUALITY:
+            q = _FAA_QUALITY[letter]
+            self.quality_says(q)
+            if self.letter_quality is None:
+                self.letter_quality = q
+        return True
+
+    @property
+    def quality(self) -> int:
+        for q in (self.gga_quality, self.letter_quality):
+            if q is not None:
+                return q
+        return 1
+
+
+def judge_epoch(recs: list, prev_mode: int, conflict_m: float = 1.0) -> Epoch:
+    """Decide the fix of one epoch from all of its sentences together.
+
+    Rules (docs/sensors.md "Fix rules"): a fix needs one sentence reporting
+    it (GGA quality 1-8 with 3+ satellites or no count, RMC/GLL status A
+    with a mode letter other than N, GNS with a constellation not N, GSA
+    mode 2/3) and no status saying the contrary (GGA quality 0, RMC/GLL V
+    or mode N, GNS all N, GSA mode 1 on every GSA). A GGA with fewer than 3
+    satellites is a fix only when another sentence of the epoch reports one.
+    Quality/mode 6 / E flags dead reckoning; 7 / M (manual), 8 / S
+    (simulator) and unknown qualities are never navigable. Mode 3 when a
+    GSA says 3, or an altitude came with 4+ satellites (or no count); else 2;
+    an epoch with neither GSA nor altitude-bearing sentence keeps the
+    previous epoch's 2D/3D. Position: from the sentence first in
+    :data:`POSITION_PRIORITY` (GGA, GNS, RMC, GLL), the earliest of its kind.
+    """
+    ev = _Evidence()
+    e = Epoch()
+    herr = None
+    gsa_modes: list[int] = []
+    for rec in recs:
+        kind = type(rec).__name__
+        e.kinds.append(kind.upper())
+        if e.tod_s is None and getattr(rec, "tod_s", None) is not None and kind != "Gst":
+            e.tod_s = rec.tod_s
+        if isinstance(rec, Gga):
+            if rec.quality == 0:
+                ev.says_no_fix = True
+                continue
+            ev.quality_says(rec.quality)
+            if ev.gga_quality is None:
+                ev.gga_quality = rec.quality
+            if rec.sats is not None:
+                ev.sats = rec.sats if ev.sats is None else max(ev.sats, rec.sats)
+            if rec.sats is not None and rec.sats < 3:
+                ev.few_sats = True
+            else:
+                ev.says_fix = True
+            if rec.lat_deg is not None and rec.lon_deg is not None:
+                ev.positions.append((POSITION_PRIORITY["Gga"], rec.lat_deg, rec.lon_deg))
+            if rec.alt_m is not None and ev.alt_m is None:
+                ev.alt_m = rec.alt_m
+            e.hdop = valid_hdop(rec.hdop) or e.hdop
+        elif isinstance(rec, Gns):
+            letters = [c for c in rec.modes if c != "N"]
+            if not letters:
+                ev.says_no_fix = True
+                continue
+            for c in letters:
+                ev.mode_letter(c)
+            ev.says_fix = True
+            if rec.sats is not None:
+                ev.gns_sats = rec.sats
+            if rec.lat_deg is not None and rec.lon_deg is not None:
+                ev.positions.append((POSITION_PRIORITY["Gns"], rec.lat_deg, rec.lon_deg))
+            if rec.alt_m is not None and ev.alt_m is None:
+                ev.alt_m = rec.alt_m
+            e.hdop = valid_hdop(rec.hdop) or e.hdop
+        elif isinstance(rec, (Rmc, Gll)):
+            if not rec.valid or not ev.mode_letter(rec.faa_mode):
+                ev.says_no_fix = True
+                continue
+            ev.says_fix = True
+            e.faa_mode = rec.faa_mode or e.faa_mode
+            if rec.lat_deg is not None and rec.lon_deg is not None:
+                ev.positions.append((POSITION_PRIORITY[kind], rec.lat_deg, rec.lon_deg))
+            if isinstance(rec, Rmc):
+                e.speed_mps = rec.speed_mps if rec.speed_mps is not None else e.speed_mps
+                e.course_deg = rec.course_deg if rec.course_deg is not None else e.course_deg
+        elif isinstance(rec, Vtg):
+            if rec.faa_mode in ("N", "E"):
+                continue  # not valid, or a dead-reckoning estimate of the track
+            e.speed_mps = rec.speed_mps if rec.speed_mps is not None else e.speed_mps
+            e.course_deg = rec.course_deg if rec.course_deg is not None else e.course_deg
+        elif isinstance(rec, Gsa):
+            if rec.mode is not None:
+                gsa_modes.append(rec.mode)
+            e.hdop = valid_hdop(rec.hdop) or e.hdop
+        elif isinstance(rec, Gst):
+            if rec.lat_err_m is not None and rec.lon_err_m is not None:
+                herr = (rec.lat_err_m ** 2 + rec.lon_err_m ** 2) ** 0.5
+        elif isinstance(rec, Pgrme):
+            if rec.hpe_m is not None:
+                herr = rec.hpe_m
+    if gsa_modes:
+        ev.gsa_mode = max(gsa_modes)
+        if ev.gsa_mode >= 2:
+            ev.says_fix = True
+        else:
+            ev.says_no_fix = True
+    fix = ev.says_fix and not ev.says_no_fix and bool(ev.positions)
+    if not fix:
+        e.mode = 1
+        return e
+    sats = ev.gns_sats if ev.gns_sats is not None else ev.sats
+    if ev.gsa_mode == 3 or (ev.alt_m is not None and (sats is None or sats >= 4)):
+        e.mode = 3
+    elif ev.gsa_mode == 2 or ev.alt_m is not None:
+        e.mode = 2
+    else:
+        e.mode = prev_mode if prev_mode >= 2 else 2
+    best = min(ev.positions, key=lambda p: p[0])
+    e.lat_deg, e.lon_deg = best[1], best[2]
+    spread = _spread_m([(la, lo) for _, la, lo in ev.positions])
+    e.conflict_m = spread if spread > conflict_m else 0.0
+    e.sats = sats
+    e.alt_m = ev.alt_m if e.mode == 3 else None
+    e.fix_quality = ev.quality
+    e.dead_reckoning = ev.dead_reckoning
+    e.navigable = not ev.not_navigable
+    e.herr_m = herr
+    return e
 
 
 class FixMerger:
-    """Merge the GGA/RMC/GLL/VTG/GSA/ZDA of one epoch into an :class:`Epoch`.
+    """Assemble receiver epochs by UTC time of day and judge each one whole.
 
-    An epoch is the run of sentences sharing one UTC time of day (sentences
-    without a time, VTG and GSA, join the current epoch). It is emitted as
-    soon as the sentence type that ended the previous epoch arrives (the
-    learned cycle ender, as gpsd does), or else when the time changes, or on
-    :meth:`flush`. Mode is gpsd's: GGA quality 0 -> 1, with altitude 3 else
-    2; GSA's mode field; a valid RMC/GLL keeps the previous epoch's 2D/3D
-    mode, else 2; an invalid RMC/GLL -> 1. The date comes from the latest
-    valid RMC or ZDA and rolls over at midnight.
+    Every sentence carrying a time of day (GGA, RMC, GLL, GNS, ZDA, GST)
+    belongs to the epoch of that time; sentences without one (VTG, GSA,
+    PGRME) join the open epoch. An epoch is emitted when the sentence type
+    that ended each of the last two epochs arrives (the learned cycle
+    ender), when a later time arrives, on :meth:`flush` (the line went
+    quiet, or the stream ended). A sentence for the time just emitted
+    reopens that epoch, and it is emitted again with the new data (counted
+    in ``amended``): a late RMC/VTG is never lost. ``conflicts`` counts
+    epochs whose positions disagreed by more than ``conflict_m`` metres.
     """
 
-    def __init__(self):
-        self._cur: Optional[Epoch] = None
+    def __init__(self, conflict_m: float = 1.0):
+        if not conflict_m > 0:
+            raise ValueError(f"conflict_m must be > 0, got {conflict_m}")
+        self.conflict_m = conflict_m
+        self.amended = 0
+        self.conflicts = 0
+        self._recs: list = []
+        self._tod: Optional[float] = None
         self._emitted = False
-        self._ender: Optional[str] = None
-        self._last_kind: Optional[str] = None
+        self._stale = False  # a record arrived after the open epoch was emitted
+        self._last_recs: list = []
+        self._last_tod: Optional[float] = None
+        self._enders: list[Optional[str]] = [None, None]
         self._prev_mode = 0
         self._day: Optional[int] = None
         self._day_tod_s = 0.0
 
     def add(self, rec) -> list[Epoch]:
-        """Merge one record; return the epochs it completed (0, 1 or 2)."""
+        """Merge one record; return the epochs it completed or amended (0, 1 or 2)."""
         if not isinstance(rec, _FIX_KINDS):
             return []
         out: list[Epoch] = []
-        tod = getattr(rec, "tod_s", None)
-        cur = self._cur
-        if cur is not None and tod is not None and cur.tod_s is not None and tod != cur.tod_s:
+        tod = None if isinstance(rec, Gst) else getattr(rec, "tod_s", None)
+        if tod is not None and self._tod is not None and tod != self._tod:
             self._close(out)
-            cur = None
-        if cur is None:
-            cur = self._cur = Epoch()
-            self._emitted = False
-        if tod is not None and cur.tod_s is None:
-            cur.tod_s = tod
-        kind = type(rec).__name__.upper()
-        self._merge(cur, rec)
-        cur.kinds.append(kind)
-        self._last_kind = kind
-        if not self._emitted and kind == self._ender:
-            out.append(self._finish(cur))
-            self._emitted = True
+        if tod is not None and not self._recs and tod == self._last_tod:
+            # late data for the epoch just closed: reopen it
+            self._recs, self._emitted = list(self._last_recs), True
+        if tod is not None and self._tod is None:
+            self._tod = tod
+        if isinstance(rec, (Rmc, Zda)) and (isinstance(rec, Zda) or rec.valid):
+            self._learn_day(rec.day, rec.tod_s)
+        self._recs.append(rec)
+        self._stale = self._emitted  # what was emitted lacks this record
+        kind = type(rec).__name__
+        if self._tod is not None and self._enders[0] == kind and self._enders[1] == kind:
+            self._emit(out)
         return out
 
     def flush(self) -> list[Epoch]:
-        """Close the current epoch (end of stream)."""
+        """Close the open epoch: the line went quiet, or the stream ended."""
         out: list[Epoch] = []
-        if self._cur is not None:
+        if self._recs:
             self._close(out)
         return out
 
     # ----------------------------------------------------------- internals
+    def _emit(self, out: list[Epoch]) -> None:
+        if self._emitted and not self._stale:
+            return
+        if self._stale:
+            self.amended += 1
+        out.append(self._judge())
+        self._emitted, self._stale = True, False
+
     def _close(self, out: list[Epoch]) -> None:
-        cur = self._cur
-        assert cur is not None
-        if not self._emitted:
-            out.append(self._finish(cur))
-        self._ender = self._last_kind
-        self._prev_mode = cur.mode
-        self._cur = None
+        self._emit(out)
+        self._enders = [self._enders[1], type(self._recs[-1]).__name__]
+        self._last_recs, self._last_tod = self._recs, self._tod
+        self._recs, self._tod, self._emitted, self._stale = [], None, False, False
 
-    def _finish(self, cur: Epoch) -> Epoch:
+    def _judge(self) -> Epoch:
+        e = judge_epoch(self._recs, self._prev_mode, self.conflict_m)
+        self._prev_mode = e.mode
+        if e.conflict_m > 0:
+            self.conflicts += 1
         day = self._day
-        if cur.mode >= 2 and day is not None and cur.tod_s is not None:
+        if e.mode >= 2 and day is not None and e.tod_s is not None:
             # A stored date followed by a much earlier time of day: midnight passed.
-            if cur.tod_s < self._day_tod_s - 43200.0:
+            if e.tod_s < self._day_tod_s - 43200.0:
                 day += 1
-            cur.utc_s = day * 86400.0 + cur.tod_s
-        return msgspec.structs.replace(cur, kinds=list(cur.kinds))
-
-    def _set_mode_from_status(self, cur: Epoch, valid: bool) -> None:
-        if not valid:
-            cur.mode = 1
-        elif cur.mode < 2:
-            cur.mode = self._prev_mode if self._prev_mode >= 2 else 2
-
-    def _set_pos(self, cur: Epoch, lat, lon) -> None:
-        if lat is not None and lon is not None:
-            cur.lat_deg, cur.lon_deg = lat, lon
+            e.utc_s = day * 86400.0 + e.tod_s
+        return e
 
     def _learn_day(self, day: Optional[int], tod: Optional[float]) -> None:
         if day is not None:
             self._day = day
             self._day_tod_s = tod if tod is not None else 0.0
 
-    def _merge(self, cur: Epoch, rec) -> None:
-        if isinstance(rec, Gga):
-            cur.fix_quality = rec.quality
-            if rec.quality == 0:
-                cur.mode = 1
-            else:
-                cur.mode = 3 if rec.alt_m is not None else 2
-                self._set_pos(cur, rec.lat_deg, rec.lon_deg)
-                cur.alt_m = rec.alt_m
-            cur.sats = rec.sats
-            if rec.hdop is not None:
-                cur.hdop = rec.hdop
-        elif isinstance(rec, Rmc):
-            self._set_mode_from_status(cur, rec.valid)
-            if rec.valid:
-                self._set_pos(cur, rec.lat_deg, rec.lon_deg)
-                self._learn_day(rec.day, rec.tod_s)
-                cur.speed_mps = rec.speed_mps
-                cur.course_deg = rec.course_deg
-                cur.faa_mode = rec.faa_mode or cur.faa_mode
-        elif isinstance(rec, Gll):
-            self._set_mode_from_status(cur, rec.valid)
-            if rec.valid:
-                self._set_pos(cur, rec.lat_deg, rec.lon_deg)
-                cur.faa_mode = rec.faa_mode or cur.faa_mode
-        elif isinstance(rec, Vtg):
-            if rec.speed_mps is not None:
-                cur.speed_mps = rec.speed_mps
-            if rec.course_deg is not None:
-                cur.course_deg = rec.course_deg
-        elif isinstance(rec, Gsa):
-            if rec.mode is not None:
-                cur.mode = rec.mode
-            if rec.hdop is not None:
-                cur.hdop = rec.hdop
-        elif isinstance(rec, Zda):
-            self._learn_day(rec.day, rec.tod_s)
-
 
 def epoch_to_fix(epoch: Epoch, boat: str, t: float) -> Optional[GpsFix]:
     """The ``GpsFix`` message of an epoch, or None when it has no position."""
     if epoch.mode < 2 or epoch.lat_deg is None or epoch.lon_deg is None:
         return None
-    quality = epoch.fix_quality
-    if not quality:
-        quality = 2 if epoch.faa_mode == "D" else 1
     return GpsFix(boat=boat, t=t, lat_deg=epoch.lat_deg, lon_deg=epoch.lon_deg,
-                  fix_quality=quality, mode=epoch.mode, hdop=epoch.hdop, sats=epoch.sats,
-                  speed_mps=epoch.speed_mps, course_deg=epoch.course_deg, alt_m=epoch.alt_m,
-                  utc_s=epoch.utc_s)
+                  fix_quality=epoch.fix_quality or 1, mode=epoch.mode, hdop=epoch.hdop,
+                  sats=epoch.sats, speed_mps=epoch.speed_mps, course_deg=epoch.course_deg,
+                  alt_m=epoch.alt_m, utc_s=epoch.utc_s, navigable=epoch.navigable,
+                  dead_reckoning=epoch.dead_reckoning, herr_m=epoch.herr_m)

@@ -20,11 +20,12 @@ from .serialport import open_serial, read_available
 
 #: Where the time of day sits in sentences that carry one (field index).
 _TOD_FIELD = {"GGA": 0, "RMC": 0, "GLL": 4, "ZDA": 0, "GST": 0, "GNS": 0}
+_PROPRIETARY_TOD_FIELD = {"OFSH": 0, "OECH": 0, "ASHR": 0}
 
 
 def _tod(s: Sentence) -> Optional[float]:
     if s.talker == "P":
-        i = 0 if s.kind in ("OFSH", "OECH") else None
+        i = _PROPRIETARY_TOD_FIELD.get(s.kind)
     else:
         i = _TOD_FIELD.get(s.kind)
     if i is None or i >= len(s.fields):
@@ -127,8 +128,12 @@ class NmeaPortOperator(Operator):
     def _replay(self) -> None:
         data = Path(self.params.replay).read_bytes()
         for delay_s, line in replay_schedule(data):
-            if delay_s > 0 and not self.sleep(delay_s / self.params.speed):
-                return
+            if delay_s > 0:
+                # A pause in the capture is the line going quiet between two cycles.
+                with self.lock:
+                    self.line_idle()
+                if not self.sleep(delay_s / self.params.speed):
+                    return
             if self.stopping:
                 return
             self._feed(line if line.endswith((b"\n", b"\r")) else line + b"\n")
@@ -158,6 +163,10 @@ class NmeaPortOperator(Operator):
                 continue
             if data:
                 self._feed(data)
+            else:
+                # A whole read timeout without a byte: the receiver's cycle has ended.
+                with self.lock:
+                    self.line_idle()
 
     def _close_port(self) -> None:
         with self.lock:
@@ -180,3 +189,7 @@ class NmeaPortOperator(Operator):
 
     def end_of_replay(self) -> None:
         """Called once when a replay file is exhausted."""
+
+    def line_idle(self) -> None:
+        """Called (under ``self.lock``) when the line has been quiet for a read
+        timeout, or a replay pauses: the device's cycle is over (hook; default nothing)."""

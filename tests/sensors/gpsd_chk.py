@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import calendar
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -19,6 +20,20 @@ TIME_FIELD = {"GGA": 0, "RMC": 0, "GLL": 4, "ZDA": 0, "GST": 0, "GBS": 0, "GNS":
 PROPRIETARY_TIME_FIELD = {"PGRMF": 3}
 
 DATA_DIR = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "nmea"
+FIELD_DIR = DATA_DIR.parent / "nmea-field"
+
+
+def require_shared(path: Path) -> Path:
+    """``path`` in ``../shared``: a missing file fails under CI (``CI=true``) and skips
+    only on a developer's bare checkout."""
+    import pytest
+
+    if not path.exists():
+        msg = f"{path} not found (the shared data directory is absent)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
 
 
 @dataclass
@@ -28,6 +43,8 @@ class RefEpoch:
     mode: int
     lat_deg: Optional[float]
     lon_deg: Optional[float]
+    speed_mps: Optional[float] = None
+    course_deg: Optional[float] = None
 
 
 def _tod_key(sentence: str) -> Optional[str]:
@@ -65,7 +82,8 @@ def read_reference(chk: Path) -> list[RefEpoch]:
             rep = json.loads(line)
             if rep.get("class") != "TPV" or rep.get("mode", 0) == 0 or key is None:
                 continue
-            ref = RefEpoch(key, _utc(rep.get("time")), rep["mode"], rep.get("lat"), rep.get("lon"))
+            ref = RefEpoch(key, _utc(rep.get("time")), rep["mode"], rep.get("lat"), rep.get("lon"),
+                           rep.get("speed"), rep.get("track"))
             if epochs and epochs[-1].key == key:
                 epochs[-1] = ref
             else:

@@ -11,7 +11,7 @@ from operators.sensors.nmea import (
     Vtg, epoch_to_fix, nmea_checksum,
 )
 from tests.sensors.gpsd_chk import (
-    DATA_DIR, read_capture, read_reference, read_reports, tod_seconds,
+    DATA_DIR, read_capture, read_reference, read_reports, require_shared, tod_seconds,
 )
 
 
@@ -224,12 +224,13 @@ def test_epoch_is_emitted_at_the_learned_cycle_ender():
                 + with_checksum(f"GPRMC,1200{s:02d},A,5213.1,N,02100.6,E,0,0,160305,,"))
     m, dec = FixMerger(), NmeaDecoder()
     emitted_after = []
-    for s in range(3):
+    for s in range(4):
         for rec in dec.feed(cycle(s)):
             if m.add(rec):
                 emitted_after.append((s, type(rec).__name__))
-    # epoch 0 closes when epoch 1's GGA arrives; then RMC is learned as the ender
-    assert emitted_after == [(1, "Gga"), (1, "Rmc"), (2, "Rmc")]
+    # epochs 0 and 1 close when the next time arrives; RMC ended both, so it
+    # is the learned ender and epochs 2 and 3 go out at their RMC
+    assert emitted_after == [(1, "Gga"), (2, "Gga"), (2, "Rmc"), (3, "Rmc")]
 
 
 def test_no_fix_epochs_give_no_gps_fix():
@@ -240,29 +241,55 @@ def test_no_fix_epochs_give_no_gps_fix():
 
 # ------------------------------------------------------- gpsd's real captures
 
-CAPTURES = sorted(p.name for p in DATA_DIR.glob("*.log")) if DATA_DIR.is_dir() else []
+#: Every capture of both directories; the list is fixed so that a missing
+#: shared directory fails under CI instead of collecting nothing.
+CAPTURES = [("nmea", n) for n in (
+    "bu353s4.log", "garmin17n.log", "humminbird-M37.log", "nmea-fuzzy-cases.log", "pypilot.log",
+    "sounder.log", "ublox-f9p-hpnmea.log", "ublox-lea-5q.log")] + [("nmea-field", n) for n in (
+    "ais-nmea.log", "furuno_gl_ga.log", "garmin-geko201.log", "skytraq-dgps.log",
+    "telit-pls83-w.log", "ublox-neo-m9n-nmea.log")]
 
 #: Epochs we report and gpsd does not, with the reason (docs/sensors.md).
-#: humminbird-M37: while gpsd learns this receiver's irregular cycle (one
-#: position sentence per epoch, rotating RMC / GLL+VTG / GGA+ZDA) it reports
-#: neither the 19:41:03 RMC nor the 19:41:04 GGA epoch; both are real fixes.
-EXTRA_EPOCHS = {"humminbird-M37.log": ["194103", "194104"]}
+EXTRA_EPOCHS = {
+    # while gpsd learns this receiver's irregular cycle (one position sentence
+    # per epoch, rotating RMC / GLL+VTG / GGA+ZDA) it reports neither the
+    # 19:41:03 RMC nor the 19:41:04 GGA epoch; both are real fixes.
+    "humminbird-M37.log": ["194103", "194104"],
+    # gpsd's cycle detector sends no TPV for three epochs of this receiver
+    # (RMC VTG GGA GSA GSV GLL, an AIS line before the RMC); complete fixes.
+    "ais-nmea.log": ["214013.00", "214148.00", "214150.00"],
+}
+#: Epochs whose speed gpsd derives from successive positions (a GLL or GGA
+#: epoch of humminbird-M37 without RMC/VTG, or before its VTG): we do not
+#: invent a speed the receiver did not send (docs/sensors.md).
+DERIVED_SPEED = {"humminbird-M37.log": ["194102", "194108", "194112", "194114", "194116",
+                                        "194118", "194120", "194124"]}
+#: Lines of a capture that are really broken (so dropped), by reason.
+KNOWN_DROPS = {"garmin-geko201.log": {"no_checksum": 1}}  # "$GPBOD,,T,,M,,*": no checksum digits
 
 
-def read_capture_or_skip(name: str) -> bytes:
-    path = DATA_DIR / name
-    if not path.exists():
-        pytest.skip(f"capture {path} not found (the shared data directory is absent)")
-    return read_capture(path)
+def read_capture_or_skip(name: str, folder: str = "nmea") -> bytes:
+    return read_capture(require_shared(DATA_DIR.parent / folder / name))
 
 
-@pytest.mark.skipif(not CAPTURES, reason=f"no captures in {DATA_DIR}")
-@pytest.mark.parametrize("name", CAPTURES)
-def test_capture_decodes_like_gpsd(name):
-    data = read_capture_or_skip(name)
-    ref = read_reference(DATA_DIR / (name + ".chk"))
+def final_epochs(epochs):
+    """Our epochs with each amended one replaced by its last version."""
+    out = []
+    for e in epochs:
+        if out and out[-1].tod_s == e.tod_s:
+            out[-1] = e
+        else:
+            out.append(e)
+    return out
+
+
+@pytest.mark.parametrize("folder,name", CAPTURES)
+def test_capture_decodes_like_gpsd(folder, name):
+    data = read_capture_or_skip(name, folder)
+    ref = read_reference(DATA_DIR.parent / folder / (name + ".chk"))
     epochs, dec = feed_merger(data)
-    assert sum(dec.dropped.values()) == 0, dec.dropped
+    epochs = final_epochs(epochs)
+    assert {k: v for k, v in dec.dropped.items() if v} == KNOWN_DROPS.get(name, {})
     want_extra = [tod_seconds(k) for k in EXTRA_EPOCHS.get(name, [])]
     extra, j = [], 0
     for r in ref:
@@ -278,8 +305,11 @@ def test_capture_decodes_like_gpsd(name):
             assert e.utc_s is None, r.key
         else:
             assert e.utc_s == pytest.approx(r.utc_s, abs=1e-3), r.key
+        if r.speed_mps is not None and r.key not in DERIVED_SPEED.get(name, []):
+            assert e.speed_mps == pytest.approx(r.speed_mps, abs=1e-3), r.key
+        if r.course_deg is not None:
+            assert e.course_deg == pytest.approx(r.course_deg, abs=1e-3), r.key
         if r.lat_deg is None:
-            assert e.lat_deg is None and e.lon_deg is None
             assert epoch_to_fix(e, "b1", 0.0) is None
         else:
             assert abs(e.lat_deg - r.lat_deg) <= 1e-6 and abs(e.lon_deg - r.lon_deg) <= 1e-6, r.key

@@ -422,6 +422,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, s")
     p.set_defaults(fn=cmd_replay)
 
+    from operators.sensors.decode import add_parser as add_decode_parser
+    add_decode_parser(sub)
+
     p = sub.add_parser("certs", help="make a CA and a TLS certificate per host")
     p.add_argument("hosts", nargs="*")
     p.add_argument("--dataflow", help="make one for every host of this dataflow")

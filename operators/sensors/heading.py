@@ -4,7 +4,7 @@ Inputs:  (none)
 Outputs: sensor/heading (Heading), one per heading sentence, with the latest
          rate of turn (ROT, deg/min -> deg/s) and speed through the water
          (VHW) when received. THS whose mode is not A (autonomous) or E
-         (estimated) is dropped and counted in ``counts["invalid"]``
+         (estimated) is dropped and counted in ``invalid``
 Parameters: HeadingParams (port URL or replay file, baud, speed factor,
             variation_deg to make magnetic headings true when the sentence lacks it)
 """
@@ -33,35 +33,39 @@ class HeadingParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"variation_deg must be within +-90, got {self.variation_deg}")
 
 
-class HeadingOp(NmeaPortOperator):
-    Params = HeadingParams
-    outputs = {"heading": Output("sensor/heading", Heading)}
+class HeadingReader:
+    """Heading sentences -> ``Heading`` messages (pure; the operator and ``oboat decode``).
 
-    def start(self) -> None:
+    ``variation_deg`` (+ east) makes HDM, and HDG without variation, true.
+    ``invalid`` counts THS not A/E and $PASHR without a true heading.
+    """
+
+    def __init__(self, variation_deg: Optional[float] = None):
+        self.variation_deg = variation_deg
         self.rate_dps: Optional[float] = None
         self.water_speed_mps: Optional[float] = None
-        super().start()
-        self.counts["invalid"] = 0
+        self.invalid = 0
 
-    def handle(self, rec) -> None:
-        var = self.params.variation_deg
+    def feed(self, rec, boat: str, t: float) -> Optional[Heading]:
+        """The Heading a record gives, or None (rate/speed records update the state)."""
+        var = self.variation_deg
         if isinstance(rec, Rot):
             self.rate_dps = rec.rate_dpm / 60.0 if rec.valid and rec.rate_dpm is not None else None
-            return
+            return None
         if isinstance(rec, Vhw):
             self.water_speed_mps = rec.speed_mps
-            return
+            return None
         if isinstance(rec, Hdt):
             heading, true = rec.heading_deg, True
         elif isinstance(rec, Ths):
             if rec.mode not in ("A", "E"):
-                self.counts["invalid"] += 1  # manual, simulator or not valid
-                return
+                self.invalid += 1  # manual, simulator or not valid
+                return None
             heading, true = rec.heading_deg, True
         elif isinstance(rec, Pashr):
             if not rec.true:
-                self.counts["invalid"] += 1
-                return
+                self.invalid += 1
+                return None
             heading, true = rec.heading_deg, True
         elif isinstance(rec, Hdg):
             if rec.true_heading_deg is not None:
@@ -71,18 +75,35 @@ class HeadingOp(NmeaPortOperator):
             elif rec.heading_deg is not None:
                 heading, true = rec.heading_deg + (rec.deviation_deg or 0.0), False
             else:
-                return
+                return None
         elif isinstance(rec, Hdm):
             if rec.heading_deg is None:
-                return
+                return None
             heading, true = (rec.heading_deg + var, True) if var is not None else (rec.heading_deg, False)
         else:
-            return
+            return None
         if heading is None:
-            return
-        self.publish("heading", Heading(boat=self.boat, t=self.now(), heading_deg=heading % 360.0,
-                                        rate_dps=self.rate_dps, true=true,
-                                        water_speed_mps=self.water_speed_mps))
+            return None
+        return Heading(boat=boat, t=t, heading_deg=heading % 360.0, rate_dps=self.rate_dps,
+                       true=true, water_speed_mps=self.water_speed_mps)
+
+
+class HeadingOp(NmeaPortOperator):
+    Params = HeadingParams
+    outputs = {"heading": Output("sensor/heading", Heading)}
+
+    def start(self) -> None:
+        self.reader = HeadingReader(self.params.variation_deg)
+        super().start()
+
+    @property
+    def invalid(self) -> int:
+        return self.reader.invalid
+
+    def handle(self, rec) -> None:
+        msg = self.reader.feed(rec, self.boat, self.now())
+        if msg is not None:
+            self.publish("heading", msg)
 
 
 OPERATOR = HeadingOp

@@ -26,38 +26,51 @@ class SonarParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
     baud: int = 4800
 
 
+class SonarReader:
+    """Sounder sentences -> ``Depth`` / ``FishEvent`` / ``EchoPing`` (pure; the
+    operator and ``oboat decode``)."""
+
+    def __init__(self):
+        self.water_temp_c: Optional[float] = None
+        self.seen_dpt = False
+
+    def feed(self, rec, boat: str, t: float):
+        """The message a record gives, or None."""
+        if isinstance(rec, Mtw):
+            self.water_temp_c = rec.temp_c
+        elif isinstance(rec, Dpt):
+            self.seen_dpt = True
+            return self._depth(rec.depth_m, boat, t)
+        elif isinstance(rec, Dbt) and not self.seen_dpt:
+            depth = rec.depth_m
+            if depth is None and rec.depth_ft is not None:
+                depth = rec.depth_ft * 0.3048
+            return self._depth(depth, boat, t)
+        elif isinstance(rec, FishMark):
+            return FishEvent(boat=boat, t=t, depth_m=rec.depth_m, strength_db=rec.strength_db,
+                             source="sonar")
+        elif isinstance(rec, Ping):
+            return EchoPing(boat=boat, t=t, bin_m=rec.bin_m, amplitude_db=rec.amplitude_db)
+        return None
+
+    def _depth(self, depth_m: Optional[float], boat: str, t: float) -> Optional[Depth]:
+        if depth_m is None or depth_m < 0:
+            return None  # no bottom lock
+        return Depth(boat=boat, t=t, depth_m=depth_m, water_temp_c=self.water_temp_c)
+
+
 class Sonar(NmeaPortOperator):
     Params = SonarParams
     outputs = {"sonar": Output("sensor/sonar", Union[Depth, FishEvent, EchoPing])}
 
     def start(self) -> None:
-        self.water_temp_c: Optional[float] = None
-        self.seen_dpt = False
+        self.reader = SonarReader()
         super().start()
 
     def handle(self, rec) -> None:
-        if isinstance(rec, Mtw):
-            self.water_temp_c = rec.temp_c
-        elif isinstance(rec, Dpt):
-            self.seen_dpt = True
-            self._depth(rec.depth_m)
-        elif isinstance(rec, Dbt) and not self.seen_dpt:
-            depth = rec.depth_m
-            if depth is None and rec.depth_ft is not None:
-                depth = rec.depth_ft * 0.3048
-            self._depth(depth)
-        elif isinstance(rec, FishMark):
-            self.publish("sonar", FishEvent(boat=self.boat, t=self.now(), depth_m=rec.depth_m,
-                                            strength_db=rec.strength_db, source="sonar"))
-        elif isinstance(rec, Ping):
-            self.publish("sonar", EchoPing(boat=self.boat, t=self.now(), bin_m=rec.bin_m,
-                                           amplitude_db=rec.amplitude_db))
-
-    def _depth(self, depth_m: Optional[float]) -> None:
-        if depth_m is None or depth_m < 0:
-            return  # no bottom lock
-        self.publish("sonar", Depth(boat=self.boat, t=self.now(), depth_m=depth_m,
-                                    water_temp_c=self.water_temp_c))
+        msg = self.reader.feed(rec, self.boat, self.now())
+        if msg is not None:
+            self.publish("sonar", msg)
 
 
 OPERATOR = Sonar

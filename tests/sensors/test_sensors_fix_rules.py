@@ -178,7 +178,7 @@ def test_heading_from_ths_and_pashr_and_water_speed_from_vhw(tmp_path):
         h.stop()
     assert [g.heading_deg for g in got] == [123.4, 271.5] and all(g.true for g in got)
     assert got[0].water_speed_mps == pytest.approx(4.0 * 1852 / 3600)
-    assert h.op.counts["invalid"] == 2
+    assert h.op.invalid == 2
 
 
 def test_pilot_navigates_only_on_navigable_fixes():

@@ -1,0 +1,232 @@
+"""``oboat decode FILE|PORT-URL``: what the drivers would publish, one message a line.
+
+For checking a new receiver: every NMEA sentence goes through the same code
+as the gps, heading and sonar drivers (framer, decoder, fix merger, heading
+and sonar readers), and each message they would publish is printed, as one
+JSON object a line with ``--json`` (``{"class": "GpsFix", ...}``, like
+``gpspipe -w``). ``--summary`` prints the sentence counts and the drops by
+reason at the end.
+
+``t`` of a message is the receiver's latest UTC (s) — 0 until a dated fix —
+since a capture has no mission clock.
+
+:class:`NmeaSession` is pure (bytes in, messages out); :func:`run` does the
+file/port I/O for the CLI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Iterable, Optional
+
+import msgspec
+
+from .heading import HeadingReader
+from .nmea import FixMerger, NmeaDecoder, NmeaError, Sentence, epoch_to_fix
+from .proprietary import decode_proprietary
+from .sonar import SonarReader
+
+
+class DecodeError(Exception):
+    """Input that cannot be decoded at all (the CLI prints it on one line)."""
+
+
+class NmeaSession:
+    """NMEA bytes -> the messages the gps, heading and sonar drivers would publish.
+
+    Parameters
+    ----------
+    boat : str
+        Boat name written into the messages.
+    variation_deg : float, optional
+        Magnetic variation (+ east) for HDM/HDG without one, as the heading driver's.
+    """
+
+    def __init__(self, boat: str = "decode", variation_deg: Optional[float] = None):
+        self.boat = boat
+        self.decoder = NmeaDecoder()
+        self.merger = FixMerger()
+        self.heading = HeadingReader(variation_deg)
+        self.sonar = SonarReader()
+        self.utc_s = 0.0
+        self.no_fix = 0
+        self.proprietary_malformed = 0
+        self.published: dict[str, int] = {}
+
+    def feed(self, data: bytes) -> list:
+        out: list = []
+        for rec in self.decoder.feed(data):
+            if isinstance(rec, Sentence):
+                try:
+                    rec = decode_proprietary(rec)
+                except (NmeaError, ValueError):
+                    self.proprietary_malformed += 1
+                    continue
+                if rec is None:
+                    continue
+            self._epochs(self.merger.add(rec), out)
+            for reader in (self.heading, self.sonar):
+                msg = reader.feed(rec, self.boat, self.utc_s)
+                if msg is not None:
+                    out.append(msg)
+        return self._count(out)
+
+    def flush(self) -> list:
+        """End of input (or the line went quiet): the open epoch."""
+        out: list = []
+        self._epochs(self.merger.flush(), out)
+        return self._count(out)
+
+    def _epochs(self, epochs, out: list) -> None:
+        for e in epochs:
+            if e.utc_s is not None:
+                self.utc_s = e.utc_s
+            fix = epoch_to_fix(e, self.boat, self.utc_s)
+            if fix is None:
+                self.no_fix += 1
+            else:
+                out.append(fix)
+
+    def _count(self, msgs: list) -> list:
+        for m in msgs:
+            name = type(m).__name__
+            self.published[name] = self.published.get(name, 0) + 1
+        return msgs
+
+    def summary(self) -> dict:
+        """Sentence counts by address, drops by reason, and what was published."""
+        d = self.decoder
+        drops = {k: v for k, v in d.dropped.items() if v}
+        for name, n in (("proprietary_malformed", self.proprietary_malformed),
+                        ("heading_invalid", self.heading.invalid)):
+            if n:
+                drops[name] = n
+        return {"class": "SUMMARY", "sentences": dict(sorted(d.sentences.items())),
+                "dropped": drops, "unknown": d.unknown, "ais": d.ais,
+                "epochs_without_fix": self.no_fix, "amended_epochs": self.merger.amended,
+                "position_conflicts": self.merger.conflicts, "published": self.published}
+
+
+# ---------------------------------------------------------------------- CLI
+
+
+def _fields(msg) -> dict:
+    fields = msgspec.to_builtins(msg)
+    fields.pop("type", None)  # the message tag: the class says it
+    return fields
+
+
+def to_json(msg) -> bytes:
+    """One message as a JSON object with its class first."""
+    return msgspec.json.encode({"class": type(msg).__name__, **_fields(msg)})
+
+
+def to_text(msg) -> str:
+    fields = _fields(msg)
+    fields.pop("boat", None)
+    parts = []
+    for k, v in fields.items():
+        if v is None or v == [] or v == "":
+            continue
+        if isinstance(v, list) and len(v) > 6:
+            v = f"[{len(v)} values]"
+        elif isinstance(v, float):
+            v = repr(round(v, 7))
+        parts.append(f"{k}={v}")
+    return f"{type(msg).__name__} " + " ".join(parts)
+
+
+def is_port_url(source: str) -> bool:
+    return "://" in source or source.startswith("/dev/")
+
+
+def file_chunks(path: Path) -> Iterable[bytes]:
+    """A capture's bytes without ``#`` comment lines (gpsd's headers)."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise DecodeError(f"cannot read {path}: {exc.strerror or exc}") from None
+    yield b"".join(ln for ln in data.splitlines(keepends=True) if not ln.startswith(b"#"))
+
+
+def port_chunks(url: str, baud: int, duration_s: float, on_idle: Callable[[], None]):
+    """Bytes from a serial URL until ``duration_s`` (wall) passes (0: until interrupted)."""
+    from .serialport import open_serial, read_available
+
+    try:
+        port = open_serial(url, baud, 0.1)
+    except Exception as exc:  # noqa: BLE001 - serial raises many types
+        raise DecodeError(f"cannot open {url}: {exc}") from None
+    end = time.monotonic() + duration_s if duration_s > 0 else float("inf")
+    try:
+        while time.monotonic() < end:
+            try:
+                data = read_available(port)
+            except Exception as exc:  # noqa: BLE001 - link lost
+                raise DecodeError(f"{url}: {exc}") from None
+            if data:
+                yield data
+            else:
+                on_idle()  # the line went quiet: the receiver's cycle is over
+    finally:
+        port.close()
+
+
+def run(args: argparse.Namespace, out=None) -> int:
+    out = out or sys.stdout
+    session = NmeaSession(variation_deg=args.variation_deg)
+
+    def emit(msgs) -> None:
+        for m in msgs:
+            out.write((to_json(m).decode() if args.json else to_text(m)) + "\n")
+        out.flush()
+
+    source = args.source
+    if is_port_url(source):
+        chunks = port_chunks(source, args.baud, args.duration, lambda: emit(session.flush()))
+    else:
+        chunks = file_chunks(Path(source))
+    for chunk in chunks:
+        emit(session.feed(chunk))
+    emit(session.flush())
+    summary = session.summary()
+    if args.summary:
+        out.write(msgspec.json.encode(summary).decode() + "\n")
+    if not is_port_url(source) and not summary["sentences"]:
+        raise DecodeError(f"{source}: no NMEA sentence found "
+                          f"(dropped: {summary['dropped'] or 'nothing'})")
+    return 0
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    try:
+        return run(args)
+    except DecodeError as exc:
+        print(f"oboat decode: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        # the reader (| head) went away: stop quietly, as gpspipe does
+        sys.stdout = open(os.devnull, "w")
+        return 0
+
+
+def add_parser(sub) -> None:
+    """Register ``oboat decode`` on the CLI's subparsers."""
+    p = sub.add_parser("decode", help="print what the drivers would publish from a capture "
+                                      "file or a port URL")
+    p.add_argument("source", help="capture file, or a serial URL (/dev/ttyUSB0, socket://h:p)")
+    p.add_argument("--json", action="store_true", help="one JSON object a line")
+    p.add_argument("--summary", action="store_true",
+                   help="then sentence counts and drops by reason (JSON)")
+    p.add_argument("--baud", type=int, default=4800, help="serial speed of a port")
+    p.add_argument("--duration", type=float, default=0.0,
+                   help="stop reading a port after this many s (0: until Ctrl-C)")
+    p.add_argument("--variation-deg", type=float, default=None,
+                   help="magnetic variation, + east, for HDM/HDG that lack it")
+    p.set_defaults(fn=cmd_decode)

@@ -19,15 +19,18 @@ operators:
   # sensor rates are those of a low-cost boat (2 Hz GPS, 5 Hz compass, 2 Hz sounder), the
   # ground truth is kept once a second, and the hull is integrated in 0.1 s steps: what
   # lets 2 cores run the mission at 50x and more (docs/benchmarks-mission.md).
+  # The sounder is a Blue Robotics Ping2 (Ping1D binary protocol, 200-bin profiles):
+  # fish come from its profiles through the habitat operator's detector.
   world:    {run: operators.sim.world_op, on: shore,
-             with: {lake: demo, speedup: 60, echogram: false, gps_period_s: 0.5,
-                    heading_period_s: 0.2, sonar_period_s: 0.5, truth_period_s: 1.0,
-                    world: {battery_wh: 250, physics_dt_s: 0.1}}}
+             with: {lake: demo, speedup: 60, echogram: true, sonar_device: ping2,
+                    gps_period_s: 0.5, heading_period_s: 0.2, sonar_period_s: 0.5,
+                    truth_period_s: 1.0, world: {battery_wh: 250, physics_dt_s: 0.1}}}
 
   # Boat: drivers read the emulated devices through the same code as real serial ports.
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}
   heading:  {run: operators.sensors.heading,   on: boat-1, with: {port: "socket://127.0.0.1:5602"}}
-  sonar:    {run: operators.sensors.sonar,     on: boat-1, with: {port: "socket://127.0.0.1:5603"}}
+  sonar:    {run: operators.sensors.ping2,     on: boat-1,
+             with: {port: "socket://127.0.0.1:5603", transducer_depth_m: 0.1}}
   # ESC telemetry twice a second (the controller answers every command, 5 a second).
   motors:   {run: operators.sensors.thrusters, on: boat-1,
              with: {port: "socket://127.0.0.1:5604", status_period_s: 0.5}}
@@ -48,7 +51,10 @@ operators:
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10,
              with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
                     max_passes: 3}}
-  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
+  # Fish from the Ping2's pings; the simulated transducer rings down to 0.9 m, and its
+  # schools are up to 1.5 m thick: a 1 m blanking zone and a 4 m noise window.
+  habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10,
+             with: {detect_from_pings: true, detect: {blanking_m: 1.0, noise_window_m: 4.0}}}
 
   # Every sample is kept on the boat and on shore. The shore's store subscribes to the
   # mission's data only: the control loop's traffic (compass, thruster commands, ESC

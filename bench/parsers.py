@@ -1,4 +1,5 @@
-"""Throughput of the device parsers: NMEA (gpsd's real captures), EZO replies, Modbus frames.
+"""Throughput of the device parsers: NMEA (gpsd's real captures), EZO replies, Modbus frames,
+Ping1D profiles.
 
 Run: python3 bench/parsers.py
 """
@@ -13,7 +14,9 @@ from rich.table import Table
 
 from operators.sensors.ezo import EzoFramer
 from operators.sensors.modbus import parse_read_response, with_crc
+from operators.sensors import ping1d
 from operators.sensors.nmea import FixMerger, NmeaDecoder, NmeaFramer
+from operators.sensors.ping2 import Ping2Reader
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "nmea"
 
@@ -57,6 +60,15 @@ def main() -> None:
         for f in fs:
             parse_read_response(f, 1, 3, 2)
 
+    profile = ping1d.build_message(ping1d.PROFILE, distance=4200, confidence=100, scan_length=6000,
+                                   gain_setting=2, profile_data=bytes(range(200)))
+    pings = profile * 2000
+
+    def ping1d_parse(d):
+        p = Ping2Reader()
+        for m in ping1d.Ping1dFramer().feed(d):
+            p.feed(m, "b1", 0.0)
+
     rows = [
         ("NMEA framing + checksum", f"{len(caps)} captures x20", n_nmea, rate(frame, nmea, n_nmea)),
         ("NMEA framing + decoding", f"{len(caps)} captures x20", n_nmea, rate(decode, nmea, n_nmea)),
@@ -64,6 +76,8 @@ def main() -> None:
         ("EZO reply framing + parsing", "4 reply kinds", n_ezo, rate(ezo_parse, ezo, n_ezo)),
         ("Modbus read reply (CRC + parse)", "2-register replies", len(frames),
          rate(modbus, frames, len(frames))),
+        ("Ping1D framing + profile -> Depth/EchoPing", "236-byte profiles", 2000,
+         rate(ping1d_parse, pings, 2000)),
     ]
     t = Table(title="bench/parsers.py — lines (frames) per second, best of 3")
     for col in ("parser", "input", "lines", "lines/s"):

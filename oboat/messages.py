@@ -80,6 +80,7 @@ class Depth(Message, frozen=True):
 
     depth_m: float
     water_temp_c: Optional[float] = None
+    confidence_pct: Optional[float] = None  # the sounder's own confidence (Ping2), %
 
 
 class FishEvent(Message, frozen=True):

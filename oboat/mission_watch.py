@@ -66,6 +66,8 @@ class MissionWatch:
             s.declare_subscriber("oboat/*/sensor/water", self._cb(WaterSample, self._on_water)),
             s.declare_subscriber("oboat/*/sensor/sonar",
                                  self._cb(Depth | FishEvent, self._on_sonar)),
+            # fish the habitat operator detects from echogram pings (a Ping2 sends no fish)
+            s.declare_subscriber("oboat/*/habitat/fish", self._cb(FishEvent, self._on_sonar)),
         ]
 
     @staticmethod

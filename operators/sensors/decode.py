@@ -7,11 +7,17 @@ JSON object a line with ``--json`` (``{"class": "GpsFix", ...}``, like
 ``gpspipe -w``). ``--summary`` prints the sentence counts and the drops by
 reason at the end.
 
-``t`` of a message is the receiver's latest UTC (s) — 0 until a dated fix —
-since a capture has no mission clock.
+Three inputs: NMEA 0183 (text), Ping2 / Ping1D binary (a capture starting
+with ``BR``, or a port with ``--device ping2``: the Ping2 driver's reader),
+and Lowrance logs (``.sl2``, ``.sl3``, ``.slg``: operators.sensors.sl2). For
+the two echosounders the fish detector (operators.habitat.detect) runs over
+their pings and its fish are printed as ``FishEvent(source="echogram")``.
 
-:class:`NmeaSession` is pure (bytes in, messages out); :func:`run` does the
-file/port I/O for the CLI.
+``t`` of an NMEA message is the receiver's latest UTC (s) — 0 until a dated
+fix — since a capture has no mission clock; a Lowrance ping's is its log time.
+
+:class:`NmeaSession` and :class:`Ping1dSession` are pure (bytes in, messages
+out); :func:`run` does the file/port I/O for the CLI.
 """
 
 from __future__ import annotations
@@ -25,9 +31,16 @@ from typing import Callable, Iterable, Optional
 
 import msgspec
 
+from oboat.messages import EchoPing, FishEvent
+from operators.habitat.detect import FishDetector
+
+from . import ping1d
 from .heading import HeadingReader
 from .nmea import FixMerger, NmeaDecoder, NmeaError, Sentence, epoch_to_fix
+from .ping2 import Ping2Reader
 from .proprietary import decode_proprietary
+from .sl2 import SUFFIXES as SL2_SUFFIXES
+from .sl2 import Sl2Error, Sl2Log
 from .sonar import SonarReader
 
 
@@ -111,6 +124,61 @@ class NmeaSession:
                 "position_conflicts": self.merger.conflicts, "published": self.published}
 
 
+class Ping1dSession:
+    """Ping1D bytes -> what the Ping2 driver would publish (Depth, EchoPing)."""
+
+    def __init__(self, boat: str = "decode"):
+        self.boat = boat
+        self.framer = ping1d.Ping1dFramer()
+        self.reader = Ping2Reader()
+        self.messages: dict[str, int] = {}
+
+    def feed(self, data: bytes) -> list:
+        out: list = []
+        for m in self.framer.feed(data):
+            self.messages[m.name] = self.messages.get(m.name, 0) + 1
+            out += self.reader.feed(m, self.boat, 0.0)
+        return out
+
+    def flush(self) -> list:
+        return []
+
+    def summary(self) -> dict:
+        drops = {k: v for k, v in self.framer.dropped.items() if v}
+        drops.update({k: v for k, v in self.reader.counts.items() if v})
+        return {"class": "SUMMARY", "messages": dict(sorted(self.messages.items())),
+                "dropped": drops}
+
+
+class FishFinder:
+    """Runs the fish detector over the EchoPings passing through; adds its FishEvents.
+
+    ``by_index``: time the pings by their index (a Ping1D capture has no clock).
+    """
+
+    def __init__(self, boat: str = "decode", by_index: bool = False):
+        self.boat, self.by_index = boat, by_index
+        self.detector = FishDetector()
+        self.pings = 0
+
+    def __call__(self, msgs: list) -> list:
+        out = []
+        for m in msgs:
+            out.append(m)
+            if isinstance(m, EchoPing):
+                t = float(self.pings) if self.by_index else m.t
+                self.pings += 1
+                out += self._events(self.detector.process(t, m.amplitude_db, m.bin_m))
+        return out
+
+    def flush(self) -> list:
+        return self._events(self.detector.flush())
+
+    def _events(self, found) -> list:
+        return [FishEvent(boat=self.boat, t=d.t_s, depth_m=d.depth_m, strength_db=d.strength_db,
+                          source="echogram") for d in found]
+
+
 # ---------------------------------------------------------------------- CLI
 
 
@@ -153,12 +221,16 @@ def file_chunks(path: Path) -> Iterable[bytes]:
     yield b"".join(ln for ln in data.splitlines(keepends=True) if not ln.startswith(b"#"))
 
 
-def port_chunks(url: str, baud: int, duration_s: float, on_idle: Callable[[], None]):
-    """Bytes from a serial URL until ``duration_s`` (wall) passes (0: until interrupted)."""
+def port_chunks(url: str, baud: int, duration_s: float, on_idle: Callable[[], None],
+                hello: bytes = b""):
+    """Bytes from a serial URL until ``duration_s`` (wall) passes (0: until interrupted);
+    ``hello`` is written once the port is open (a Ping2's ``continuous_start``)."""
     from .serialport import open_serial, read_available
 
     try:
         port = open_serial(url, baud, 0.1)
+        if hello:
+            port.write(hello)
     except Exception as exc:  # noqa: BLE001 - serial raises many types
         raise DecodeError(f"cannot open {url}: {exc}") from None
     end = time.monotonic() + duration_s if duration_s > 0 else float("inf")
@@ -176,29 +248,75 @@ def port_chunks(url: str, baud: int, duration_s: float, on_idle: Callable[[], No
         port.close()
 
 
+def _kind(args: argparse.Namespace) -> str:
+    if is_port_url(args.source):
+        return args.device
+    path = Path(args.source)
+    if path.suffix.lower() in SL2_SUFFIXES:
+        return "sl2"
+    try:
+        with open(path, "rb") as f:
+            head = f.read(2)
+    except OSError as exc:
+        raise DecodeError(f"cannot read {path}: {exc.strerror or exc}") from None
+    return "ping2" if head == b"BR" else "nmea"
+
+
 def run(args: argparse.Namespace, out=None) -> int:
     out = out or sys.stdout
-    session = NmeaSession(variation_deg=args.variation_deg)
 
     def emit(msgs) -> None:
         for m in msgs:
             out.write((to_json(m).decode() if args.json else to_text(m)) + "\n")
         out.flush()
 
-    source = args.source
+    source, kind = args.source, _kind(args)
+    if kind == "sl2":
+        return _run_sl2(args, emit, out)
+    session = NmeaSession(variation_deg=args.variation_deg) if kind == "nmea" else Ping1dSession()
+    fish = FishFinder(by_index=True) if kind == "ping2" else (lambda msgs: msgs)
     if is_port_url(source):
-        chunks = port_chunks(source, args.baud, args.duration, lambda: emit(session.flush()))
+        hello = ping1d.build_continuous_start(ping1d.PROFILE) if kind == "ping2" else b""
+        chunks = port_chunks(source, args.baud, args.duration,
+                             lambda: emit(fish(session.flush())), hello)
     else:
-        chunks = file_chunks(Path(source))
+        chunks = file_chunks(Path(source)) if kind == "nmea" else iter([Path(source).read_bytes()])
     for chunk in chunks:
-        emit(session.feed(chunk))
-    emit(session.flush())
+        emit(fish(session.feed(chunk)))
+    emit(fish(session.flush()))
+    if kind == "ping2":
+        emit(fish.flush())
     summary = session.summary()
     if args.summary:
         out.write(msgspec.json.encode(summary).decode() + "\n")
-    if not is_port_url(source) and not summary["sentences"]:
-        raise DecodeError(f"{source}: no NMEA sentence found "
-                          f"(dropped: {summary['dropped'] or 'nothing'})")
+    found = summary["sentences"] if kind == "nmea" else summary["messages"]
+    if not is_port_url(source) and not found:
+        what = "NMEA sentence" if kind == "nmea" else "Ping1D message"
+        raise DecodeError(f"{source}: no {what} found (dropped: {summary['dropped'] or 'nothing'})")
+    return 0
+
+
+def _run_sl2(args: argparse.Namespace, emit, out) -> int:
+    log = Sl2Log(Path(args.source), channel=args.channel)
+    fish = FishFinder()
+    published: dict[str, int] = {}
+    try:
+        for msg in log.messages():
+            msgs = fish([msg])
+            for m in msgs:
+                published[type(m).__name__] = published.get(type(m).__name__, 0) + 1
+            emit(msgs)
+    except Sl2Error as exc:
+        raise DecodeError(str(exc)) from None
+    tail = fish.flush()
+    if tail:
+        published["FishEvent"] = published.get("FishEvent", 0) + len(tail)
+    emit(tail)
+    if args.summary:
+        summary = {"class": "SUMMARY", "frames": log.counts, "published": published}
+        out.write(msgspec.json.encode(summary).decode() + "\n")
+    if not log.counts["frames"]:
+        raise DecodeError(f"{args.source}: no frame in this Lowrance log")
     return 0
 
 
@@ -229,4 +347,8 @@ def add_parser(sub) -> None:
                    help="stop reading a port after this many s (0: until Ctrl-C)")
     p.add_argument("--variation-deg", type=float, default=None,
                    help="magnetic variation, + east, for HDM/HDG that lack it")
+    p.add_argument("--device", choices=("nmea", "ping2"), default="nmea",
+                   help="what speaks on a port (a file's kind is told by its content)")
+    p.add_argument("--channel", type=int, default=0,
+                   help="Lowrance log channel (0 primary, 1 secondary, 2 downscan)")
     p.set_defaults(fn=cmd_decode)

@@ -90,7 +90,35 @@ class NmeaPortParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("reconnect_s must be > 0")
 
 
-class NmeaPortOperator(Operator):
+class PortOwner:
+    """Mixin of the drivers that own ``self.port`` (an open serial port or None),
+    guarded by ``self.lock``, and count ``self.counts["reconnects"]``."""
+
+    def _read(self) -> Optional[bytes]:
+        """What has arrived (b"" after a quiet read timeout), or None when the link
+        was lost (the port is closed, to be reopened)."""
+        try:
+            return read_available(self.port)
+        except Exception as exc:  # noqa: BLE001 - link lost: reopen
+            self.log.warning("%s: %s; reconnecting", self.params.port, exc)
+            self.counts["reconnects"] += 1
+            self._close_port()
+            return None
+
+    def _close_port(self) -> None:
+        with self.lock:
+            port, self.port = self.port, None
+        if port is not None:
+            try:
+                port.close()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def stop(self) -> None:
+        self._close_port()
+
+
+class NmeaPortOperator(PortOwner, Operator):
     """Base of the NMEA driver operators. Subclasses define ``handle(record)``
     (called under ``self.lock`` for decoded standard records, and for Oboat's
     proprietary records) and may override ``end_of_replay()``."""
@@ -154,12 +182,8 @@ class NmeaPortOperator(Operator):
                     continue
                 with self.lock:
                     self.port = port
-            try:
-                data = read_available(self.port)
-            except Exception as exc:  # noqa: BLE001 - link lost: reopen
-                self.log.warning("%s: %s; reconnecting", p.port, exc)
-                self.counts["reconnects"] += 1
-                self._close_port()
+            data = self._read()
+            if data is None:
                 continue
             if data:
                 self._feed(data)
@@ -167,18 +191,6 @@ class NmeaPortOperator(Operator):
                 # A whole read timeout without a byte: the receiver's cycle has ended.
                 with self.lock:
                     self.line_idle()
-
-    def _close_port(self) -> None:
-        with self.lock:
-            port, self.port = self.port, None
-        if port is not None:
-            try:
-                port.close()
-            except Exception:  # noqa: BLE001
-                pass
-
-    def stop(self) -> None:
-        self._close_port()
 
     # -------------------------------------------------------- subclass API
     def end_of_chunk(self) -> None:

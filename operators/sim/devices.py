@@ -238,6 +238,161 @@ class SonarEmulator:
         return out
 
 
+# ---------------------------------------------------------------- Ping2
+
+
+class Ping2Emulator:
+    """A Blue Robotics Ping2 echosounder speaking the Ping1D binary protocol.
+
+    Request/response on its port (``handle``): ``general_request`` for
+    ``profile``, ``distance``, ``distance_simple``, ``gain_setting``,
+    ``range``, ``mode_auto``, ``device_information``, ``protocol_version``
+    (else NACK); ``continuous_start``/``continuous_stop`` of ``profile`` or
+    ``distance``; ``set_range``, ``set_gain_setting``, ``set_mode_auto``,
+    ``set_ping_interval`` (ACK). Frames with a bad checksum are ignored, as the
+    device does. After ``continuous_start``, :meth:`sentences` (same call as
+    :class:`SonarEmulator`'s, once per ping) returns the streamed messages.
+
+    Auto mode picks the range (1.3 x the deepest depth yet + 0.5 m, 2 m .. the
+    echogram's length) and the highest gain that does not clip the strongest echo. A
+    sample is ``255 + (dB - full_scale_db + gain_db) / db_per_count``, clipped
+    to 0..255 (the driver's scale, operators.sensors.ping1d).
+    """
+
+    N_BINS = 200
+
+    def __init__(self, offset_m: float = 0.0, full_scale_db: float = -10.0,
+                 device_id: int = 1):
+        from operators.sensors import ping1d
+
+        self._p = ping1d
+        self.offset_m, self.full_scale_db, self.device_id = offset_m, full_scale_db, device_id
+        self.framer = ping1d.Ping1dFramer()
+        self.auto = True
+        self.gain_setting = 0
+        self.scan_start_mm, self.scan_length_mm = 0, 10_000
+        self._auto_range_mm = 0
+        self.streaming: set[int] = set()
+        self.ping_number = 0
+        self._latest: dict[int, bytes] = {}
+
+    # ----------------------------------------------------------- the port
+    def handle(self, data: bytes) -> bytes:
+        from brping import definitions as d
+
+        out = b""
+        for m in self.framer.feed(data):
+            mid, f = m.message_id, m.fields
+            if mid == d.COMMON_GENERAL_REQUEST:
+                out += self._answer(f["requested_id"])
+            elif mid in (d.PING1D_CONTINUOUS_START, d.PING1D_CONTINUOUS_STOP):
+                if f["id"] not in (self._p.PROFILE, self._p.DISTANCE):
+                    out += self._nack(mid, "continuous mode only for profile and distance")
+                    continue
+                if mid == d.PING1D_CONTINUOUS_START:
+                    self.streaming.add(f["id"])
+                else:
+                    self.streaming.discard(f["id"])
+                out += self._ack(mid)
+            elif mid == d.PING1D_SET_RANGE:
+                if f["scan_length"] <= 0:
+                    out += self._nack(mid, "scan_length must be > 0")
+                    continue
+                self.auto = False
+                self.scan_start_mm, self.scan_length_mm = f["scan_start"], f["scan_length"]
+                out += self._ack(mid)
+            elif mid == d.PING1D_SET_GAIN_SETTING:
+                if not 0 <= f["gain_setting"] < len(self._p.GAIN_FACTORS):
+                    out += self._nack(mid, "gain_setting must be 0..6")
+                    continue
+                self.auto = False
+                self.gain_setting = f["gain_setting"]
+                out += self._ack(mid)
+            elif mid == d.PING1D_SET_MODE_AUTO:
+                self.auto = bool(f["mode_auto"])
+                out += self._ack(mid)
+            elif mid == d.PING1D_SET_PING_INTERVAL:
+                out += self._ack(mid)
+            else:
+                out += self._nack(mid, "not supported")
+        return out
+
+    def _msg(self, mid: int, **fields) -> bytes:
+        return self._p.build_message(mid, src_device_id=self.device_id, **fields)
+
+    def _ack(self, mid: int) -> bytes:
+        from brping import definitions as d
+
+        return self._msg(d.COMMON_ACK, acked_id=mid)
+
+    def _nack(self, mid: int, text: str) -> bytes:
+        from brping import definitions as d
+
+        return self._msg(d.COMMON_NACK, nacked_id=mid, nack_message=text.encode())
+
+    def _answer(self, rid: int) -> bytes:
+        from brping import definitions as d
+
+        if rid in self._latest:
+            return self._latest[rid]
+        if rid == d.PING1D_GAIN_SETTING:
+            return self._msg(rid, gain_setting=self.gain_setting)
+        if rid == d.PING1D_RANGE:
+            return self._msg(rid, scan_start=self.scan_start_mm, scan_length=self.scan_length_mm)
+        if rid == d.PING1D_MODE_AUTO:
+            return self._msg(rid, mode_auto=int(self.auto))
+        if rid == d.COMMON_DEVICE_INFORMATION:
+            return self._msg(rid, device_type=1, device_revision=2, firmware_version_major=3,
+                             firmware_version_minor=29, firmware_version_patch=0)
+        if rid == d.COMMON_PROTOCOL_VERSION:
+            return self._msg(rid, version_major=1, version_minor=0, version_patch=0)
+        return self._nack(d.COMMON_GENERAL_REQUEST, f"cannot send {rid}")
+
+    # ------------------------------------------------------------ a ping
+    def sentences(self, depth_m: Optional[float], water_temp_c: Optional[float] = None,
+                  utc_s: Optional[float] = None, fish: Sequence[tuple[float, float]] = (),
+                  ping: Optional[tuple[float, Sequence[float]]] = None) -> bytes:
+        """One ping: the world's depth below the transducer and its echogram column
+        (bin size, dB per bin from the surface); returns what the device streams.
+        The device has no thermometer and no fish processing: those arguments
+        are ignored."""
+        import numpy as np
+
+        self.ping_number += 1
+        p = self._p
+        conf = 100 if depth_m else 0  # no bottom lock (or no water)
+        dist_mm = int(round((depth_m or 0.0) * 1000))
+        if self.auto:
+            # The range grows to cover the deepest bottom yet (it never shrinks: a
+            # range that follows every ping would cut the bottom off on a slope).
+            reach_m = (len(ping[1]) * ping[0] - self.offset_m) if ping else 30.0
+            want_mm = int(1000 * min(max(1.3 * (depth_m or 0.0) + 0.5, 2.0), reach_m))
+            self.scan_start_mm = 0
+            self._auto_range_mm = max(self._auto_range_mm, want_mm)
+            self.scan_length_mm = self._auto_range_mm
+        common = dict(distance=dist_mm, confidence=conf, transmit_duration=50,
+                      ping_number=self.ping_number % 2**32, scan_start=self.scan_start_mm,
+                      scan_length=self.scan_length_mm, gain_setting=self.gain_setting)
+        self._latest[p.DISTANCE] = self._msg(p.DISTANCE, **common)
+        self._latest[p.DISTANCE_SIMPLE] = self._msg(p.DISTANCE_SIMPLE, distance=dist_mm,
+                                                    confidence=conf)
+        if ping is not None:
+            bin_m, amp = ping
+            z = (self.scan_start_mm / 1000.0 + self.offset_m
+                 + (np.arange(self.N_BINS) + 0.5) * self.scan_length_mm / 1000.0 / self.N_BINS)
+            zw = (np.arange(len(amp)) + 0.5) * bin_m
+            a = np.interp(z, zw, np.asarray(amp, float))
+            if self.auto:
+                fits = [k for k in range(len(p.GAIN_FACTORS))
+                        if a.max() - self.full_scale_db + p.gain_db(k) <= 0.0]
+                self.gain_setting = fits[-1] if fits else 0
+                common["gain_setting"] = self.gain_setting
+            counts = 255 + (a - self.full_scale_db + p.gain_db(self.gain_setting)) / p.DB_PER_COUNT
+            data = np.clip(np.round(counts), 0, 255).astype(np.uint8).tobytes()
+            self._latest[p.PROFILE] = self._msg(p.PROFILE, **common, profile_data=data)
+        return b"".join(self._latest[i] for i in sorted(self.streaming) if i in self._latest)
+
+
 # ------------------------------------------------------------------ EZO
 
 

@@ -19,7 +19,7 @@ Parameters: WorldOpParams (world, speedup, boats, device ports, rates).
 Emulated devices (``operators.sim.devices`` behind ``serial_server``), one
 set per boat on 127.0.0.1 (port 0 = ephemeral, -1 = off; boat ``k`` of a
 fleet adds ``100 k`` to fixed ports): GPS RMC/VTG/GGA, heading HDT/ROT,
-sonar DBT/DPT/MTW/$POFSH/$POECH, EZO pH/DO/EC/RTD, Modbus turbidity and the
+sonar DBT/DPT/MTW/$POFSH/$POECH or a Ping2 (``sonar_device: ping2``), EZO pH/DO/EC/RTD, Modbus turbidity and the
 motor controller ($POTHR in, $POESC/$POBAT out). The bound URLs are in
 ``self.device_urls`` and logged at start.
 
@@ -111,6 +111,7 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     truth_period_s: float = 0.5
     echogram: bool = True
     tick_period_wall_s: float = 0.05
+    sonar_device: str = "nmea"  # "nmea" (DBT/DPT/MTW/$POFSH/$POECH) or "ping2" (Ping1D binary)
 
     def __post_init__(self):
         if not (0 < self.speedup <= 1000 and math.isfinite(self.speedup)):
@@ -119,6 +120,8 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                   "truth_period_s", "tick_period_wall_s"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
+        if self.sonar_device not in ("nmea", "ping2"):
+            raise ValueError(f"sonar_device must be 'nmea' or 'ping2', got {self.sonar_device!r}")
         if len(set(self.boats)) != len(self.boats):
             raise ValueError(f"boats must be distinct, got {self.boats}")
 
@@ -129,7 +132,7 @@ class _BoatDevices:
     def __init__(self):
         self.gps = devices.NmeaGpsEmulator()
         self.heading = devices.HeadingEmulator()
-        self.sonar: Optional[devices.SonarEmulator] = None
+        self.sonar: Optional[devices.SonarEmulator | devices.Ping2Emulator] = None
         self.ezo: dict[str, devices.EzoEmulator] = {}
         self.servers: dict[str, SerialServer] = {}
 
@@ -199,8 +202,12 @@ class WorldOp(Operator):
 
         serve("gps", None)
         serve("heading", None)
-        dev.sonar = devices.SonarEmulator(offset_m=world.params.sonar.transducer_depth_m)
-        serve("sonar", None)
+        if self.params.sonar_device == "ping2":
+            dev.sonar = devices.Ping2Emulator(offset_m=world.params.sonar.transducer_depth_m)
+            serve("sonar", locked(dev.sonar.handle))
+        else:
+            dev.sonar = devices.SonarEmulator(offset_m=world.params.sonar.transducer_depth_m)
+            serve("sonar", None)
         reading = locked(lambda key: world.water_reading(boat)[key])
         for kind, key in (("ph", "ph"), ("do", "do_mgl"), ("ec", "ec_us_cm"), ("rtd", "temp_c")):
             dev.ezo[kind] = devices.EzoEmulator(kind, lambda key=key: reading(key))

@@ -192,3 +192,21 @@ def test_pilot_navigates_only_on_navigable_fixes():
     assert p.dropped == {"gps": 1} and math.isnan(p.lat_deg)
     p.on_gps(GpsFix(boat="b1", t=0.0, lat_deg=59.9101, lon_deg=10.75), 0.0)
     assert p.lat_deg == pytest.approx(59.9101) and math.isfinite(p.pos_en[1])
+
+
+def test_gps_driver_publishes_a_cycle_when_the_line_goes_quiet():
+    # One cycle and then silence: no later time, no learned ender; the read
+    # timeout without a byte publishes it.
+    from operators.sensors import gps
+    from operators.sim.serial_server import SerialServer
+    from tests.sensors.test_sensors_drivers import wait_connections
+
+    with SerialServer() as srv:
+        h = Harness(gps.Gps, {"port": srv.url}).start()
+        try:
+            wait_connections(h, srv, 1)
+            srv.write(rmc() + gga())
+            got = h.wait_published("fix", 1, timeout_s=10)
+        finally:
+            h.stop()
+    assert got[0].speed_mps == pytest.approx(5.0 * 1852 / 3600) and got[0].mode == 3

@@ -640,9 +640,9 @@ class NmeaDecoder:
 
 # -------------------------------------------------------------- fix merger
 
-#: GGA quality -> what it says. 1..5 fix, 6 dead reckoning, 7 manual input,
-#: 8 simulator; 0 no fix; anything else unknown (never navigable).
-_GGA_DEAD_RECKONING, _GGA_MANUAL, _GGA_SIMULATOR = 6, 7, 8
+#: GGA quality: 1..5 fix, 6 dead reckoning, 7 manual input and 8 simulator
+#: (> 5 but 6: never navigable, as an unknown quality); 0 no fix.
+_GGA_DEAD_RECKONING = 6
 #: FAA mode letter -> GGA-like quality (NMEA 2.3+: A autonomous, D differential,
 #: P precise, R RTK fixed, F RTK float, E estimated, M manual, S simulator).
 _FAA_QUALITY = {"A": 1, "D": 2, "P": 3, "R": 4, "F": 5, "E": 6, "M": 7, "S": 8}
@@ -778,10 +778,8 @@ def judge_epoch(recs: list, prev_mode: int, conflict_m: float = 1.0) -> Epoch:
                 ev.gga_quality = rec.quality
             if rec.sats is not None:
                 ev.sats = rec.sats if ev.sats is None else max(ev.sats, rec.sats)
-            if rec.sats is not None and rec.sats < 3:
-                ev.few_sats = True
-            else:
-                ev.says_fix = True
+            if rec.sats is None or rec.sats >= 3:
+                ev.says_fix = True  # with fewer, a fix only when another sentence reports one
             if rec.lat_deg is not None and rec.lon_deg is not None:
                 ev.positions.append((POSITION_PRIORITY["Gga"], rec.lat_deg, rec.lon_deg))
             if rec.alt_m is not None and ev.alt_m is None:

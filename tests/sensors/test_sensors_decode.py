@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 import threading
 import time
@@ -13,7 +12,7 @@ from oboat.cli import main
 from operators.sensors.nmea import nmea_checksum
 from operators.sim.devices import NmeaGpsEmulator
 from operators.sim.serial_server import SerialServer
-from tests.sensors.gpsd_chk import DATA_DIR, read_reference, require_shared, tod_seconds
+from tests.sensors.gpsd_chk import DATA_DIR, read_reference, require_shared
 from tests.sensors.test_sensors_nmea import CAPTURES, DERIVED_SPEED, EXTRA_EPOCHS
 
 

@@ -188,3 +188,16 @@ def test_fish_are_detected_from_ping2_profiles_on_the_small_lake():
     at_a_school = [min(abs(f.depth_m - d) for d in depths) < 0.4 for f in found]
     assert sum(at_a_school) >= 8, found
     assert sum(at_a_school) >= 2 * (len(found) - sum(at_a_school))
+
+
+@FUZZ
+@given(st.integers(min_value=8, max_value=235), st.integers(min_value=1, max_value=255),
+       st.integers(min_value=1, max_value=64))
+def test_a_corrupted_payload_or_checksum_is_dropped_and_counted(at, flip, chunk):
+    frame = bytearray(profile())
+    frame[at] ^= flip  # payload or checksum bytes: the sum no longer matches
+    data = bytes(frame) + profile()
+    f = ping1d.Ping1dFramer()
+    out = [m for i in range(0, len(data), chunk) for m in f.feed(data[i:i + chunk])]
+    assert [m.name for m in out] == ["profile"] and out[0].fields["profile_data"] == bytes(range(200))
+    assert f.dropped == {"bad_checksum": 1, "too_long": 0, "unknown_id": 0, "malformed": 0}

@@ -114,3 +114,26 @@ def test_bad_input_is_one_line_and_an_exit_code(tmp_path, capsys, make, needle):
     rc, out, err = decode([str(make(tmp_path))], capsys)
     assert rc == 2 and out == ""
     assert err.count("\n") == 1 and needle in err and "Traceback" not in err
+
+
+def test_decode_reads_a_ping2_port(capsys):
+    from operators.sim.devices import Ping2Emulator
+
+    emu = Ping2Emulator()
+    amp = [-80.0] * 40 + [-10.0] * 2 + [-80.0] * 108
+    with SerialServer(emu.handle) as srv:
+        def feed():
+            deadline = time.monotonic() + 10
+            while not emu.streaming and time.monotonic() < deadline:
+                time.sleep(0.01)  # decode's continuous_start has not arrived yet
+            for _ in range(3):
+                srv.write(emu.sentences(4.05, ping=(0.1, amp)))
+        th = threading.Thread(target=feed)
+        th.start()
+        rc, out, err = decode([srv.url, "--device", "ping2", "--json", "--duration", "1.5"],
+                              capsys)
+        th.join()
+    msgs = [json.loads(ln) for ln in out.splitlines()]
+    assert rc == 0 and err == ""
+    assert [m["class"] for m in msgs] == ["Depth", "EchoPing"] * 3
+    assert msgs[0]["depth_m"] == pytest.approx(4.05) and msgs[1]["bin_m"] == 0.1

@@ -72,6 +72,8 @@ class MissionWatch:
             ("oboat/*/sensor/battery", Battery, self._on_battery),
             ("oboat/*/sensor/water", WaterSample, self._on_water),
             ("oboat/*/sensor/sonar", Depth | FishEvent, self._on_sonar),
+            # fish the habitat operator detects from echogram pings (a Ping2 sends no fish)
+            ("oboat/*/habitat/fish", FishEvent, self._on_sonar),
         ]
 
     def attach(self, observe) -> None:

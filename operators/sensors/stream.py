@@ -20,11 +20,12 @@ from .serialport import open_serial, read_available
 
 #: Where the time of day sits in sentences that carry one (field index).
 _TOD_FIELD = {"GGA": 0, "RMC": 0, "GLL": 4, "ZDA": 0, "GST": 0, "GNS": 0}
+_PROPRIETARY_TOD_FIELD = {"OFSH": 0, "OECH": 0, "ASHR": 0}
 
 
 def _tod(s: Sentence) -> Optional[float]:
     if s.talker == "P":
-        i = 0 if s.kind in ("OFSH", "OECH") else None
+        i = _PROPRIETARY_TOD_FIELD.get(s.kind)
     else:
         i = _TOD_FIELD.get(s.kind)
     if i is None or i >= len(s.fields):
@@ -89,7 +90,35 @@ class NmeaPortParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("reconnect_s must be > 0")
 
 
-class NmeaPortOperator(Operator):
+class PortOwner:
+    """Mixin of the drivers that own ``self.port`` (an open serial port or None),
+    guarded by ``self.lock``, and count ``self.counts["reconnects"]``."""
+
+    def _read(self) -> Optional[bytes]:
+        """What has arrived (b"" after a quiet read timeout), or None when the link
+        was lost (the port is closed, to be reopened)."""
+        try:
+            return read_available(self.port)
+        except Exception as exc:  # noqa: BLE001 - link lost: reopen
+            self.log.warning("%s: %s; reconnecting", self.params.port, exc)
+            self.counts["reconnects"] += 1
+            self._close_port()
+            return None
+
+    def _close_port(self) -> None:
+        with self.lock:
+            port, self.port = self.port, None
+        if port is not None:
+            try:
+                port.close()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def stop(self) -> None:
+        self._close_port()
+
+
+class NmeaPortOperator(PortOwner, Operator):
     """Base of the NMEA driver operators. Subclasses define ``handle(record)``
     (called under ``self.lock`` for decoded standard records, and for Oboat's
     proprietary records) and may override ``end_of_replay()``."""
@@ -127,8 +156,12 @@ class NmeaPortOperator(Operator):
     def _replay(self) -> None:
         data = Path(self.params.replay).read_bytes()
         for delay_s, line in replay_schedule(data):
-            if delay_s > 0 and not self.sleep(delay_s / self.params.speed):
-                return
+            if delay_s > 0:
+                # A pause in the capture is the line going quiet between two cycles.
+                with self.lock:
+                    self.line_idle()
+                if not self.sleep(delay_s / self.params.speed):
+                    return
             if self.stopping:
                 return
             self._feed(line if line.endswith((b"\n", b"\r")) else line + b"\n")
@@ -149,27 +182,15 @@ class NmeaPortOperator(Operator):
                     continue
                 with self.lock:
                     self.port = port
-            try:
-                data = read_available(self.port)
-            except Exception as exc:  # noqa: BLE001 - link lost: reopen
-                self.log.warning("%s: %s; reconnecting", p.port, exc)
-                self.counts["reconnects"] += 1
-                self._close_port()
+            data = self._read()
+            if data is None:
                 continue
             if data:
                 self._feed(data)
-
-    def _close_port(self) -> None:
-        with self.lock:
-            port, self.port = self.port, None
-        if port is not None:
-            try:
-                port.close()
-            except Exception:  # noqa: BLE001
-                pass
-
-    def stop(self) -> None:
-        self._close_port()
+            else:
+                # A whole read timeout without a byte: the receiver's cycle has ended.
+                with self.lock:
+                    self.line_idle()
 
     # -------------------------------------------------------- subclass API
     def end_of_chunk(self) -> None:
@@ -180,3 +201,7 @@ class NmeaPortOperator(Operator):
 
     def end_of_replay(self) -> None:
         """Called once when a replay file is exhausted."""
+
+    def line_idle(self) -> None:
+        """Called (under ``self.lock``) when the line has been quiet for a read
+        timeout, or a replay pauses: the device's cycle is over (hook; default nothing)."""

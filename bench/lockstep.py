@@ -36,7 +36,7 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from oboat.messages import Event, Metrics, Route  # noqa: E402
+from oboat.messages import Event, Metrics  # noqa: E402
 
 TARGET_RTF = {"lockstep": 200.0, "lockstep --no-viz": 400.0}
 FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
@@ -74,25 +74,35 @@ def run_mode(mode: str, tmp: Path) -> dict:
     return res
 
 
-def _decode(rows, typ):
-    return [msgspec.msgpack.decode(p, type=typ) for (p,) in rows]
-
-
 def _from_store(db: Path) -> dict:
-    """Mission length, the two waits and the faults, from the boat's store."""
+    """Mission length, the two waits and the faults, from the boat's store.
+
+    The waits are between what the pilot did (its events carry its own time):
+    stage 1's route done to its accepting the stage-2 route, and docking to the
+    final model's metrics *arriving* (the mission time of the row stored just
+    before them: a message's own ``t`` may be when its work began).
+    """
     with sqlite3.connect(db) as c:
-        q = lambda t: c.execute("SELECT payload FROM messages WHERE type = ? ORDER BY id", (t,)).fetchall()  # noqa: E731
-        events, routes = _decode(q("Event"), Event), _decode(q("Route"), Route)
-        metrics = _decode(q("Metrics"), Metrics)
+        def rows(typ):
+            return c.execute("SELECT id, payload FROM messages WHERE type = ? ORDER BY id",
+                             (typ,)).fetchall()
+
+        events = [msgspec.msgpack.decode(p, type=Event) for _, p in rows("Event")]
+        finals = [i for i, p in rows("Metrics")
+                  if msgspec.msgpack.decode(p, type=Metrics).name == "final"]
+        final_t = (c.execute("SELECT max(t) FROM messages WHERE id < ?", (finals[0],)).fetchone()[0]
+                   if finals else None)
         t_end = c.execute("SELECT max(t) FROM messages").fetchone()[0] or 0.0
-    done1 = next((e.t for e in events if e.kind == "route_done" and "route 1 " in e.text + " "), None)
-    stage2 = next((r.t for r in routes if r.stage == 2), None)
-    docked = next((e.t for e in events if e.kind == "docked"), None)
-    final = next((m.t for m in metrics if m.name == "final"), None)
+    done1 = next((e.t for e in events if e.kind == "route_done" and e.text.startswith("route 1 ")),
+                 None)
+    stage2 = next((e.t for e in events if e.kind == "route_accepted" and "(stage 2)" in e.text),
+                  None)
+    docked = next((e.t for e in events if e.kind == "docked"
+                   or (e.kind == "mode" and "-> docked" in e.text)), None)
     faults = [e for e in events if e.kind in FAULT_EVENTS]
     return {"mission_s": t_end,
             "wait_stage2_s": (stage2 - done1) if None not in (done1, stage2) else float("nan"),
-            "wait_final_s": (final - docked) if None not in (docked, final) else float("nan"),
+            "wait_final_s": (final_t - docked) if None not in (docked, final_t) else float("nan"),
             "faults": len(faults), "fault_kinds": sorted({e.kind for e in faults})}
 
 

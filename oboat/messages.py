@@ -350,11 +350,23 @@ class Ping(Message, frozen=True):
     data: bytes = b""
 
 
+class ClockHold(Message, frozen=True):
+    """A long job (a fit, a plan) holds the simulator's clock at 1x while it runs.
+
+    ``holder`` names the job (``operator@host:kind``); ``held`` False releases
+    it. A hold not released within ``max_wall_s`` (a holder that died) lapses.
+    """
+
+    holder: str
+    held: bool
+    max_wall_s: float = 300.0
+
+
 ALL_TYPES: tuple[type[Message], ...] = (
     GpsFix, Heading, WaterSample, Depth, FishEvent, EchoPing, ThrusterStatus,
     Battery, Route, ThrusterCommand, MissionCommand, NavState, Event,
     MissionStatus, StagePlan, RoiSet, FleetPlan, HabitatModel, Prediction, SitePredictions, ProbabilityMap,
-    Metrics, ClockTick, TruePose, Snapshot, Ping,
+    Metrics, ClockTick, TruePose, Snapshot, Ping, ClockHold,
 )  # fmt: skip
 
 #: Any message: decoding with this picks the type from the tag.

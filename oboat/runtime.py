@@ -21,8 +21,8 @@ import zenoh
 
 from . import codec, keys
 from .clock import SimClock, UtcClock
-from .messages import ClockTick, MissionCommand, Snapshot
-from .operator import Binding, Operator
+from .messages import ClockHold, ClockTick, MissionCommand, Snapshot
+from .operator import Binding, Job, Operator
 
 log = logging.getLogger("oboat.runtime")
 
@@ -34,6 +34,10 @@ HANDOVER_WAIT_S = 2.0
 #: A put that takes longer than this (wall s) is counted and logged as
 #: blocked: a reliable (BLOCK) subscriber downstream is not reading.
 PUT_BLOCKED_S = 0.25
+#: A declared job still running after this (wall s) holds the simulator's
+#: clock at 1x until it ends (``Operator.job``); shorter ones never do, so the
+#: planner's many quick steps do not make the world change pace.
+HOLD_AFTER_S = 0.05
 
 
 def _types_of(typ: Any) -> tuple[type, ...]:
@@ -107,6 +111,7 @@ class Node(Binding):
         self._held_lock = threading.Lock()
         #: Work for the operator's own thread (``Operator.own_thread``): (function, args).
         self._inbox: Optional[queue.SimpleQueue] = queue.SimpleQueue() if cls.own_thread else None
+        self._hold_pub = None
 
     # ------------------------------------------------------------------ start
     def start(self) -> "Node":
@@ -559,6 +564,20 @@ class Node(Binding):
     def stopping(self) -> bool:
         return self._stop.is_set()
 
+    def job(self, kind: str):
+        return _HoldJob(self, kind)
+
+    def _send_hold(self, holder: str, held: bool) -> None:
+        if self._hold_pub is None:
+            self._hold_pub = self.session.declare_publisher(
+                keys.boat_key(self.boat if self.boat != "*" else keys.FLEET, "sim/hold"),
+                encoding=zenoh.Encoding(codec.encoding_name(ClockHold)),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE)
+            self._declared.append(self._hold_pub)
+        self._hold_pub.put(codec.encode(ClockHold(boat=self.boat, t=self.clock.now(),
+                                                  holder=holder, held=held)))
+
     # --------------------------------------------------------------- timers
     def _timer_loop(self) -> None:
         periods = self.cls.timers()
@@ -633,6 +652,48 @@ class Node(Binding):
             pass
 
 
+class _HoldJob:
+    """A declared job in process mode: under the simulator's clock, one that lasts
+    over HOLD_AFTER_S of wall time holds the world at 1x until it ends, so that
+    it costs the mission what it would cost a real boat (docs/simulator.md)."""
+
+    def __init__(self, node: Node, kind: str):
+        self.node, self.job = node, Job(kind)
+        self.holder = f"{node.name}@{node.host}:{kind}"
+        self._timer: Optional[threading.Timer] = None
+        self._held = False
+        self._lock = threading.Lock()
+
+    def _begin(self) -> None:
+        with self._lock:
+            if self._timer is None:
+                return  # ended meanwhile
+            self._held = True
+        try:
+            self.node._send_hold(self.holder, True)
+        except zenoh.ZError as err:  # session closing
+            log.debug("hold not sent: %s", err)
+
+    def __enter__(self) -> Job:
+        if isinstance(self.node.clock, SimClock):
+            self._timer = threading.Timer(HOLD_AFTER_S, self._begin)
+            self._timer.daemon = True
+            self._timer.start()
+        return self.job
+
+    def __exit__(self, *exc) -> None:
+        with self._lock:
+            timer, self._timer = self._timer, None
+            held = self._held
+        if timer is not None:
+            timer.cancel()
+        if held:
+            try:
+                self.node._send_hold(self.holder, False)
+            except zenoh.ZError as err:
+                log.debug("hold release not sent: %s", err)
+
+
 class _Instance(Binding):
     """One activation of an operator: the node's services plus its own stop flag,
     so a stepped-down instance's background threads end while a new one runs."""
@@ -660,6 +721,9 @@ class _Instance(Binding):
 
     def query(self, key: str, params: dict, timeout_s: float) -> list:
         return self.node.query(key, params, timeout_s)
+
+    def job(self, kind: str):
+        return self.node.job(kind)
 
     @property
     def stopping(self) -> bool:

@@ -10,6 +10,10 @@ Inputs:
     the last command).
     ``sim/inject`` (Event): ``kind="fail_thruster"``, ``text="<index>"`` makes
     a thruster of ``msg.boat`` fail now.
+    ``oboat/*/sim/hold`` (ClockHold): an operator's long job (a fit, a plan) is
+    running; while any is held the world runs at 1x, so that the job costs the
+    mission the time it would cost a real boat's computer (not ``speedup``
+    times more). Holds lapse after their ``max_wall_s``.
 Outputs:
     ``sim/clock`` (ClockTick, ~20 Hz wall): the mission clock every operator follows.
     ``sim/truth`` (TruePose, every ``truth_period_s`` of mission time, one per boat;
@@ -142,7 +146,8 @@ class _BoatDevices:
 class WorldOp(Operator):
     Params = WorldOpParams
     inputs = {"thrusters": Input("oboat/*/cmd/thrusters", m.ThrusterCommand),
-              "inject": Input("sim/inject", m.Event)}
+              "inject": Input("sim/inject", m.Event),
+              "hold": Input("oboat/*/sim/hold", m.ClockHold)}
     outputs = {"clock": Output("sim/clock", m.ClockTick),
                "truth": Output("sim/truth", m.TruePose)}
 
@@ -158,6 +163,7 @@ class WorldOp(Operator):
         self.boats = list(p.boats) or [self.boat]
         self.world = World(wp, self.seed, self.boats)
         self.lag_events = 0
+        self._holds: dict[str, float] = {}  # holder -> wall deadline (monotonic)
         self._wake = threading.Event()
         self._due: dict[tuple[str, str], float] = {}
         self.devices: dict[str, _BoatDevices] = {}
@@ -291,9 +297,19 @@ class WorldOp(Operator):
                 self._emit_devices()
         self._publish_tick()
 
-    def _publish_tick(self, running: bool = True) -> None:
+    def speed(self, now_wall_s: float) -> float:
+        """The pace now: 1x while a job holds the clock, else ``speedup``."""
+        with self.lock:
+            for holder, until in list(self._holds.items()):
+                if until < now_wall_s:
+                    del self._holds[holder]
+                    self.log.warning("world: hold of %s lapsed", holder)
+            return 1.0 if self._holds else self.params.speedup
+
+    def _publish_tick(self, running: bool = True, speedup: Optional[float] = None) -> None:
         self.publish("clock", m.ClockTick(boat=self.boat, t=self.world.t_s,
-                                          speedup=self.params.speedup, running=running))
+                                          speedup=self.params.speedup if speedup is None
+                                          else speedup, running=running))
 
     def _step_loop(self) -> None:
         """Lockstep: the runtime owns mission time; step physics every ``physics_dt_s`` of it."""
@@ -308,15 +324,19 @@ class WorldOp(Operator):
                 next_tick += 1.0
 
     def _pace_loop(self) -> None:
-        p = self.params
         dt = self.world.params.physics_dt_s
         # The clock source: the one wall-clock read in Oboat (see the module docstring).
         wall0, sim0 = time.monotonic(), self.world.t_s
+        speed = self.speed(wall0)
         last_tick = -math.inf
         max_lag_s = max(1.0, 10 * dt)
         while not self.stopping:
             now = time.monotonic()
-            target = sim0 + (now - wall0) * p.speedup
+            pace = self.speed(now)
+            if pace != speed:
+                # A hold began or ended: re-anchor, and say so at once.
+                wall0, sim0, speed, last_tick = now, self.world.t_s, pace, -math.inf
+            target = sim0 + (now - wall0) * speed
             steps = 0
             while self.world.t_s + dt <= target + 1e-9 and steps < 20:
                 # One step per lock hold, then yield: the device servers (motor
@@ -331,11 +351,11 @@ class WorldOp(Operator):
                 # Cannot keep up: re-anchor (mission time slows) instead of bursting.
                 self.lag_events += 1
                 wall0, sim0 = now, self.world.t_s
-            if now - last_tick >= p.tick_period_wall_s:
-                self._publish_tick()
+            if now - last_tick >= self.params.tick_period_wall_s:
+                self._publish_tick(speedup=speed)
                 last_tick = now
-            next_step_wall = wall0 + (self.world.t_s + dt - sim0) / p.speedup
-            wait = min(next_step_wall - time.monotonic(), p.tick_period_wall_s)
+            next_step_wall = wall0 + (self.world.t_s + dt - sim0) / speed
+            wait = min(next_step_wall - time.monotonic(), self.params.tick_period_wall_s)
             if wait > 0:
                 self._wake.wait(wait)
 
@@ -348,6 +368,13 @@ class WorldOp(Operator):
             self._reject("cmd/thrusters", f"{len(msg.thrust_n)} thrusts for {n} thrusters")
             return
         self.world.command(msg.boat, msg.thrust_n)
+
+    def on_hold(self, msg: m.ClockHold) -> None:
+        if msg.held:
+            self._holds[msg.holder] = time.monotonic() + msg.max_wall_s
+        else:
+            self._holds.pop(msg.holder, None)
+        self._wake.set()
 
     def on_inject(self, msg: m.Event) -> None:
         if msg.kind != "fail_thruster":

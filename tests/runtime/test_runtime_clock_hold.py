@@ -1,0 +1,78 @@
+"""Process mode: a long declared job holds the simulator's clock at 1x while it runs."""
+
+from __future__ import annotations
+
+import time
+
+from oboat import codec
+from oboat.clock import SimClock, UtcClock
+from oboat.harness import Harness
+from oboat.messages import ClockHold, Ping
+from oboat.operator import Input, Operator
+from oboat.testing import Collector, running, wait_until
+from operators.sim.world_op import OPERATOR as WorldOp
+
+
+class Fitter(Operator):
+    """On test/ping, a declared job that works ``seq`` ms of wall time."""
+
+    own_thread = True
+    inputs = {"ping": Input("test/ping", Ping)}
+
+    def on_ping(self, msg: Ping):
+        with self.job("habitat-fit") as job:
+            time.sleep(msg.seq / 1000.0)
+            job.charge(samples=1)
+
+
+def _ping(pub, seq):
+    pub.put(codec.encode(Ping(boat="b1", t=0.0, seq=seq, sent_ns=0)))
+
+
+def test_a_long_job_holds_the_clock_and_releases_it_a_short_one_does_not(router):
+    watch = router.client()
+    holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
+    pub = watch.declare_publisher("oboat/b1/test/ping")
+    clock = SimClock()
+    clock.tick(0.0, 60.0)
+    with running(router, Fitter, clock=clock) as node:
+        wait_until(lambda: node.role == "active", 5.0, what="active")
+        wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
+        _ping(pub, 5)  # 5 ms: shorter than HOLD_AFTER_S
+        _ping(pub, 400)
+        wait_until(lambda: len(holds.messages) >= 2, 5.0, what="hold and release")
+        time.sleep(0.1)  # a third message would come within this if the short job held
+    assert [(h.held, h.holder) for h in holds.messages] == [
+        (True, "fitter@test:habitat-fit"), (False, "fitter@test:habitat-fit")]
+
+
+def test_without_the_simulators_clock_a_job_holds_nothing(router):
+    watch = router.client()
+    holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
+    pub = watch.declare_publisher("oboat/b1/test/ping")
+    with running(router, Fitter, clock=UtcClock()) as node:
+        wait_until(lambda: node.role == "active", 5.0, what="active")
+        wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
+        _ping(pub, 200)
+        wait_until(lambda: node.received, 5.0, what="ping received")
+        time.sleep(0.4)
+    assert holds.messages == []
+
+
+def test_the_world_runs_at_1x_while_held_and_a_forgotten_hold_lapses():
+    h = Harness(WorldOp, {"lake": "small", "speedup": 50, "paced": False,
+                          "devices": {k: -1 for k in ("gps", "heading", "sonar", "motor", "ph",
+                                                      "do", "ec", "rtd", "turbidity")}}).start()
+    try:
+        world = h.op
+        now = time.monotonic()
+        assert world.speed(now) == 50
+        h.feed("hold", ClockHold(boat="b1", t=0.0, holder="habitat@shore:fit", held=True))
+        h.feed("hold", ClockHold(boat="b2", t=0.0, holder="planner@shore:plan", held=True,
+                                 max_wall_s=1.0))
+        assert world.speed(now) == 1.0
+        h.feed("hold", ClockHold(boat="b1", t=0.0, holder="habitat@shore:fit", held=False))
+        assert world.speed(now) == 1.0  # the planner still holds
+        assert world.speed(now + 2.0) == 50  # ... until its hold lapses
+    finally:
+        h.stop()

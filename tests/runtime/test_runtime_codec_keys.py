@@ -12,7 +12,9 @@ def _example(cls):
         if f.default is not msgspec.NODEFAULT or f.default_factory is not msgspec.NODEFAULT:
             continue
         t = f.type
-        if t is float:
+        if t is bool:
+            values[f.name] = True
+        elif t is float:
             values[f.name] = 1.5
         elif t is int:
             values[f.name] = 2

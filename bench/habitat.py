@@ -25,7 +25,7 @@ from operators.habitat.model import HabitatClassifier  # noqa: E402
 from operators.habitat.surface import fit_probability_map  # noqa: E402
 from operators.habitat.detect import detect_fish  # noqa: E402
 from operators.habitat.validate import compare_cv, spatial_blocks  # noqa: E402
-from tests.habitat.synth import (FRAME, Lake, make_echogram, match_detections,  # noqa: E402
+from tests.habitat.synth import (FEATURES, FRAME, Lake, make_echogram, match_detections,  # noqa: E402
                                  sample_route, zigzag)
 
 
@@ -57,7 +57,7 @@ def main() -> None:
         te = ts[y == 1] + rng.uniform(-0.5, 0.5, int(y.sum())) + 3.0
         reps = 5 if n <= 10_000 else 3
         t_label = median_time(lambda: label_samples(ts, te, 1.0, offset_s=3.0), reps)
-        model = HabitatClassifier()
+        model = HabitatClassifier(FEATURES)
         t_fit = median_time(lambda: model.fit(X, y), reps)
         t_pred = median_time(lambda: model.p_fish(X), reps)
         base_fit = base_fit or t_fit
@@ -65,7 +65,7 @@ def main() -> None:
                           f"{1e6 * t_pred / n:.3f}", f"{t_fit / base_fit:.1f}x")
     console.print(fit_table)
 
-    model = HabitatClassifier().fit(X, y)
+    model = HabitatClassifier(FEATURES).fit(X, y)
     map_table = Table(title="Probability map per ROI (radius 30 m, GP on each of 4 fields "
                             "+ 64 Monte Carlo draws)")
     for col in ("samples in ROI", "GP points used", "cell m", "cells", "map s"):

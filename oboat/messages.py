@@ -68,6 +68,12 @@ class WaterSample(Message, frozen=True):
     turbidity_ntu: Optional[float] = None
     tds_ppm: Optional[float] = None
     ec_us_cm: Optional[float] = None
+    #: Any other named variable, in the canonical unit its name ends with
+    #: (``salinity_psu``, ``chlorophyll_ugl``, ``depth_m``; the list is
+    #: ``operators.survey.units.VARIABLES``). A dict rather than more fields:
+    #: a sonde carries variables no one listed, and one name per value
+    #: survives the wire, the store's JSON column and the model's feature list.
+    extra: dict[str, float] = {}
 
 
 class Depth(Message, frozen=True):

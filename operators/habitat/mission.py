@@ -78,6 +78,10 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     save_every: int = 50
     marks_csv: str = ""
     marks_time_shift_s: float = 0.0
+    #: "prior" makes p_fish a probability at the observed prevalence (see
+    #: operators/habitat/model.py); "none" keeps the balanced fit's scale,
+    #: on which the default mission's planner threshold (0.5) was tuned.
+    calibration: Literal["prior", "none"] = "none"
 
     def __post_init__(self):
         if not self.features:
@@ -339,7 +343,7 @@ class HabitatMission:
 
         cw = None if self.params.class_weight == "none" else "balanced"
         return HabitatClassifier(feature_names=list(self.params.features), C=self.params.c,
-                                 class_weight=cw).fit(X, y)
+                                 class_weight=cw, calibration=self.params.calibration).fit(X, y)
 
     def _metrics(self, name: str, now_s: float, result, extra=None) -> Metrics:
         values, cm = result

@@ -4,13 +4,20 @@ Samples along a track are spatially autocorrelated: a random K-fold puts
 neighbours of every test sample in the training set and reports an optimistic
 score. :func:`compare_cv` runs a *grouped* K-fold (groups = ROI, or square
 spatial blocks of ``block_m`` from :func:`spatial_blocks`) beside the random
-(stratified) K-fold, so the optimism is visible. :func:`evaluate_heldout`
+(stratified) K-fold, so the optimism is visible. The grouped K-fold is
+stratified (``StratifiedGroupKFold``) and has at most as many folds as
+groups holding fish, so that every training part holds fish and every test
+row is scored; :func:`block_size_m` derives the block from the survey's
+extent and the features' spatial autocorrelation instead of a fixed 50 m. :func:`evaluate_heldout`
 scores a model on sites it never saw (the paper's "train on the stage-1
 survey, predict in the ROIs").
 
 Metrics (scikit-learn): confusion matrix ``[[tn, fp], [fn, tp]]``, precision,
 recall, accuracy, ROC AUC, TSS (sensitivity + specificity - 1), Brier score,
-on out-of-fold probabilities pooled over the folds. A metric that is
+mean p against prevalence and the calibration slope and intercept (logistic
+regression of the labels on the logit of p: slope 1 and intercept 0 when
+calibrated), on out-of-fold probabilities pooled over the folds;
+:func:`reliability` bins them for a reliability diagram. A metric that is
 undefined (AUC with one class present, precision with no positive call) is
 NaN. A fold whose training part holds one class only cannot be fitted; its
 test rows are left out of the pooled scores and counted in ``n_unscored``.
@@ -22,7 +29,7 @@ import numpy as np
 from sklearn.base import clone
 from sklearn.metrics import (accuracy_score, brier_score_loss, confusion_matrix,
                              precision_score, recall_score, roc_auc_score)
-from sklearn.model_selection import GroupKFold, KFold, StratifiedKFold
+from sklearn.model_selection import KFold, StratifiedGroupKFold, StratifiedKFold
 
 from .model import HabitatClassifier
 
@@ -66,7 +73,9 @@ def classification_metrics(y_true, p_fish, threshold: float = 0.5) -> tuple[dict
     nan = float("nan")
     values = {"n": float(y.size), "n_positive": float(y.sum())}
     if y.size == 0:
-        values.update(precision=nan, recall=nan, accuracy=nan, auc=nan, tss=nan, brier=nan)
+        values.update(precision=nan, recall=nan, accuracy=nan, auc=nan, tss=nan, brier=nan,
+                      mean_p=nan, prevalence=nan, calibration_slope=nan,
+                      calibration_intercept=nan)
         return values, [[0, 0], [0, 0]]
     yhat = (p > threshold).astype(int)
     cm = confusion_matrix(y, yhat, labels=[0, 1])
@@ -81,8 +90,125 @@ def classification_metrics(y_true, p_fish, threshold: float = 0.5) -> tuple[dict
         auc=float(roc_auc_score(y, p)) if both else nan,
         tss=float(sens + spec - 1.0),
         brier=float(brier_score_loss(y, p, labels=[0, 1])),
+        mean_p=float(p.mean()),
+        prevalence=float(y.mean()),
     )
+    values["calibration_slope"], values["calibration_intercept"] = calibration_line(y, p)
     return values, cm.tolist()
+
+
+def calibration_line(y_true, p_fish) -> tuple[float, float]:
+    """Slope and intercept of ``logit P(y=1) = a + b logit(p)`` (Cox 1958), unpenalised.
+
+    NaN when the labels hold one class only or p does not vary.
+    """
+    from sklearn.linear_model import LogisticRegression
+
+    y = np.asarray(y_true).astype(int)
+    p = np.clip(np.asarray(p_fish, float), 1e-9, 1 - 1e-9)
+    ok = np.isfinite(p)
+    y, p = y[ok], p[ok]
+    if not (0 < y.sum() < y.size) or np.ptp(p) == 0:
+        return float("nan"), float("nan")
+    z = np.log(p / (1 - p))[:, None]
+    lr = LogisticRegression(C=np.inf, max_iter=1000).fit(z, y)
+    return float(lr.coef_[0, 0]), float(lr.intercept_[0])
+
+
+def reliability(y_true, p_fish, n_bins: int = 10) -> dict[str, list[float]]:
+    """A reliability diagram's points: per bin of p (equal counts), mean p and fish rate.
+
+    Returns ``{"mean_p": [...], "observed": [...], "n": [...]}`` (bins with rows only).
+    """
+    y = np.asarray(y_true).astype(float)
+    p = np.asarray(p_fish, float)
+    ok = np.isfinite(p)
+    y, p = y[ok], p[ok]
+    out: dict[str, list[float]] = {"mean_p": [], "observed": [], "n": []}
+    if p.size == 0:
+        return out
+    order = np.argsort(p, kind="stable")
+    for idx in np.array_split(order, min(n_bins, p.size)):
+        if idx.size:
+            out["mean_p"].append(float(p[idx].mean()))
+            out["observed"].append(float(y[idx].mean()))
+            out["n"].append(float(idx.size))
+    return out
+
+
+def block_size_m(east_m, north_m, X=None, *, n_splits: int = 5, max_pairs: int = 200_000,
+                 seed: int = 0) -> tuple[float, str]:
+    """A spatial block size for grouped CV, m, and how it was chosen.
+
+    The block should be at least the distance over which the features stay
+    correlated (neighbours within it tell the model what a held-out sample
+    looks like), and small enough to leave ``n_splits`` or more blocks in
+    each direction of the survey. The correlation range is the first lag at
+    which the features' mean correlogram (pairs of standardised values, in
+    distance bins) falls below 1/e; the block is that range, clipped to
+    ``[extent / 20, extent / (2 n_splits)]``, where extent is the diagonal
+    of the survey's bounding box. Without features, or when no range is
+    found, it is ``extent / (2 n_splits)``.
+    """
+    e = np.asarray(east_m, float)
+    n = np.asarray(north_m, float)
+    ok = np.isfinite(e) & np.isfinite(n)
+    e, n = e[ok], n[ok]
+    if e.size < 2:
+        raise ValueError("need at least 2 positions to size spatial blocks")
+    extent = float(np.hypot(np.ptp(e), np.ptp(n)))
+    if not extent > 0:
+        raise ValueError("all positions are the same point: no spatial blocks")
+    lo, hi = extent / 20.0, extent / (2.0 * n_splits)
+    if X is None:
+        return hi, f"extent {extent:.0f} m / {2 * n_splits}"
+    Z = np.asarray(X, float)[ok]
+    good = np.isfinite(Z).all(axis=1)
+    e, n, Z = e[good], n[good], Z[good]
+    sd = Z.std(axis=0)
+    Z = (Z[:, sd > 0] - Z[:, sd > 0].mean(axis=0)) / sd[sd > 0]
+    if Z.shape[1] == 0 or e.size < 10:
+        return hi, f"extent {extent:.0f} m / {2 * n_splits} (features do not vary)"
+    rng = np.random.default_rng(seed)
+    m = min(max_pairs, e.size * (e.size - 1) // 2)
+    # Pairs drawn at random: positions are sorted first, so the draw does not
+    # depend on the order the samples came in.
+    order = np.lexsort((n, e))
+    e, n, Z = e[order], n[order], Z[order]
+    i = rng.integers(0, e.size, m)
+    j = rng.integers(0, e.size, m)
+    keep = i != j
+    i, j = i[keep], j[keep]
+    d = np.hypot(e[i] - e[j], n[i] - n[j])
+    r = (Z[i] * Z[j]).mean(axis=1)
+    edges = np.linspace(0.0, extent / 2.0, 41)
+    b = np.digitize(d, edges) - 1
+    for k in range(edges.size - 1):
+        sel = b == k
+        if sel.sum() >= 30 and r[sel].mean() < np.exp(-1.0):
+            rng_m = float(edges[k])
+            block = float(np.clip(rng_m, lo, hi))
+            return block, (f"correlation range {rng_m:.0f} m, clipped to "
+                           f"[{lo:.0f}, {hi:.0f}] m (extent {extent:.0f} m)")
+    return hi, f"extent {extent:.0f} m / {2 * n_splits} (no correlation range found)"
+
+
+def density_weights(east_m, north_m, cell_m: float) -> np.ndarray:
+    """Inverse sampling-density weights, mean 1: each ``cell_m`` square weighs the same.
+
+    Stage 2 samples the ROIs densely (preferential sampling); unweighted, the
+    refined model is fitted to the ROIs' conditions at the expense of the
+    rest of the lake. With these weights each occupied cell counts once,
+    however many samples it holds.
+    """
+    g = spatial_blocks(east_m, north_m, cell_m)
+    w = np.zeros(g.shape, float)
+    ok = g >= 0
+    if not ok.any():
+        return w
+    _, inv, counts = np.unique(g[ok], return_inverse=True, return_counts=True)
+    w[ok] = 1.0 / counts[inv]
+    return w * (ok.sum() / w.sum())
 
 
 def out_of_fold(estimator, X, y, splits) -> np.ndarray:
@@ -100,14 +226,16 @@ def cross_validate(X, y, *, groups=None, n_splits: int = 5, seed: int = 0,
                    estimator=None) -> tuple[dict, list]:
     """K-fold cross-validation: grouped when ``groups`` is given, else stratified random.
 
-    The number of folds is reduced to the number of groups (or of the rarer
-    class's samples) when there are fewer; with fewer than 2 the metrics are
-    NaN and ``n_splits`` is 0.
+    The number of folds is reduced to the number of groups holding each class
+    (or of the rarer class's samples) when there are fewer; with fewer than
+    2 the metrics are NaN and ``n_splits`` is 0. Grouped folds are
+    ``StratifiedGroupKFold`` without shuffling: they depend on the groups'
+    labels, not on the order of the rows.
 
     Returns ``(values, confusion)`` as :func:`classification_metrics`, plus
     ``n_splits`` and ``n_unscored`` in ``values``.
     """
-    est = estimator if estimator is not None else HabitatClassifier()
+    est = estimator if estimator is not None else HabitatClassifier(feature_names="positional")
     X = np.asarray(X, float)
     y = np.asarray(y).astype(int)
     keep = ~np.isnan(X).any(axis=1)
@@ -118,8 +246,9 @@ def cross_validate(X, y, *, groups=None, n_splits: int = 5, seed: int = 0,
         groups = groups[keep]
     X, y = X[keep], y[keep]
     if groups is not None:
-        k = min(n_splits, np.unique(groups).size)
-        splits = list(GroupKFold(n_splits=k).split(X, y, groups)) if k >= 2 else []
+        # Every fold's training part must hold fish: no more folds than groups with fish.
+        k = min(n_splits, np.unique(groups[y == 1]).size, np.unique(groups[y == 0]).size)
+        splits = list(StratifiedGroupKFold(n_splits=k).split(X, y, groups)) if k >= 2 else []
     else:
         rare = int(min(y.sum(), y.size - y.sum()))
         k = min(n_splits, y.size)
@@ -171,7 +300,7 @@ def train_one_predict_rest(X, y, groups, *, estimator=None,
     ``{str(group): (values, confusion)}`` for every other group plus
     ``"all_heldout"`` pooled.
     """
-    est = estimator if estimator is not None else HabitatClassifier()
+    est = estimator if estimator is not None else HabitatClassifier(feature_names="positional")
     X = np.asarray(X, float)
     y = np.asarray(y).astype(int)
     groups = np.asarray(groups)

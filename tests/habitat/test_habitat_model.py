@@ -16,7 +16,7 @@ from operators.habitat.surface import (fit_probability_map, grid_around, grid_of
 from operators.habitat.validate import (classification_metrics, compare_cv, evaluate_heldout,
                                         spatial_blocks, train_one_predict_rest)
 
-from .synth import FRAME, Lake, sample_route, zigzag
+from .synth import FEATURES, FRAME, Lake, sample_route, zigzag
 
 TRUE_W = (3.0, -2.0, 4.0, -1.6)
 
@@ -48,7 +48,7 @@ def stage2(lake, rng, model, e, n, X, radius_m=30.0, k=4):
 @pytest.mark.parametrize("seed", [0, 2, 4])
 def test_signs_recovered_and_heldout_roi_auc(seed):
     lake, rng, e, n, X, y = survey(seed)
-    model = HabitatClassifier().fit(X, y)
+    model = HabitatClassifier(FEATURES).fit(X, y)
     assert np.array_equal(np.sign(model.coef_), np.sign(TRUE_W))
     s2, _ = stage2(lake, rng, model, e, n, X)
     values, cm = evaluate_heldout(model, s2["X"], s2["y"], s2["g"])
@@ -80,7 +80,7 @@ def test_grouped_cv_reported_beside_random_cv_and_is_not_more_optimistic():
 
 def test_message_round_trip_gives_bit_identical_predictions():
     _, _, e, n, X, y = survey(3)
-    model = HabitatClassifier(C=0.3).fit(X, y)
+    model = HabitatClassifier(FEATURES, C=0.3, calibration="none").fit(X, y)
     msg = model.to_message(boat="b1", t=12.0, trained_on="stage 1", version=1)
     wire = msgspec.msgpack.encode(msg)
     back = msgspec.msgpack.decode(wire, type=HabitatModel)
@@ -103,9 +103,14 @@ def test_estimator_contract():
     from sklearn.utils.estimator_checks import check_estimator
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        results = check_estimator(HabitatClassifier(), on_fail=None)
+        results = check_estimator(HabitatClassifier("positional", calibration="none"),
+                                  on_fail=None)
+        prior = check_estimator(HabitatClassifier("positional"), on_fail=None)
     failed = [r["check_name"] for r in results if r["status"] == "failed"]
     assert failed == []
+    # The prior correction undoes class weights on purpose: that check alone must fail.
+    failed = [r["check_name"] for r in prior if r["status"] == "failed"]
+    assert failed == ["check_class_weight_classifiers"]
     m = HabitatClassifier(C=2.0, feature_names=["a", "b"])
     c = clone(m)
     assert c.get_params() == m.get_params() and c is not m
@@ -116,9 +121,9 @@ def test_missing_values_dropped_for_training_and_nan_at_prediction():
     _, _, _, _, X, y = survey(5)
     Xm = X.copy()
     Xm[::7, 2] = np.nan
-    m = HabitatClassifier().fit(Xm, y)
+    m = HabitatClassifier(FEATURES).fit(Xm, y)
     assert m.n_dropped_ == len(range(0, len(y), 7)) and m.n_train_ == len(y) - m.n_dropped_
-    ref = HabitatClassifier().fit(X[~np.isnan(Xm).any(1)], y[~np.isnan(Xm).any(1)])
+    ref = HabitatClassifier(FEATURES).fit(X[~np.isnan(Xm).any(1)], y[~np.isnan(Xm).any(1)])
     assert np.array_equal(m.coef_, ref.coef_)
     p = m.p_fish(Xm)
     assert np.isnan(p[::7]).all() and np.isfinite(np.delete(p, np.s_[::7])).all()
@@ -127,7 +132,7 @@ def test_missing_values_dropped_for_training_and_nan_at_prediction():
 def test_bad_inputs_give_clear_errors():
     X = np.random.default_rng(0).normal(size=(50, 4))
     with pytest.raises(ValueError, match="2 classes"):
-        HabitatClassifier().fit(X, np.zeros(50, int))
+        HabitatClassifier(FEATURES).fit(X, np.zeros(50, int))
     with pytest.raises(ValueError, match="feature_names"):
         HabitatClassifier(feature_names=["ph"]).fit(X, np.arange(50) % 2)
     bad = HabitatModel(boat="b", t=0, feature_names=["ph"], mean=[0.0], scale=[0.0],
@@ -184,7 +189,7 @@ def test_gp_interpolation_recovers_a_smooth_field_and_sd_grows_off_data(seed):
 
 def test_probability_map_layout_and_round_trip():
     lake, rng, e, n, X, y = survey(0)
-    model = HabitatClassifier().fit(X, y)
+    model = HabitatClassifier(FEATURES).fit(X, y)
     ce, cn = 150.0, 100.0
     lat, lon = FRAME.to_geodetic(ce, cn)
     roi = Roi(roi_id=7, lat_deg=float(lat), lon_deg=float(lon), radius_m=30.0)
@@ -209,7 +214,7 @@ def test_probability_map_layout_and_round_trip():
 
 def test_map_uncertainty_is_higher_where_data_are_sparse():
     lake, rng, e, n, X, y = survey(2)
-    model = HabitatClassifier().fit(X, y)
+    model = HabitatClassifier(FEATURES).fit(X, y)
     lat, lon = FRAME.to_geodetic(150.0, 100.0)
     roi = Roi(roi_id=1, lat_deg=float(lat), lon_deg=float(lon), radius_m=40.0)
     # Samples only in the western half of the circle.

@@ -12,7 +12,7 @@ from operators.habitat.habitat_op import OPERATOR
 from operators.habitat.mission import HabitatParams, State
 from operators.habitat.model import HabitatClassifier
 
-from .synth import FRAME, Lake, sample_route, zigzag
+from .synth import FEATURES, FRAME, Lake, sample_route, zigzag
 
 OFFSET_S = 6.3  # sonar clock minus GPS clock
 
@@ -46,7 +46,7 @@ def mission():
     lake = Lake(0, w=(3.0, -2.0, 4.0, -1.6), b=-3.0)
     rng = np.random.default_rng(1)
     s1, ts1, y1, e1, n1, X1, t_end = leg(lake, rng, zigzag(0, 0, 300, 200, 11), 0.0)
-    hot = HabitatClassifier().fit(X1, y1).p_fish(X1) > 0.6
+    hot = HabitatClassifier(FEATURES, calibration="none").fit(X1, y1).p_fish(X1) > 0.6
     centres = KMeans(3, n_init=4, random_state=0).fit(
         np.column_stack([e1[hot], n1[hot]])).cluster_centers_
     rois = []

@@ -428,6 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="certs")
     p.add_argument("--ip", action="append", help="IP address the certificates name (repeatable)")
     p.set_defaults(fn=cmd_certs)
+    from operators.survey.cli import add_survey_commands  # import, analyze: docs/surveys.md
+
+    add_survey_commands(sub)
     return ap
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 import base64
 import csv
 import hashlib
+import operator
 import queue
 import re
 import sqlite3
@@ -229,6 +230,85 @@ class MissionStore:
         self.db.execute(sql, values)
         self.pending += 1
         return True
+
+    def insert_many(self, items, chunk: int = 20_000) -> int:
+        """Insert many ``(message, key)`` pairs and commit; returns how many were new.
+
+        The same rows as :meth:`insert` one by one, with one ``executemany``
+        per table and chunk: what an import of a 100k-row survey needs.
+        Messages already stored, or repeated within ``items``, are skipped.
+        The time indexes are dropped for the load and built again after it
+        (one sort instead of an index update per row).
+        """
+        names = [r[0] for r in self.db.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'index' AND sql IS NOT NULL")]
+        for name in names:
+            self.db.execute(f"DROP INDEX {_q(name)}")
+        # Into an empty store only repeats within ``items`` can be duplicates.
+        check = self.db.execute("SELECT 1 FROM messages LIMIT 1").fetchone() is not None
+        seen: set = set()
+        added = 0
+        batch: list = []
+        try:
+            for item in items:
+                batch.append(item)
+                if len(batch) >= chunk:
+                    added += self._insert_chunk(batch, seen, check)
+                    batch = []
+            if batch:
+                added += self._insert_chunk(batch, seen, check)
+        finally:
+            self._create_schema()  # the indexes again (and a commit)
+            self.pending = 0
+        return added
+
+    def _insert_chunk(self, batch, seen: set, check: bool) -> int:
+        rows = []
+        for msg, key in batch:
+            cls = type(msg)
+            if BY_NAME.get(cls.__name__) is not cls:
+                raise TypeError(f"not a catalogue message: {cls.__name__}")
+            data = codec.encode(msg)
+            uid = message_uid(key, data)
+            if uid not in seen:
+                seen.add(uid)
+                rows.append((uid, key, msg, data))
+        if check:
+            stored = set()
+            uids = [r[0] for r in rows]
+            for i in range(0, len(uids), 500):  # SQLite's limit on bound parameters
+                part = uids[i:i + 500]
+                stored.update(u for (u,) in self.db.execute(
+                    f"SELECT uid FROM messages WHERE uid IN ({','.join('?' * len(part))})", part))
+            rows = [r for r in rows if r[0] not in stored]
+        next_id = self.db.execute("SELECT COALESCE(MAX(id), 0) FROM messages").fetchone()[0] + 1
+        self.db.executemany(
+            "INSERT INTO messages (id, uid, key, type, boat, t, payload) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            [(next_id + i, uid, key, type(msg).__name__, msg.boat, float(msg.t), data)
+             for i, (uid, key, msg, data) in enumerate(rows)])
+        typed: dict[type, list] = {}
+        getters: dict[type, tuple] = {}
+        for i, (_, key, msg, _) in enumerate(rows):
+            cls = type(msg)
+            g = getters.get(cls)
+            if g is None:
+                cols = columns_of(cls)
+                g = getters[cls] = (operator.attrgetter(*[c.name for c in cols]) if cols else None,
+                                    [j for j, c in enumerate(cols) if c.json], len(cols))
+            get, json_idx, ncols = g
+            vals = get(msg) if get is not None else ()
+            vals = [vals] if ncols == 1 else list(vals)
+            for j in json_idx:
+                vals[j] = _JSON.encode(vals[j]).decode()
+            typed.setdefault(cls, []).append([next_id + i, key, msg.boat, float(msg.t)] + vals)
+        for cls, values in typed.items():
+            cols = columns_of(cls)
+            names = ", ".join(["id", "key", "boat", "t"] + [_q(c.name) for c in cols])
+            marks = ", ".join("?" * (4 + len(cols)))
+            self.db.executemany(f"INSERT INTO {table_name(cls.__name__)} ({names}) VALUES ({marks})",
+                                values)
+        self.pending += len(rows)
+        return len(rows)
 
     def commit(self) -> None:
         self.db.commit()

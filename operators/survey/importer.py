@@ -1,0 +1,172 @@
+"""Survey files -> the messages a mission would have recorded -> a mission store.
+
+:func:`read_survey_file` reads one file (by its content: GPX, NMEA, or a
+delimited table, see :mod:`.tables` and :mod:`.tracks`) into messages on
+their mission keys:
+
+- a sonde row -> ``WaterSample`` on ``sensor/water`` (the six named fields,
+  every other variable in ``extra``), and a ``GpsFix`` on ``sensor/gps`` when
+  the row has a position (no separate track needed);
+- a station row -> ``GpsFix``, ``WaterSample`` and, when fish were caught,
+  ``FishEvent(source="station")`` on ``sensor/sonar`` at the same time, so
+  the habitat labels (an event within the label tolerance of the sample)
+  read presence and absence; a station whose presence is not given keeps
+  its fix but gives no sample (a missing label is not an absence), and one
+  without a position gives nothing (a position interpolated between
+  stations means nothing);
+- a marks row -> ``FishEvent(source="manual")`` (times on the reference
+  clock, as the habitat operator reads marks);
+- a GPX point or NMEA fix -> ``GpsFix``; an NMEA depth -> ``Depth``.
+
+Times are UTC epoch seconds: ``t`` is the field clock's. Values are stored
+as measured, in canonical units; implausible ones are counted here and left
+out of fits by ``oboat analyze``. :func:`write_store` writes everything into
+one store (``insert_many``) with the mission row.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Mapping, Optional
+
+import msgspec
+import numpy as np
+
+from oboat import keys
+from oboat.messages import FishEvent, GpsFix, WaterSample
+
+from .quality import count_flags, flag_implausible
+from .tables import Issue, Table, decode_text, read_table
+from .tracks import read_gpx, read_nmea
+from .units import SAMPLE_FIELDS
+
+
+class FileResult(msgspec.Struct):
+    """One file's import: its kind, messages as (message, key), and what was left out."""
+
+    path: str
+    kind: str
+    messages: list = []
+    issues: list[Issue] = []
+    warnings: list[str] = []
+    derived: list[str] = []
+    counts: dict[str, int] = {}
+    implausible: dict[str, int] = {}
+    variables: list[str] = []
+
+
+def sniff_kind(path: str, head: bytes) -> str:
+    """``"gpx"``, ``"nmea"`` or ``"table"`` from a file's first bytes."""
+    text = head.lstrip(b"\xef\xbb\xbf").lstrip()
+    if text.startswith(b"<?xml") or text.startswith(b"<gpx") or b"<gpx" in head[:2000]:
+        return "gpx"
+    lines = [ln.strip() for ln in head.splitlines()[:20] if ln.strip()]
+    if lines and sum(ln.startswith((b"$", b"!")) for ln in lines) >= max(1, len(lines) // 2):
+        return "nmea"
+    return "table"
+
+
+def read_survey_file(path: str, *, boat: str = "b1", mapping: Mapping[str, str] = {},
+                     units: Mapping[str, str] = {}, tz: str = "", time_format: str = "",
+                     delimiter: Optional[str] = None) -> FileResult:
+    """Read one survey file into messages (see the module doc)."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    kind = sniff_kind(path, data[:4096])
+    water, gps, sonar = (keys.sensor(boat, n) for n in ("water", "gps", "sonar"))
+    if kind == "gpx":
+        fixes, issues, counts = read_gpx(path, boat)
+        res = FileResult(path, "gpx", [(f, gps) for f in fixes], issues, counts=counts)
+        if counts["waypoints"]:
+            res.warnings.append(f"{counts['waypoints']} waypoints not imported (a marks CSV "
+                                "says when a fish was seen)")
+        return res
+    if kind == "nmea":
+        msgs, issues, counts = read_nmea(path, boat)
+        return FileResult(path, "nmea", [(m, gps if isinstance(m, GpsFix) else sonar)
+                                         for m in msgs], issues, counts=counts)
+    tab = read_table(path, decode_text(data), mapping=mapping, units=units,
+                     delimiter=delimiter, time_format=time_format, tz=tz)
+    return _table_messages(tab, boat, water, gps, sonar)
+
+
+def _table_messages(tab: Table, boat: str, water: str, gps: str, sonar: str) -> FileResult:
+    res = FileResult(tab.path, tab.kind, issues=list(tab.issues), warnings=list(tab.warnings),
+                     derived=list(tab.derived), variables=sorted(tab.values))
+    res.implausible = count_flags(flag_implausible(tab.values))
+    out = res.messages
+    n = len(tab.t_s)
+    names = sorted(tab.values)
+    # Plain lists: indexing numpy arrays element by element costs more than the rest.
+    col_of = {k: np.asarray(tab.values[k], float).tolist() for k in names}
+    fields = [(k, col_of[k]) for k in names if k in SAMPLE_FIELDS]
+    extras = [(k, col_of[k]) for k in names if k not in SAMPLE_FIELDS]
+    n_water = n_fix = n_fish = 0
+    for i in range(n):
+        t = tab.t_s[i]
+        if math.isnan(t):
+            res.issues.append(Issue(tab.path, tab.lines[i], "no time"))
+            continue
+        lat, lon = tab.lat_deg[i], tab.lon_deg[i]
+        if not math.isnan(lat):
+            out.append((GpsFix(boat=boat, t=t, lat_deg=lat, lon_deg=lon, fix_quality=1, mode=2,
+                               utc_s=t), gps))
+            n_fix += 1
+        if tab.kind == "marks":
+            if tab.presence[i] != 0:
+                out.append((FishEvent(boat=boat, t=t, source="manual", note=tab.note[i]), sonar))
+                n_fish += 1
+            continue
+        if tab.kind == "stations" and math.isnan(lat):
+            # Between stations a position interpolated in time means nothing.
+            res.issues.append(Issue(tab.path, tab.lines[i],
+                                    "no position: station not used for the model"))
+            continue
+        if tab.kind == "stations" and tab.presence[i] < 0:
+            res.issues.append(Issue(tab.path, tab.lines[i],
+                                    "presence not given: station not used for the model"))
+            continue
+        kw = {k: c[i] for k, c in fields if c[i] == c[i]}  # x == x: not NaN
+        extra = {k: c[i] for k, c in extras if c[i] == c[i]}
+        if kw or extra:
+            out.append((WaterSample(boat=boat, t=t, extra=extra, **kw), water))
+            n_water += 1
+        elif tab.kind == "sonde":
+            res.issues.append(Issue(tab.path, tab.lines[i], "no value in any variable column"))
+        if tab.kind == "stations" and tab.presence[i] == 1:
+            c = tab.count[i]
+            note = " ".join(s for s in (tab.note[i], "" if math.isnan(c) else f"count {c:g}") if s)
+            out.append((FishEvent(boat=boat, t=t, source="station", note=note), sonar))
+            n_fish += 1
+    res.counts = {"rows": tab.n_rows, "preamble_lines": tab.n_preamble,
+                  "duplicates_dropped": tab.n_duplicates, "times_spread": tab.n_spread,
+                  "water_samples": n_water, "fixes": n_fix, "fish_events": n_fish}
+    res.issues.sort(key=lambda i: i.line)
+    return res
+
+
+def write_store(results: list[FileResult], out: str, *, name: str, boat: str,
+                append: bool = False) -> dict[str, int]:
+    """Write every file's messages into the store ``out``; returns counts (new, repeated).
+
+    Raises FileExistsError when ``out`` exists and ``append`` is False (an
+    import never mixes into an earlier store by accident).
+    """
+    from operators.recorder.store import MissionStore
+
+    path = Path(out)
+    if path.exists() and not append:
+        raise FileExistsError(f"{out} exists: give --append to add to it, or another --out")
+    items = [m for r in results for m in r.messages]
+    store = MissionStore(path)
+    try:
+        # A bulk load: a big page cache keeps the uid index in memory.
+        store.db.execute("PRAGMA cache_size=-262144")
+        first_t = min((m.t for m, _ in items), default=0.0)
+        store.set_mission(name=name, seed=0, started_t=first_t, boat=boat)
+        new = store.insert_many(items)
+        store.commit()
+    finally:
+        store.close()
+    return {"messages": len(items), "new": new, "already_stored": len(items) - new}

@@ -34,6 +34,9 @@ class MissionWatch:
         self.truth: dict[str, TruePose] = {}
         self.first_truth: dict[str, TruePose] = {}
         self.mission_t = 0.0
+        #: The first clock tick's mission time: a replayed field store's clock is
+        #: UTC epoch seconds, so durations count from here, not from 0.
+        self.mission_t0: Optional[float] = None
         self.done_at: dict[str, float] = {}
         self.wall0 = time.monotonic()
         self.wall_end: Optional[float] = None
@@ -101,6 +104,9 @@ class MissionWatch:
             self.truth[p.boat] = p
 
     def _on_clock(self, tick: ClockTick) -> None:
+        if self.mission_t0 is None:
+            self.mission_t0 = tick.t
+        self.mission_t0 = min(self.mission_t0, tick.t)
         self.mission_t = max(self.mission_t, tick.t)
         self.speedup = tick.speedup
 
@@ -125,7 +131,7 @@ class MissionWatch:
         with self._lock:
             for b in self.boats:
                 st, nav, bat = self.status.get(b), self.nav.get(b), self.battery.get(b)
-                parts = [f"t {self.mission_t:6.0f} s", f"stage {st.stage} {st.state}" if st else "waiting"]
+                parts = [f"t {self.elapsed_s():6.0f} s", f"stage {st.stage} {st.state}" if st else "waiting"]
                 plan = self.plans.get(b, {}).get(st.stage if st else 0)
                 if nav is not None and plan is not None and plan.length_m > 0:
                     done = max(0.0, 1.0 - nav.distance_to_go_m / plan.length_m)
@@ -173,10 +179,15 @@ class MissionWatch:
             self._session.close()
             self._session = None
 
+    def elapsed_s(self) -> float:
+        """Mission seconds since the first clock tick (0 before any)."""
+        return 0.0 if self.mission_t0 is None else self.mission_t - self.mission_t0
+
     def summary_lines(self) -> list[str]:
         wall = (self.wall_end or time.monotonic()) - self.wall0
-        lines = [f"mission {self.flow.mission.name}: {self.mission_t:.0f} s of mission time in "
-                 f"{wall:.0f} s of wall time ({self.mission_t / max(wall, 1e-9):.1f}x real time)"]
+        run = self.elapsed_s()
+        lines = [f"mission {self.flow.mission.name}: {run:.0f} s of mission time in "
+                 f"{wall:.0f} s of wall time ({run / max(wall, 1e-9):.1f}x real time)"]
         for b in self.boats:
             st = self.status.get(b)
             lines.append(f"boat {b}: " + (f"stage {st.stage} {st.state} — {st.detail}" if st

@@ -47,6 +47,8 @@ class MissionData:
     def __init__(self, store: MissionStore):
         self.mission = store.mission() or {}
         self.time_range = store.time_range()
+        #: Times in the report count from the first message (a field store's t is UTC epoch s).
+        self.t0 = self.time_range[0] if self.time_range else 0.0
         self.fixes = [f for f in store.messages("GpsFix") if f.fix_quality > 0]
         self.truth = store.messages("TruePose")
         self.samples = store.messages("WaterSample")
@@ -274,7 +276,7 @@ def _model_html(data: MissionData) -> str:
         return "<p>no model metrics recorded</p>"
     parts = []
     for name, mt in sorted(data.metrics.items()):
-        parts.append(f"<h3>model: {html.escape(name)} (t = {mt.t:.1f} s)</h3>")
+        parts.append(f"<h3>model: {html.escape(name)} (t = {mt.t - data.t0:.1f} s)</h3>")
         parts.append(_table([(k, f"{v:.4g}") for k, v in sorted(mt.values.items())], ("metric", "value")))
         if mt.confusion:
             n = len(mt.confusion)
@@ -327,7 +329,7 @@ def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any
     e = html.escape
     title = f"Oboat mission report: {data.mission.get('name', Path(db_path).stem)}"
     n_placed = int(np.isfinite(_placed(data.samples, data, frame)[:, 0]).sum())
-    events = [(f"{ev.t:.1f}", ev.kind, ev.text, ev.source) for ev in data.events]
+    events = [(f"{ev.t - data.t0:.1f}", ev.kind, ev.text, ev.source) for ev in data.events]
     body = [
         f"<h1>{e(title)}</h1>",
         f"<p>origin of the maps: {frame.lat0_deg:.6f}, {frame.lon0_deg:.6f} (lat, lon)</p>",
@@ -345,7 +347,8 @@ def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any
         "</section>",
         '<section id="metrics"><h2>Metrics</h2>', _table(mission_metrics(data, frame), ("figure", "value")),
         _model_html(data), "<h3>events</h3>",
-        _table(events, ("t (s)", "kind", "text", "source")) if events else "<p>no events</p>", "</section>",
+        _table(events, ("t from the first message (s)", "kind", "text", "source")) if events
+        else "<p>no events</p>", "</section>",
     ]
     page = (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{e(title)}</title>"
             f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>")

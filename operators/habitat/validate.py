@@ -222,18 +222,12 @@ def out_of_fold(estimator, X, y, splits) -> np.ndarray:
     return p
 
 
-def cross_validate(X, y, *, groups=None, n_splits: int = 5, seed: int = 0,
-                   estimator=None) -> tuple[dict, list]:
-    """K-fold cross-validation: grouped when ``groups`` is given, else stratified random.
+def cv_predictions(X, y, *, groups=None, n_splits: int = 5, seed: int = 0,
+                   estimator=None) -> tuple[np.ndarray, np.ndarray, int]:
+    """Out-of-fold probabilities of :func:`cross_validate`'s folds.
 
-    The number of folds is reduced to the number of groups holding each class
-    (or of the rarer class's samples) when there are fewer; with fewer than
-    2 the metrics are NaN and ``n_splits`` is 0. Grouped folds are
-    ``StratifiedGroupKFold`` without shuffling: they depend on the groups'
-    labels, not on the order of the rows.
-
-    Returns ``(values, confusion)`` as :func:`classification_metrics`, plus
-    ``n_splits`` and ``n_unscored`` in ``values``.
+    Returns ``(p, keep, n_splits)``: ``p`` for the rows in ``keep`` (rows
+    with every feature and, when grouped, a group), NaN where unscored.
     """
     est = estimator if estimator is not None else HabitatClassifier(feature_names="positional")
     X = np.asarray(X, float)
@@ -259,8 +253,26 @@ def cross_validate(X, y, *, groups=None, n_splits: int = 5, seed: int = 0,
         else:
             splits = []
     p = out_of_fold(est, X, y, splits) if splits else np.full(len(y), np.nan)
-    values, cm = classification_metrics(y, p)
-    values["n_splits"] = float(len(splits))
+    return p, keep, len(splits)
+
+
+def cross_validate(X, y, *, groups=None, n_splits: int = 5, seed: int = 0,
+                   estimator=None) -> tuple[dict, list]:
+    """K-fold cross-validation: grouped when ``groups`` is given, else stratified random.
+
+    The number of folds is reduced to the number of groups holding each class
+    (or of the rarer class's samples) when there are fewer; with fewer than
+    2 the metrics are NaN and ``n_splits`` is 0. Grouped folds are
+    ``StratifiedGroupKFold`` without shuffling: they depend on the groups'
+    labels, not on the order of the rows.
+
+    Returns ``(values, confusion)`` as :func:`classification_metrics`, plus
+    ``n_splits`` and ``n_unscored`` in ``values``.
+    """
+    p, keep, k = cv_predictions(X, y, groups=groups, n_splits=n_splits, seed=seed,
+                                estimator=estimator)
+    values, cm = classification_metrics(np.asarray(y).astype(int)[keep], p)
+    values["n_splits"] = float(k)
     values["n_unscored"] = float(np.isnan(p).sum())
     return values, cm
 

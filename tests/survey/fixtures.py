@@ -115,3 +115,71 @@ def stations(tmp: Path) -> Path:
         "S3,2021-06-01,59.92,10.72,16.0,0.3,\n"
         "S4,2021-06-01,91.00,10.73,16.5,0.3,1\n", encoding="utf-8")
     return p
+
+
+def walkthrough(tmp: Path, seed: int = 0, n_legs: int = 9):
+    """A kayak survey as three files: a sonde CSV (no positions), a GPX track, fish marks.
+
+    A 400 x 300 m zig-zag at 1.5 m/s sampled every 2 s; smooth water fields
+    (temperature, DO % saturation, turbidity FNU with some negative readings,
+    pH, conductivity); fish marked where a logistic truth of temperature and
+    turbidity says so, 0.4 s after the sample (label with a 1 s tolerance).
+    Times: local (Europe/Oslo) in the sonde file, UTC in the GPX and the
+    marks. Returns the three paths and what the truth was.
+    """
+    import numpy as np
+    from scipy.special import expit
+
+    from operators.geodesy import LocalFrame
+
+    rng = np.random.default_rng(seed)
+    frame = LocalFrame(59.90, 10.70)
+    legs = []
+    for k in range(n_legs):
+        y = 300.0 * k / (n_legs - 1)
+        xs = (0.0, 400.0) if k % 2 == 0 else (400.0, 0.0)
+        legs += [(xs[0], y), (xs[1], y)]
+    pts = np.asarray(legs)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    s = np.concatenate([[0], np.cumsum(seg)])
+    t_rel = np.arange(0.0, s[-1] / 1.5, 2.0)
+    e = np.interp(t_rel * 1.5, s, pts[:, 0])
+    n = np.interp(t_rel * 1.5, s, pts[:, 1])
+    temp = 14 + 4 * np.sin(e / 120.0) + 0.05 * rng.normal(size=e.size)
+    turb = 3 * np.cos(n / 90.0) + 3.2 + 0.2 * rng.normal(size=e.size)
+    ph = 7.4 + 0.2 * np.sin((e + n) / 200.0)
+    do_pct = 95 + 8 * np.cos(e / 150.0)
+    cond = 150 + 20 * np.sin(n / 100.0)
+    p = expit(-2.6 + 1.5 * (temp - 14) / 2.8 - 1.2 * (turb - 3.2) / 2.1)
+    fish = rng.random(e.size) < p
+    t0 = 1622534400.0  # 2021-06-01T08:00:00Z = 10:00 in Oslo
+    from datetime import datetime, timedelta, timezone
+
+    def utc(t):
+        return (datetime(2021, 6, 1, 8, tzinfo=timezone.utc) + timedelta(seconds=t)) \
+            .isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+    def oslo(t):
+        return (datetime(2021, 6, 1, 10) + timedelta(seconds=t)).strftime("%m/%d/%Y,%H:%M:%S")
+
+    sonde = tmp / "sonde.csv"
+    with open(sonde, "w", encoding="utf-8") as f:
+        f.write("KOR Export File\n\nDate (MM/DD/YYYY),Time (HH:mm:ss),Temp °C,ODO % sat,"
+                "Turbidity FNU,pH,Cond µS/cm\n")
+        for i in range(e.size):
+            f.write(f"{oslo(t_rel[i])},{temp[i]:.3f},{do_pct[i]:.2f},{turb[i]:.3f},{ph[i]:.3f},"
+                    f"{cond[i]:.1f}\n")
+    # The GPX logs every 5 s a little before and after the sonde.
+    tt = np.arange(-10.0, t_rel[-1] + 10.0, 5.0)
+    te = np.interp(np.clip(tt, 0, t_rel[-1]) * 1.5, s, pts[:, 0])
+    tn = np.interp(np.clip(tt, 0, t_rel[-1]) * 1.5, s, pts[:, 1])
+    lat, lon = frame.to_geodetic(te, tn)
+    track = gpx(tmp, [(utc(a), f"{b:.7f}", f"{c:.7f}") for a, b, c in zip(tt, lat, lon)])
+    marks_path = tmp / "marks.csv"
+    with open(marks_path, "w", encoding="utf-8") as f:
+        f.write("time,note\n")
+        for i in np.flatnonzero(fish):
+            f.write(f"{utc(t_rel[i] + 0.4)},mark\n")
+    return sonde, track, marks_path, {"t0": t0, "n_samples": int(e.size),
+                                      "n_fish": int(fish.sum()), "frame": frame,
+                                      "n_negative_turbidity": int((turb < 0).sum())}

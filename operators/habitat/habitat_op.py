@@ -16,7 +16,8 @@ Parameters: HabitatParams (features, c, class_weight, label_tolerance_s/_m,
     clock_offset_s or "estimate", grid_cell_m, n_draws, detect_from_pings +
     detect, cv_folds, block_m, min_train, save_every, marks_csv: a CSV of
     manual marks loaded at start; marks may also arrive as
-    FishEvent(source="manual") on sensor/sonar)
+    FishEvent(source="manual") on sensor/sonar; calibration; refit_weights
+    and density_cell_m for the refined fit)
 State: operators.habitat.mission.State (raw buffers and models), saved every
     ``save_every`` water samples and on each stage change.
 

@@ -13,8 +13,9 @@ Stages (from ``MissionStatus``):
   model (version 1), the stage-1 site predictions and grouped/random CV;
 - ``stage >= 3`` once a RoiSet is known (either order): score the stage-1
   model on stage-2 samples inside the ROIs ("heldout_rois"), refit on all
-  samples (version + 1), publish it, one ProbabilityMap per ROI and the
-  refined model's grouped CV ("final").
+  samples (version + 1; weighted against stage 2's preferential sampling
+  when ``refit_weights`` says so), publish it, one ProbabilityMap per ROI
+  and the refined model's grouped CV ("final").
 
 Clocks: a fish event from the sonar is on the sonar clock (``offset_s`` is
 sonar minus reference); a ``source == "manual"`` event is on the reference
@@ -82,6 +83,13 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: operators/habitat/model.py); "none" keeps the balanced fit's scale,
     #: on which the default mission's planner threshold (0.5) was tuned.
     calibration: Literal["prior", "none"] = "none"
+    #: Weights of the refined (all-stages) fit against stage 2's preferential
+    #: sampling: "density" (each density_cell_m square weighs the same),
+    #: "sqrt_density" (their square root) or "none" (bench/preferential.py:
+    #: on its synthetic lakes the calibration, not the weights, is what
+    #: brings the refined map to the truth; docs/habitat.md).
+    refit_weights: Literal["none", "density", "sqrt_density"] = "none"
+    density_cell_m: float = 20.0
 
     def __post_init__(self):
         if not self.features:
@@ -99,7 +107,7 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"label_tolerance_m must be >= 0, got {self.label_tolerance_m}")
         if isinstance(self.clock_offset_s, float) and not math.isfinite(self.clock_offset_s):
             raise ValueError("clock_offset_s must be finite or 'estimate'")
-        for name in ("offset_max_s", "grid_cell_m", "block_m"):
+        for name in ("offset_max_s", "grid_cell_m", "block_m", "density_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.map_margin_m < 0:
@@ -333,7 +341,7 @@ class HabitatMission:
     def _complete(self, ds, sel) -> np.ndarray:
         return sel & ~np.isnan(ds["X"]).any(axis=1)
 
-    def _fit(self, X, y, what: str) -> Optional[HabitatClassifier]:
+    def _fit(self, X, y, what: str, sample_weight=None) -> Optional[HabitatClassifier]:
         if len(y) < self.params.min_train or np.unique(y).size < 2:
             self.log.warning("cannot fit on %s: %d samples, %d with fish", what, len(y),
                              int(np.sum(y)))
@@ -343,7 +351,8 @@ class HabitatMission:
 
         cw = None if self.params.class_weight == "none" else "balanced"
         return HabitatClassifier(feature_names=list(self.params.features), C=self.params.c,
-                                 class_weight=cw, calibration=self.params.calibration).fit(X, y)
+                                 class_weight=cw, calibration=self.params.calibration
+                                 ).fit(X, y, sample_weight=sample_weight)
 
     def _metrics(self, name: str, now_s: float, result, extra=None) -> Metrics:
         values, cm = result
@@ -418,7 +427,7 @@ class HabitatMission:
             self.log.warning("no stage-2 samples inside the ROIs: nothing held out to score")
         train = complete & (ds["stage"] >= 1)
         X, y = ds["X"][train], ds["label"][train]
-        refined = self._fit(X, y, "all stages")
+        refined = self._fit(X, y, "all stages", self._refit_weights(ds, train))
         self.final_done = True
         if refined is None:
             return out
@@ -442,6 +451,18 @@ class HabitatMission:
             if pm is not None:
                 out.append(("map", pm))
         return out
+
+    def _refit_weights(self, ds, train) -> Optional[np.ndarray]:
+        """Sample weights of the refined fit (``refit_weights``), mean 1; None for "none"."""
+        if self.params.refit_weights == "none":
+            return None
+        from .validate import density_weights
+
+        w = density_weights(ds["east"][train], ds["north"][train], self.params.density_cell_m)
+        if self.params.refit_weights == "sqrt_density":
+            w = np.sqrt(w)
+            w = w / w.mean()
+        return w
 
     def _map(self, model, frame, roi, ds, complete, now_s) -> Optional[ProbabilityMap]:
         from .surface import fit_probability_map, inside_circle

@@ -114,6 +114,28 @@ def test_full_mission_outputs(mission):
     h.stop()
 
 
+@pytest.mark.parametrize("weights", ["density", "sqrt_density"])
+def test_refit_weights_down_weight_the_dense_rois(mission, weights):
+    def refined(params):
+        h = Harness(OPERATOR, params).start()
+        h.feed("mission", status(1, "survey", 0.0))
+        run(h, mission["s1"])
+        h.feed("mission", status(1, "survey_done", 1.0))
+        h.feed("rois", mission["rois"])
+        h.feed("mission", status(2, "running", 2.0))
+        run(h, mission["s2"])
+        h.feed("mission", status(3, "returning", 3.0))
+        model = h.published["model"][-1]
+        h.stop()
+        return model
+
+    plain = refined({**PARAMS, "calibration": "prior"})
+    weighted = refined({**PARAMS, "calibration": "prior", "refit_weights": weights})
+    assert plain.version == weighted.version == 2 and plain.n_train == weighted.n_train
+    assert plain.coef != weighted.coef  # the weights changed the fit
+    assert np.array_equal(np.sign(weighted.coef), [1, -1, 1, -1])
+
+
 def test_rois_after_stage3_still_trigger_final(mission):
     h = Harness(OPERATOR, PARAMS).start()
     h.feed("mission", status(1, "survey", 0.0))
@@ -199,7 +221,8 @@ def test_bad_inputs_are_dropped_and_counted():
 
 @pytest.mark.parametrize("bad", [{"features": ["ph", "salinity"]}, {"c": 0},
                                  {"clock_offset_s": "later"}, {"cv_folds": 1},
-                                 {"unknown": 1}])
+                                 {"unknown": 1}, {"refit_weights": "magic"},
+                                 {"density_cell_m": 0}])
 def test_bad_params_are_rejected(bad):
     with pytest.raises((ValueError, msgspec.ValidationError)):
         Harness(OPERATOR, bad)

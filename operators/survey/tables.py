@@ -152,18 +152,18 @@ def read_table(path: str, text: str, *, mapping: Mapping[str, str] = {},
     width = len(next(csv.reader([lines[h]], delimiter=d)))
     rows = []
     seen: set = set()
-    reader = csv.reader(lines[h + 1:], delimiter=d)
-    for k, row in enumerate(reader):
+    body = lines[h + 1:]
+    # One line is one row (a cell with a line break in it is not read).
+    for k, (line, row) in enumerate(zip(body, csv.reader(body, delimiter=d))):
         lineno = h + 2 + k
         if not row or (not row[0].strip() and not "".join(row).strip()) \
                 or row[0].lstrip().startswith("#"):
             continue
         tab.n_rows += 1
-        key = tuple(row)
-        if key in seen:
+        if line in seen:  # an exact duplicate of an earlier line
             tab.n_duplicates += 1
             continue
-        seen.add(key)
+        seen.add(line)
         if len(row) != width:
             tab.issues.append(Issue(path, lineno, f"{len(row)} cells, the header has {width}"))
             continue

@@ -78,6 +78,12 @@ class TimeParser:
         self._fmts = (self.kind, _with_fraction(self.kind)) if self.kind not in ("epoch", "iso") \
             else ()
         self._regex = _compile(self.kind) if self._fmts else None
+        # "<date> %H:%M:%S": the date parsed once per day, the time of day by hand.
+        head, sep, tail = self.kind.partition(" ")
+        self._split = bool(self._fmts) and sep == " " and tail in ("%H:%M:%S", "%H:%M")
+        self._date_fmts = (head,)
+        self._days: dict[str, int] = {}
+        self._offsets: dict[tuple[int, int], float] = {}
 
     def _choose(self, vals: list[str]) -> str:
         """The form that reads the most samples (bad rows among them are reported later)."""
@@ -93,6 +99,28 @@ class TimeParser:
         self.ambiguous = swapped != best and reads.get(swapped) == reads[best]
         return best
 
+    def _split_time(self, s: str) -> Optional[float]:
+        """Epoch s of ``"<date> HH:MM[:SS[.f]]"``, or None to take the general path."""
+        date, _, tod = s.partition(" ")
+        day = self._days.get(date)
+        if day is None:
+            dt = _strptime(date, self._date_fmts)
+            if dt is None:
+                return None
+            day = self._days[date] = dt.toordinal() - _EPOCH_ORDINAL
+        secs = _split_time_of_day(tod.strip())
+        if secs is None:
+            return None
+        self.naive = True
+        hour = int(secs // 3600)
+        off = self._offsets.get((day, hour))
+        if off is None:
+            # The zone's offset at that local hour (daylight saving changes on the hour).
+            local = datetime.fromordinal(day + _EPOCH_ORDINAL).replace(hour=hour)
+            zone = self.zone or timezone.utc
+            off = self._offsets[(day, hour)] = local.replace(tzinfo=zone).utcoffset().total_seconds()
+        return day * 86400.0 + secs - off
+
     def __call__(self, text: str) -> float:
         """UTC epoch seconds; ValueError with the text when it does not parse."""
         s = text.strip()
@@ -101,6 +129,10 @@ class TimeParser:
             if not math.isfinite(v):
                 raise ValueError(f"time is not finite: {text!r}")
             return v
+        if self._split:
+            t = self._split_time(s)
+            if t is not None:
+                return t
         if self.kind == "iso":
             dt = _iso(s)
         else:
@@ -152,6 +184,20 @@ def _fast(regex, s: str) -> Optional[datetime]:
                         int(frac.ljust(6, "0")) if frac else 0)
     except ValueError:  # month 13, day 32: not this format
         return None
+
+
+_EPOCH_ORDINAL = datetime(1970, 1, 1).toordinal()
+
+
+def _split_time_of_day(text: str) -> Optional[float]:
+    parts = text.split(":")
+    if len(parts) not in (2, 3) or not all(p and p.replace(".", "", 1).isdigit() for p in parts):
+        return None
+    h, m = int(parts[0]), int(parts[1])
+    sec = float(parts[2]) if len(parts) == 3 else 0.0
+    if h > 23 or m > 59 or sec >= 61:
+        return None
+    return h * 3600 + m * 60 + sec
 
 
 def _is_number(s: str) -> bool:

@@ -175,3 +175,22 @@ def test_insert_many_stores_what_insert_stores(tmp_path):
     assert idx(a) == idx(b)
     a.close()
     b.close()
+
+
+def test_time_parser_fast_path_agrees_with_strptime_across_daylight_saving():
+    from operators.survey.times import TimeParser, parse_zone
+
+    zone = parse_zone("Europe/Oslo")
+    p = TimeParser(["03/27/2021 01:30:00"], "%m/%d/%Y %H:%M:%S", zone)
+    rng = np.random.default_rng(0)
+    for day, hh, mm, ss in zip(rng.integers(1, 28, 200), rng.integers(0, 24, 200),
+                               rng.integers(0, 60, 200), rng.integers(0, 60, 200)):
+        for month in (3, 6, 10):  # the spring and autumn changes, and summer
+            text = f"{month:02d}/{day:02d}/2021 {hh:02d}:{mm:02d}:{ss:02d}"
+            want = datetime.strptime(text, "%m/%d/%Y %H:%M:%S").replace(tzinfo=zone).timestamp()
+            assert p(text) == want, text
+    assert p("06/01/2021 10:00:00.25") == epoch("2021-06-01T08:00:00") + 0.25
+    for bad in ("06/01/2021 24:00:00", "06/01/2021 10:61:00", "13/01/2021 10:00:00", "x y"):
+        with pytest.raises(ValueError):
+            p(bad)
+    assert TimeParser(["1.5"]).kind == "epoch" and TimeParser(["1.5"])("2.5") == 2.5

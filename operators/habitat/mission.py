@@ -74,7 +74,9 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     detect_from_pings: bool = False
     detect: DetectParams = msgspec.field(default_factory=DetectParams)
     cv_folds: int = 5
-    block_m: float = 50.0
+    #: Spatial block of grouped CV, m; "auto": from the stage-1 survey's extent and
+    #: the features' correlation range (validate.block_size_m), logged and in the metrics.
+    block_m: Union[float, Literal["auto"]] = 50.0
     min_train: int = 20
     save_every: int = 50
     marks_csv: str = ""
@@ -107,7 +109,9 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"label_tolerance_m must be >= 0, got {self.label_tolerance_m}")
         if isinstance(self.clock_offset_s, float) and not math.isfinite(self.clock_offset_s):
             raise ValueError("clock_offset_s must be finite or 'estimate'")
-        for name in ("offset_max_s", "grid_cell_m", "block_m", "density_cell_m"):
+        if self.block_m != "auto" and not self.block_m > 0:
+            raise ValueError(f"block_m must be > 0 or 'auto', got {self.block_m}")
+        for name in ("offset_max_s", "grid_cell_m", "density_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.map_margin_m < 0:
@@ -197,6 +201,8 @@ class HabitatMission:
         #: The offset used in the last labelling and its correlation (NaN if given).
         self.offset_s = 0.0
         self.offset_r = float("nan")
+        #: The grouped-CV block in use, m (None until the first fit chooses it).
+        self.block_m: Optional[float] = None
 
     # ------------------------------------------------------------------ inputs
     def _drop(self, reason: str) -> None:
@@ -378,14 +384,24 @@ class HabitatMission:
             boat=self.boat, t=now_s, model_version=1, stage=1,
             lat_deg=ds["lat"][sel].tolist(), lon_deg=ds["lon"][sel].tolist(),
             p_fish=model.p_fish(X).tolist(), observed=[int(v) for v in y])
-        groups = spatial_blocks(ds["east"][sel], ds["north"][sel], self.params.block_m)
+        self.block_m = self._block_m(ds["east"][sel], ds["north"][sel], X)
+        groups = spatial_blocks(ds["east"][sel], ds["north"][sel], self.block_m)
         cv = compare_cv(X, y, groups, n_splits=self.params.cv_folds, seed=self.seed,
                         estimator=model)
         extra = {"clock_offset_s": self.offset_s, "clock_offset_r": self.offset_r,
-                 "block_m": self.params.block_m}
+                 "block_m": self.block_m}
         return [("model", self.model), ("sites", sites),
                 ("metrics", self._metrics("cv_grouped", now_s, cv["cv_grouped"], extra)),
                 ("metrics", self._metrics("cv_random", now_s, cv["cv_random"], extra))]
+
+    def _block_m(self, east, north, X) -> float:
+        if self.params.block_m != "auto":
+            return float(self.params.block_m)
+        from .validate import block_size_m
+
+        block, how = block_size_m(east, north, X, n_splits=self.params.cv_folds, seed=self.seed)
+        self.log.info("grouped CV blocks: %.0f m (%s)", block, how)
+        return block
 
     def _roi_of(self, ds, frame: LocalFrame) -> np.ndarray:
         """ROI id of each sample (nearest containing centre), -1 outside every ROI."""
@@ -438,7 +454,9 @@ class HabitatMission:
                        f"ROIs {[r.roi_id for r in self.rois.rois]}")
         out.append(("model", self.model))
         # Groups: each ROI is one group; the rest are spatial blocks (ids after the ROIs').
-        blocks = spatial_blocks(ds["east"][train], ds["north"][train], self.params.block_m)
+        if self.block_m is None:  # restored from a snapshot made before the stage-1 fit
+            self.block_m = self._block_m(ds["east"][train], ds["north"][train], X)
+        blocks = spatial_blocks(ds["east"][train], ds["north"][train], self.block_m)
         r = rid[train]
         groups = np.where(r >= 0, r, blocks + (int(rid.max()) + 1 if rid.size else 0))
         res = cross_validate(X, y, groups=groups, n_splits=self.params.cv_folds,

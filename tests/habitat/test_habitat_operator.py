@@ -136,6 +136,19 @@ def test_refit_weights_down_weight_the_dense_rois(mission, weights):
     assert np.array_equal(np.sign(weighted.coef), [1, -1, 1, -1])
 
 
+def test_auto_block_size_is_derived_and_published(mission):
+    h = Harness(OPERATOR, {**PARAMS, "block_m": "auto"}).start()
+    h.feed("mission", status(1, "survey", 0.0))
+    run(h, mission["s1"])
+    h.feed("mission", status(1, "survey_done", 1.0))
+    cv = h.published["metrics"][0]
+    h.stop()
+    # 300 x 200 m: between extent / 20 and extent / (2 folds).
+    extent = np.hypot(300, 200)
+    assert extent / 20 <= cv.values["block_m"] <= extent / 10 + 1e-9
+    assert cv.values["block_m"] != 50.0 and cv.values["n_unscored"] == 0
+
+
 def test_rois_after_stage3_still_trigger_final(mission):
     h = Harness(OPERATOR, PARAMS).start()
     h.feed("mission", status(1, "survey", 0.0))
@@ -221,7 +234,8 @@ def test_bad_inputs_are_dropped_and_counted():
 
 @pytest.mark.parametrize("bad", [{"features": ["ph", "salinity"]}, {"c": 0},
                                  {"clock_offset_s": "later"}, {"cv_folds": 1},
-                                 {"unknown": 1}, {"refit_weights": "magic"},
+                                 {"unknown": 1}, {"refit_weights": "magic"}, {"block_m": 0},
+                                 {"block_m": "big"},
                                  {"density_cell_m": 0}])
 def test_bad_params_are_rejected(bad):
     with pytest.raises((ValueError, msgspec.ValidationError)):

@@ -67,6 +67,16 @@ def run(h, msgs):
         h.feed(name, msg)
 
 
+def stage1_published(mission, params):
+    """What a harness with ``params`` (over PARAMS) published at the end of stage 1."""
+    h = Harness(OPERATOR, {**PARAMS, **params}).start()
+    h.feed("mission", status(1, "survey", 0.0))
+    run(h, mission["s1"])
+    h.feed("mission", status(1, "survey_done", 1.0))
+    h.stop()
+    return h.published
+
+
 def status(stage, state, t):
     return MissionStatus(boat="b1", t=t, stage=stage, state=state)
 
@@ -137,12 +147,7 @@ def test_refit_weights_down_weight_the_dense_rois(mission, weights):
 
 
 def test_auto_block_size_is_derived_and_published(mission):
-    h = Harness(OPERATOR, {**PARAMS, "block_m": "auto"}).start()
-    h.feed("mission", status(1, "survey", 0.0))
-    run(h, mission["s1"])
-    h.feed("mission", status(1, "survey_done", 1.0))
-    cv = h.published["metrics"][0]
-    h.stop()
+    cv = stage1_published(mission, {"block_m": "auto"})["metrics"][0]
     # 300 x 200 m: between extent / 20 and extent / (2 folds).
     extent = np.hypot(300, 200)
     assert extent / 20 <= cv.values["block_m"] <= extent / 10 + 1e-9
@@ -212,13 +217,9 @@ def test_detects_fish_from_pings_and_publishes_them():
 
 
 def test_clock_offset_estimated_from_temperatures(mission):
-    h = Harness(OPERATOR, {**PARAMS, "clock_offset_s": "estimate"}).start()
-    h.feed("mission", status(1, "survey", 0.0))
-    run(h, mission["s1"])
-    h.feed("mission", status(1, "survey_done", 1.0))
-    m = h.published["metrics"][0]
-    assert abs(m.values["clock_offset_s"] - OFFSET_S) < 0.2
-    assert h.published["sites"][0].observed == mission["y1"].tolist()
+    pub = stage1_published(mission, {"clock_offset_s": "estimate"})
+    assert abs(pub["metrics"][0].values["clock_offset_s"] - OFFSET_S) < 0.2
+    assert pub["sites"][0].observed == mission["y1"].tolist()
 
 
 def test_bad_inputs_are_dropped_and_counted():

@@ -10,9 +10,11 @@ Each poll reads the RTD temperature first, then pH, DO and EC with
 Water temperature is the RTD's, else the turbidity probe's. Driver counters
 (errors, timeouts, reconnects) are in ``self.probes[...].counts``.
 
-Replay CSV: a header naming some of ``t_s, ph, temp_c, do_mgl,
-turbidity_ntu, tds_ppm, ec_us_cm``, then one row per sample (empty = None);
-rows are paced by ``t_s`` / speed.
+Replay CSV: a header naming ``t_s`` and some of ``ph, temp_c, do_mgl,
+turbidity_ntu, tds_ppm, ec_us_cm`` or any other water variable by its
+canonical name (into ``WaterSample.extra``), then one row per sample (blank
+or NA = None; a bad cell is None and logged with its line; other columns
+are logged and ignored); rows are paced by ``t_s`` / speed.
 """
 
 from __future__ import annotations
@@ -60,18 +62,42 @@ class WaterParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("no probe URL and no replay file: nothing to read")
 
 
-def read_replay_csv(path: str) -> list[dict[str, Optional[float]]]:
-    """Rows of a water replay CSV; unknown columns raise ValueError naming them."""
+def read_replay_csv(path: str) -> tuple[list[dict[str, Optional[float]]], list[str]]:
+    """Rows of a water replay CSV, and one sentence per problem (never raises on a row).
+
+    Blank, ``NA``, ``N/A``, ``NaN``, ``null`` and ``-`` cells are None; a cell
+    that is no number is None and reported with its line; a column named
+    after another water variable (``salinity_psu``, ``depth_m``: the
+    catalogue of :mod:`operators.survey.units`) is kept for
+    ``WaterSample.extra``; any other column (``lat``, ``lon``, ...) is
+    reported and ignored.
+    """
+    from operators.survey.tables import MISSING
+    from operators.survey.units import VARIABLES
+
+    problems: list[str] = []
     with open(Path(path), newline="") as fh:
         reader = csv.DictReader(fh)
-        unknown = set(reader.fieldnames or ()) - set(SAMPLE_FIELDS) - {"t_s"}
-        if unknown:
-            raise ValueError(f"{path}: unknown columns {sorted(unknown)}; "
-                             f"expected t_s and some of {SAMPLE_FIELDS}")
+        names = list(reader.fieldnames or ())
+        keep = [n for n in names if n == "t_s" or n in SAMPLE_FIELDS or n in VARIABLES]
+        ignored = [n for n in names if n not in keep]
+        if ignored:
+            problems.append(f"{path}: columns {ignored} ignored (not t_s or a water variable)")
         rows = []
-        for row in reader:
-            rows.append({k: (float(v) if v not in ("", None) else None) for k, v in row.items()})
-        return rows
+        for lineno, row in enumerate(reader, start=2):
+            out: dict[str, Optional[float]] = {}
+            for k in keep:
+                v = row.get(k)
+                if v is None or v.strip().lower() in MISSING:
+                    out[k] = None
+                    continue
+                try:
+                    out[k] = float(v)
+                except ValueError:
+                    problems.append(f"{path}:{lineno}: {k} {v!r} is not a number (left missing)")
+                    out[k] = None
+            rows.append(out)
+        return rows, problems
 
 
 class WaterOp(Operator):
@@ -130,7 +156,10 @@ class WaterOp(Operator):
 
     def _replay(self) -> None:
         last_t = None
-        for row in read_replay_csv(self.params.replay):
+        rows, problems = read_replay_csv(self.params.replay)
+        for line in problems:
+            self.log.warning("replay: %s", line)
+        for row in rows:
             t = row.pop("t_s", None)
             if last_t is not None and t is not None and t > last_t:
                 if not self.sleep((t - last_t) / self.params.speed):
@@ -139,8 +168,10 @@ class WaterOp(Operator):
             if self.stopping:
                 return
             values = {k: row.get(k) for k in SAMPLE_FIELDS}
-            if any(v is not None for v in values.values()):
-                self.publish("water", WaterSample(boat=self.boat, t=self.now(), **values))
+            extra = {k: v for k, v in row.items() if k not in SAMPLE_FIELDS and v is not None}
+            if extra or any(v is not None for v in values.values()):
+                self.publish("water", WaterSample(boat=self.boat, t=self.now(), extra=extra,
+                                                  **values))
 
     def stop(self) -> None:
         for probe in self.probes.values():

@@ -386,6 +386,26 @@ def test_water_operator_rejects_bad_params_and_replays_csv(tmp_path):
     assert b.t - a.t >= 5.0
 
 
+def test_water_replay_csv_reads_na_cells_extra_variables_and_reports_bad_ones(tmp_path):
+    csv_path = tmp_path / "w.csv"
+    csv_path.write_text("t_s,ph,temp_c,salinity_psu,lat,lon\n0,7.0,NA,0.2,59.9,10.7\n"
+                        "1,x,10,N/A,59.9,10.7\n2,,11,0.3,,\n")
+    rows, problems = water.read_replay_csv(str(csv_path))
+    assert [r["ph"] for r in rows] == [7.0, None, None]
+    assert [r["temp_c"] for r in rows] == [None, 10.0, 11.0]
+    assert [r["salinity_psu"] for r in rows] == [0.2, None, 0.3]
+    assert "lat" not in rows[0]
+    assert any("['lat', 'lon'] ignored" in p for p in problems)
+    assert any(p.endswith("w.csv:3: ph 'x' is not a number (left missing)") for p in problems)
+    h = Harness(water.WaterOp, {"replay": str(csv_path), "speed": 100.0}).start()
+    try:
+        advance_until(h, lambda: len(h.published["water"]) >= 3)
+    finally:
+        h.stop()
+    got = h.published["water"]
+    assert got[0].extra == {"salinity_psu": 0.2} and got[1].extra == {} and got[1].temp_c == 10.0
+
+
 def test_thruster_status_goes_out_at_most_every_status_period():
     applied = []
     emu = MotorControllerEmulator(1, applied.append, lambda: [(1000.0, 2.0, 15.0)],

@@ -138,7 +138,8 @@ def is_unit(text: str) -> bool:
     key = text.strip().strip("()[]").strip().lower().replace(" ", "")
     if key in _UNIT_SPELLINGS:
         return key != ""
-    if not re.match(r"^[a-zA-Zµμ°%/0-9*^ ._-]+$", text):
+    # Beyond the known spellings only one word, or pint reads "PC RFU" as parsec RFU.
+    if not re.match(r"^[a-zA-Zµμ°%/0-9*^._-]+$", text.strip()):
         return False
     try:
         registry().parse_units(normalise_unit(text))

@@ -249,6 +249,16 @@ def advance_until(h, cond, timeout_s=10.0, step_s=0.5):
             h._cv.wait(0.01)
 
 
+def replayed(op, params, output: str, n: int, **kw) -> list:
+    """The first ``n`` messages a replaying operator publishes on ``output``."""
+    h = Harness(op, params, **kw).start()
+    try:
+        advance_until(h, lambda: len(h.published[output]) >= n)
+    finally:
+        h.stop()
+    return h.published[output]
+
+
 def test_gps_operator_replays_a_real_capture():
     path = DATA_DIR / "bu353s4.log"
     if not path.exists():
@@ -310,12 +320,7 @@ def test_heading_operator_on_pypilot_capture_and_emulator():
     path = DATA_DIR / "pypilot.log"
     if not path.exists():
         pytest.skip(f"capture {path} not found")
-    h = Harness(heading.HeadingOp, {"replay": str(path), "speed": 100.0}).start()
-    try:
-        advance_until(h, lambda: len(h.published["heading"]) >= 7)
-    finally:
-        h.stop()
-    hs = h.published["heading"]
+    hs = replayed(heading.HeadingOp, {"replay": str(path), "speed": 100.0}, "heading", 7)
     assert hs[0].heading_deg == pytest.approx(218.634) and not hs[0].true
     assert hs[1].rate_dps == pytest.approx(0.013 / 60)
     with SerialServer() as srv:
@@ -336,14 +341,10 @@ def test_sonar_operator_publishes_depth_fish_and_pings(tmp_path):
     emu = SonarEmulator()
     cap.write_bytes(emu.sentences(3.5, 19.0, 100.0, fish=[(1.5, -40.0)], ping=(0.1, [-20.0] * 10))
                     + emu.sentences(3.6, 19.1, 101.0))
-    h = Harness(sonar.Sonar, {"replay": str(cap), "speed": 50.0}).start()
-    try:
-        advance_until(h, lambda: len(h.published["sonar"]) >= 4)
-    finally:
-        h.stop()
-    kinds = [type(m) for m in h.published["sonar"]]
+    got = replayed(sonar.Sonar, {"replay": str(cap), "speed": 50.0}, "sonar", 4)
+    kinds = [type(m) for m in got]
     assert kinds == [Depth, FishEvent, EchoPing, Depth]  # DPT wins over DBT: one Depth per ping
-    d0, f, p, d1 = h.published["sonar"]
+    d0, f, p, d1 = got
     assert d0.depth_m == 3.5 and d0.water_temp_c is None and d1.water_temp_c == 19.0
     assert f.depth_m == 1.5 and p.amplitude_db == [-20.0] * 10
 
@@ -376,12 +377,7 @@ def test_water_operator_rejects_bad_params_and_replays_csv(tmp_path):
         Harness(water.WaterOp, {"period_s": 0})
     csv_path = tmp_path / "w.csv"
     csv_path.write_text("t_s,ph,temp_c\n0,7.0,10\n5,7.1,\n")
-    h = Harness(water.WaterOp, {"replay": str(csv_path)}).start()
-    try:
-        advance_until(h, lambda: len(h.published["water"]) >= 2)
-    finally:
-        h.stop()
-    a, b = h.published["water"]
+    a, b = replayed(water.WaterOp, {"replay": str(csv_path)}, "water", 2)
     assert (a.ph, a.temp_c, b.ph, b.temp_c) == (7.0, 10.0, 7.1, None)
     assert b.t - a.t >= 5.0
 
@@ -397,12 +393,7 @@ def test_water_replay_csv_reads_na_cells_extra_variables_and_reports_bad_ones(tm
     assert "lat" not in rows[0]
     assert any("['lat', 'lon'] ignored" in p for p in problems)
     assert any(p.endswith("w.csv:3: ph 'x' is not a number (left missing)") for p in problems)
-    h = Harness(water.WaterOp, {"replay": str(csv_path), "speed": 100.0}).start()
-    try:
-        advance_until(h, lambda: len(h.published["water"]) >= 3)
-    finally:
-        h.stop()
-    got = h.published["water"]
+    got = replayed(water.WaterOp, {"replay": str(csv_path), "speed": 100.0}, "water", 3)
     assert got[0].extra == {"salinity_psu": 0.2} and got[1].extra == {} and got[1].temp_c == 10.0
 
 

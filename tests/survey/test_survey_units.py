@@ -111,3 +111,30 @@ def test_water_sample_carries_extra_variables_and_old_readers_ignore_them():
     old = msgspec.msgpack.decode(msgspec.msgpack.encode(w), type=OldWaterSample)
     assert old.temp_c == 12.0
     assert WaterSample(boat="b1", t=0.0).extra == {}
+
+
+def test_instrument_headers_resolve_to_variables_and_roles():
+    from operators.survey.columns import resolve_columns
+
+    heads = ["Date (MM/DD/YYYY)", "Time (HH:mm:ss)", "Time (Fract. Sec)", "Site Name",
+             "Cond µS/cm", "SpCond µS/cm", "ODO % sat", "ODO mg/L", "Sal psu", "Turbidity FNU",
+             "BGA PC RFU", "BGA-PC µg/L", "Chlorophyll µg/L", "pH", "pH mV", "Temp °C",
+             "Temp °F", "GPS Latitude °", "GPS Longitude °", "TSS mg/L", "temp", "DO (mg/L)"]
+    cols, problems = resolve_columns(heads)
+    got = {c.header: (c.role, c.variable) for c in cols}
+    assert got["Date (MM/DD/YYYY)"] == ("date", "") and cols[0].fmt == "%m/%d/%Y"
+    assert got["Time (HH:mm:ss)"] == ("tod", "") and got["Time (Fract. Sec)"] == ("frac", "")
+    assert got["Site Name"] == ("station", "")
+    for header, var in (("Cond µS/cm", "ec_us_cm"), ("SpCond µS/cm", "spcond_us_cm"),
+                        ("ODO % sat", "do_sat_pct"), ("ODO mg/L", "do_mgl"),
+                        ("Sal psu", "salinity_psu"), ("Turbidity FNU", "turbidity_fnu"),
+                        ("BGA PC RFU", "phycocyanin_rfu"), ("BGA-PC µg/L", "phycocyanin_ugl"),
+                        ("Chlorophyll µg/L", "chlorophyll_ugl"), ("pH", "ph"),
+                        ("Temp °C", "temp_c")):
+        assert got[header] == ("variable", var), header
+    assert got["GPS Latitude °"] == ("lat", "") and got["GPS Longitude °"] == ("lon", "")
+    for header in ("pH mV", "Temp °F", "TSS mg/L", "temp", "DO (mg/L)"):
+        assert got[header][0] == "ignored", header  # not pH; a second temp_c; unknown; no unit
+    assert any("'temp': no unit" in p for p in problems)
+    assert any("'Temp °F' is temp_c again" in p for p in problems)
+    assert any("'DO (mg/L)' is do_mgl again" in p for p in problems)

@@ -129,7 +129,7 @@ def analyze(store_path: str, out_dir: str, *, area: str = "", features=(), quadr
     be analysed (no fixes, no fish, no feature).
     """
     from operators.habitat.model import HabitatClassifier
-    from operators.habitat.validate import (block_size_m, classification_metrics, compare_cv,
+    from operators.habitat.validate import (block_size_m, classification_metrics,
                                             cv_predictions, reliability, spatial_blocks)
     from operators.habitat.features import features_matrix
     from operators.planner.energy import EnergyModel, budget_wh
@@ -179,13 +179,19 @@ def analyze(store_path: str, out_dir: str, *, area: str = "", features=(), quadr
     block, how = block_size_m(e, n, X, seed=seed)
     say(f"spatial blocks for grouped CV: {block:.0f} m ({how})")
     groups = spatial_blocks(e, n, block)
-    cv = compare_cv(X, y, groups, seed=seed, estimator=model)
-    p_oof, keep, _ = cv_predictions(X, y, groups=groups, seed=seed, estimator=model)
-    rel = reliability(y[keep], p_oof)
     prevalence = float(y.mean())
-    p_sites = model.p_fish(X)
-    fitted, _ = classification_metrics(y, p_sites)
     thr = float(threshold) if threshold is not None else min(0.5, 2 * prevalence)
+    # Scores that need a threshold (precision, recall, TSS) are at the ROI threshold:
+    # p_fish is a probability, and 0.5 means nothing at a few per cent prevalence.
+    cv, oof = {}, {}
+    for name, g in (("cv_grouped", groups), ("cv_random", None)):
+        p_cv, keep, k = cv_predictions(X, y, groups=g, seed=seed, estimator=model)
+        values, confusion = classification_metrics(y[keep], p_cv, thr)
+        values.update(n_splits=float(k), n_unscored=float(np.isnan(p_cv).sum()))
+        cv[name], oof[name] = (values, confusion), (y[keep], p_cv)
+    rel = reliability(*oof["cv_grouped"])
+    p_sites = model.p_fish(X)
+    fitted, _ = classification_metrics(y, p_sites, thr)
     for name in ("cv_grouped", "cv_random"):
         v = cv[name][0]
         say(f"{name}: AUC {v['auc']:.3f}, Brier {v['brier']:.4f}, mean p {v['mean_p']:.4f} "
@@ -277,11 +283,13 @@ def _f(v, fmt=".3f") -> str:
 def _write_report(path: Path, s: dict) -> None:
     e = html.escape
     g, r = s["cv_grouped"], s["cv_random"]
-    keys = [("AUC", "auc", ".3f"), ("Brier", "brier", ".4f"), ("TSS", "tss", ".3f"),
+    keys = [("AUC", "auc", ".3f"), ("Brier", "brier", ".4f"),
+            (f"TSS at {s['threshold']:.3f}", "tss", ".3f"),
             ("mean p", "mean_p", ".4f"), ("prevalence", "prevalence", ".4f"),
             ("calibration slope", "calibration_slope", ".2f"),
             ("calibration intercept", "calibration_intercept", ".2f"),
-            ("precision at 0.5", "precision", ".3f"), ("folds", "n_splits", ".0f"),
+            (f"precision at {s['threshold']:.3f}", "precision", ".3f"),
+            (f"recall at {s['threshold']:.3f}", "recall", ".3f"), ("folds", "n_splits", ".0f"),
             ("rows unscored", "n_unscored", ".0f"), ("rows", "n", ".0f")]
     cv_rows = [(label, _f(g.get(k), fmt), _f(r.get(k), fmt)) for label, k, fmt in keys]
     impl = [(k, v) for k, v in s["implausible"].items()] or [("none", "")]

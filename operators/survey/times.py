@@ -189,15 +189,17 @@ def _fast(regex, s: str) -> Optional[datetime]:
 _EPOCH_ORDINAL = datetime(1970, 1, 1).toordinal()
 
 
+_TOD = re.compile(r"(\d{1,2}):(\d{1,2})(?::(\d{1,2}(?:\.\d*)?))?$")
+
+
 def _split_time_of_day(text: str) -> Optional[float]:
-    parts = text.split(":")
-    if len(parts) not in (2, 3) or not all(p and p.replace(".", "", 1).isdigit() for p in parts):
+    m = _TOD.match(text)
+    if m is None:
         return None
-    h, m = int(parts[0]), int(parts[1])
-    sec = float(parts[2]) if len(parts) == 3 else 0.0
-    if h > 23 or m > 59 or sec >= 61:
+    h, mi, sec = int(m.group(1)), int(m.group(2)), float(m.group(3) or 0.0)
+    if h > 23 or mi > 59 or sec >= 61:
         return None
-    return h * 3600 + m * 60 + sec
+    return h * 3600 + mi * 60 + sec
 
 
 def _is_number(s: str) -> bool:

@@ -96,6 +96,7 @@ def mission_metrics(data: MissionData, frame: LocalFrame) -> list[tuple[str, str
     elif data.truth:
         rows.append(("energy used (truth)", f"{data.truth[0].energy_wh - data.truth[-1].energy_wh:.2f} Wh"))
     rows.append(("water samples", str(len(data.samples))))
+    rows.append(("implausible water values", _implausible(data.samples)))
     rows.append(("fish events", str(len(data.fish))))
     for stage, p in sorted(data.plans.items()):
         rows.append((f"stage {stage} plan", f"{p.length_m:.1f} m, {p.energy_wh:.2f} Wh, "
@@ -106,6 +107,17 @@ def mission_metrics(data: MissionData, frame: LocalFrame) -> list[tuple[str, str
     rows.append(("events", str(len(data.events))))
     rows.append(("messages stored", str(data.n_messages)))
     return rows
+
+
+def _implausible(samples) -> str:
+    """Counts of values outside their variable's plausible range (operators/survey/quality.py)."""
+    from operators.habitat.features import sample_columns
+    from operators.survey.quality import count_flags, flag_implausible
+
+    cols = sample_columns(samples)
+    cols.pop("t")
+    counts = count_flags(flag_implausible(cols))
+    return ", ".join(f"{k}: {v}" for k, v in counts.items()) if counts else "none"
 
 
 # ------------------------------------------------------------------- figures

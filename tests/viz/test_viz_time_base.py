@@ -3,7 +3,7 @@
 from pathlib import Path
 
 from oboat import dataflow
-from oboat.messages import ClockTick, Event, GpsFix, Metrics
+from oboat.messages import ClockTick, Event, GpsFix, Metrics, WaterSample
 from oboat.mission_watch import MissionWatch
 from operators.recorder.store import MissionStore
 from operators.viz.report import make_report
@@ -34,3 +34,15 @@ def test_report_times_count_from_the_first_message(tmp_path):
     text = make_report(tmp_path / "m.db", tmp_path / "rep").read_text()
     assert "<td>3.0</td>" in text and "(t = 4.0 s)" in text
     assert "1634813" not in text
+
+
+def test_report_counts_implausible_water_values(tmp_path):
+    st = MissionStore(tmp_path / "m.db")
+    for i in range(4):
+        st.insert(GpsFix(boat="b1", t=float(i), lat_deg=59.9 + i * 1e-5, lon_deg=10.7),
+                  "oboat/b1/sensor/gps")
+        st.insert(WaterSample(boat="b1", t=i + 0.5, ph=15.0 if i == 1 else 7.0,
+                              extra={"turbidity_fnu": -0.3 * i}), "oboat/b1/sensor/water")
+    st.close()
+    text = make_report(tmp_path / "m.db", tmp_path / "rep").read_text()
+    assert "ph above 14: 1, turbidity_fnu below 0: 3" in text

@@ -1,4 +1,4 @@
-"""A field store's clock is UTC epoch seconds: durations and times count from its first message."""
+"""Field stores: times count from the first message (t is UTC epoch s), implausible values are counted."""
 
 from pathlib import Path
 

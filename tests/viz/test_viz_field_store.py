@@ -1,4 +1,4 @@
-"""Field stores: times count from the first message (t is UTC epoch s), implausible values are counted."""
+"""Reports of field stores: times from the first message (t is UTC epoch s), implausible counts."""
 
 from pathlib import Path
 

@@ -35,7 +35,8 @@ def write_csv(path: str, rows: int, seed: int = 0) -> None:
             ts = time.gmtime(t0 + i // 2)
             f.write(f"{ts.tm_mon:02d}/{ts.tm_mday:02d}/{ts.tm_year},"
                     f"{ts.tm_hour:02d}:{ts.tm_min:02d}:{ts.tm_sec:02d},{0.5 * (i % 2)},Lake,"
-                    f"{120 + rng.normal():.2f},{100 + rng.normal():.1f},{9 + rng.normal(0, .1):.2f},"
+                    f"{120 + rng.normal():.2f},{100 + rng.normal():.1f},"
+                    f"{9 + rng.normal(0, .1):.2f},"
                     f"{2 + rng.normal():.2f},{15 + rng.normal():.2f},{7.2 + rng.normal(0, .1):.2f},"
                     f"{3 + rng.normal():.2f},{1 + rng.random():.2f},"
                     f"{59.9 + i * 1e-6:.7f},{10.7 + i * 1e-6:.7f}\n")

@@ -33,7 +33,6 @@ and ``predict`` the negative class.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
 
 import numpy as np
 from scipy.special import expit

@@ -301,7 +301,8 @@ def _write_report(path: Path, s: dict) -> None:
         f"<h1>Survey analysis: {e(str(s['mission'] or s['store']))}</h1>",
         f"<p>{e(s['area'])}</p>",
         "<h2>Data</h2>",
-        _table([("water samples", s["n_samples"]), ("used (position and every feature)", s["n_used"]),
+        _table([("water samples", s["n_samples"]),
+                ("used (position and every feature)", s["n_used"]),
                 ("with fish", s["n_fish"]), ("prevalence", f"{s['prevalence']:.4f}"),
                 ("features", ", ".join(s["features"]) + (
                     f" + squares of {', '.join(s['quadratic'])}" if s["quadratic"] else ""))],

@@ -179,8 +179,8 @@ def resolve_columns(headers: Sequence[str], mapping: Mapping[str, str] = {},
             continue
         var = _pick_variable(family, unit)
         if var is None:
-            problems.append(f"column {header!r}: unit {unit!r} is not one of {family}'s "
-                            f"({', '.join(v.unit for v in VARIABLES.values() if v.family == family)})")
+            known = ", ".join(v.unit for v in VARIABLES.values() if v.family == family)
+            problems.append(f"column {header!r}: unit {unit!r} is not one of {family}'s ({known})")
             cols.append(Column(i, header, "ignored", note=f"unit {unit!r} unknown for {family}"))
             continue
         cols.append(Column(i, header, "variable", var, unit))

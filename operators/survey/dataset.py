@@ -68,7 +68,8 @@ def build_dataset(fixes: Sequence[GpsFix], samples: Sequence[WaterSample],
     fixes = [f for f in fixes if f.fix_quality > 0]
     frame = frame or frame_of(fixes)
     ft = np.array([f.t for f in fixes], float)
-    fe, fn = frame.to_local(np.array([f.lat_deg for f in fixes]), np.array([f.lon_deg for f in fixes]))
+    fe, fn = frame.to_local(np.array([f.lat_deg for f in fixes]),
+                            np.array([f.lon_deg for f in fixes]))
     track = Track(ft, fe, fn)
     samples = sorted(samples, key=lambda s: s.t)
     cols = sample_columns(samples)

@@ -49,7 +49,8 @@ def count_flags(flags: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, int]
     return counts
 
 
-def without_implausible(columns: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+def without_implausible(columns: Mapping[str, np.ndarray]
+                        ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Copies of ``columns`` with flagged values set to NaN, and the counts."""
     flags = flag_implausible(columns)
     clean = {}

@@ -342,8 +342,8 @@ def _fix_times(tab: Table) -> None:
     else:
         tab.n_spread = spread_repeats(t, 1.0)
     if tab.n_spread:
-        tab.warnings.append(f"{tab.n_spread} rows shared a time with the row before: spread "
-                            f"{'over 1 s' if tab.kind != 'stations' else f'{STATION_STEP_S:.0f} s apart'}")
+        how = "over 1 s" if tab.kind != "stations" else f"{STATION_STEP_S:.0f} s apart"
+        tab.warnings.append(f"{tab.n_spread} rows shared a time with the row before: spread {how}")
 
 
 def _convert(tab: Table, var_cols: list[Column]) -> None:

@@ -118,7 +118,8 @@ class TimeParser:
             # The zone's offset at that local hour (daylight saving changes on the hour).
             local = datetime.fromordinal(day + _EPOCH_ORDINAL).replace(hour=hour)
             zone = self.zone or timezone.utc
-            off = self._offsets[(day, hour)] = local.replace(tzinfo=zone).utcoffset().total_seconds()
+            off = local.replace(tzinfo=zone).utcoffset().total_seconds()
+            self._offsets[(day, hour)] = off
         return day * 86400.0 + secs - off
 
     def __call__(self, text: str) -> float:

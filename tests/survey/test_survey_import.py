@@ -1,7 +1,5 @@
 """`oboat import`: every supported layout, written by the tests, into a mission store."""
 
-import math
-import sqlite3
 from datetime import datetime, timezone
 
 import numpy as np
@@ -10,7 +8,7 @@ import pytest
 from oboat import cli
 from oboat.messages import Depth, FishEvent, GpsFix, WaterSample
 from operators.recorder.store import MissionStore
-from operators.survey.importer import read_survey_file, write_store
+from operators.survey.importer import read_survey_file
 from operators.survey.tables import STATION_STEP_S
 
 from . import fixtures

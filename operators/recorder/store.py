@@ -238,7 +238,9 @@ class MissionStore:
         per table and chunk: what an import of a 100k-row survey needs.
         Messages already stored, or repeated within ``items``, are skipped.
         The time indexes are dropped for the load and built again after it
-        (one sort instead of an index update per row).
+        (one sort instead of an index update per row; a load cut short by a
+        crash gets them back at the store's next writable open, which
+        creates what is missing).
         """
         names = [r[0] for r in self.db.execute(
             "SELECT name FROM sqlite_master WHERE type = 'index' AND sql IS NOT NULL")]

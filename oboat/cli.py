@@ -281,6 +281,7 @@ def cmd_replay(args) -> int:
     try:
         info = st.mission() or {}
         span = st.time_range()
+        simulated = st.count("TruePose") > 0
     finally:
         st.close()
     if span is None:
@@ -307,6 +308,14 @@ def cmd_replay(args) -> int:
         return 1
     if args.lake:
         planner["lake"] = args.lake
+    if not simulated and not any(planner.get(k) for k in ("lake", "geojson", "area",
+                                                          "turning_points")):
+        # The planner's default lake is the simulator's demo lake: never plan a field
+        # survey there without being told.
+        print(f"error: {src} is not a simulated mission: give the water with --lake FILE.geojson "
+              "or --planner-with '{\"area\": [[lat, lon], ...]}', or use oboat analyze",
+              file=sys.stderr)
+        return 1
     replay_with = {"store": str(src), "speedup": args.speedup, "boat": boat,
                    "wait_for_status": True, "lead_wall_s": 3.0}
     ops = {

@@ -192,3 +192,12 @@ def test_time_parser_fast_path_agrees_with_strptime_across_daylight_saving():
         with pytest.raises(ValueError):
             p(bad)
     assert TimeParser(["1.5"]).kind == "epoch" and TimeParser(["1.5"])("2.5") == 2.5
+
+
+def test_replay_of_a_field_store_does_not_plan_in_the_demo_lake(tmp_path, capsys):
+    out = str(tmp_path / "survey.db")
+    assert cli.main(["import", str(fixtures.korexo(tmp_path)), "--out", out]) == 0
+    capsys.readouterr()
+    assert cli.main(["replay", out, "--out", str(tmp_path / "replay")]) == 1
+    err = capsys.readouterr().err
+    assert "not a simulated mission" in err and "oboat analyze" in err

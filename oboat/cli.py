@@ -312,9 +312,9 @@ def cmd_replay(args) -> int:
                                                           "turning_points")):
         # The planner's default lake is the simulator's demo lake: never plan a field
         # survey there without being told.
-        print(f"error: {src} is not a simulated mission: give the water with --lake FILE.geojson "
-              "or --planner-with '{\"area\": [[lat, lon], ...]}', or use oboat analyze",
-              file=sys.stderr)
+        print(f"error: {src} is not a simulated mission: give the water with --planner-with "
+              "'{\"geojson\": \"lake.geojson\"}' (or an \"area\" of [lat, lon]), or use "
+              "oboat analyze", file=sys.stderr)
         return 1
     replay_with = {"store": str(src), "speedup": args.speedup, "boat": boat,
                    "wait_for_status": True, "lead_wall_s": 3.0}

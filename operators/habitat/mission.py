@@ -13,8 +13,9 @@ Stages (from ``MissionStatus``):
   model (version 1), the stage-1 site predictions and grouped/random CV;
 - ``stage >= 3`` once a RoiSet is known (either order): score the stage-1
   model on stage-2 samples inside the ROIs ("heldout_rois"), refit on all
-  samples (version + 1), publish it, one ProbabilityMap per ROI and the
-  refined model's grouped CV ("final").
+  samples (version + 1; weighted against stage 2's preferential sampling
+  when ``refit_weights`` says so), publish it, one ProbabilityMap per ROI
+  and the refined model's grouped CV ("final").
 
 Clocks: a fish event from the sonar is on the sonar clock (``offset_s`` is
 sonar minus reference); a ``source == "manual"`` event is on the reference
@@ -73,11 +74,24 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     detect_from_pings: bool = False
     detect: DetectParams = msgspec.field(default_factory=DetectParams)
     cv_folds: int = 5
-    block_m: float = 50.0
+    #: Spatial block of grouped CV, m; "auto": from the stage-1 survey's extent and
+    #: the features' correlation range (validate.block_size_m), logged and in the metrics.
+    block_m: Union[float, Literal["auto"]] = 50.0
     min_train: int = 20
     save_every: int = 50
     marks_csv: str = ""
     marks_time_shift_s: float = 0.0
+    #: "prior" makes p_fish a probability at the observed prevalence (see
+    #: operators/habitat/model.py); "none" keeps the balanced fit's scale,
+    #: on which the default mission's planner threshold (0.5) was tuned.
+    calibration: Literal["prior", "none"] = "none"
+    #: Weights of the refined (all-stages) fit against stage 2's preferential
+    #: sampling: "density" (each density_cell_m square weighs the same),
+    #: "sqrt_density" (their square root) or "none" (bench/preferential.py:
+    #: on its synthetic lakes the calibration, not the weights, is what
+    #: brings the refined map to the truth; docs/habitat.md).
+    refit_weights: Literal["none", "density", "sqrt_density"] = "none"
+    density_cell_m: float = 20.0
 
     def __post_init__(self):
         if not self.features:
@@ -95,7 +109,9 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"label_tolerance_m must be >= 0, got {self.label_tolerance_m}")
         if isinstance(self.clock_offset_s, float) and not math.isfinite(self.clock_offset_s):
             raise ValueError("clock_offset_s must be finite or 'estimate'")
-        for name in ("offset_max_s", "grid_cell_m", "block_m"):
+        if self.block_m != "auto" and not self.block_m > 0:
+            raise ValueError(f"block_m must be > 0 or 'auto', got {self.block_m}")
+        for name in ("offset_max_s", "grid_cell_m", "density_cell_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.map_margin_m < 0:
@@ -185,6 +201,8 @@ class HabitatMission:
         #: The offset used in the last labelling and its correlation (NaN if given).
         self.offset_s = 0.0
         self.offset_r = float("nan")
+        #: The grouped-CV block in use, m (None until the first fit chooses it).
+        self.block_m: Optional[float] = None
 
     # ------------------------------------------------------------------ inputs
     def _drop(self, reason: str) -> None:
@@ -329,7 +347,7 @@ class HabitatMission:
     def _complete(self, ds, sel) -> np.ndarray:
         return sel & ~np.isnan(ds["X"]).any(axis=1)
 
-    def _fit(self, X, y, what: str) -> Optional[HabitatClassifier]:
+    def _fit(self, X, y, what: str, sample_weight=None) -> Optional[HabitatClassifier]:
         if len(y) < self.params.min_train or np.unique(y).size < 2:
             self.log.warning("cannot fit on %s: %d samples, %d with fish", what, len(y),
                              int(np.sum(y)))
@@ -339,7 +357,8 @@ class HabitatMission:
 
         cw = None if self.params.class_weight == "none" else "balanced"
         return HabitatClassifier(feature_names=list(self.params.features), C=self.params.c,
-                                 class_weight=cw).fit(X, y)
+                                 class_weight=cw, calibration=self.params.calibration
+                                 ).fit(X, y, sample_weight=sample_weight)
 
     def _metrics(self, name: str, now_s: float, result, extra=None) -> Metrics:
         values, cm = result
@@ -369,14 +388,24 @@ class HabitatMission:
             boat=self.boat, t=now_s, model_version=1, stage=1,
             lat_deg=ds["lat"][sel].tolist(), lon_deg=ds["lon"][sel].tolist(),
             p_fish=model.p_fish(X).tolist(), observed=[int(v) for v in y])
-        groups = spatial_blocks(ds["east"][sel], ds["north"][sel], self.params.block_m)
+        self.block_m = self._block_m(ds["east"][sel], ds["north"][sel], X)
+        groups = spatial_blocks(ds["east"][sel], ds["north"][sel], self.block_m)
         cv = compare_cv(X, y, groups, n_splits=self.params.cv_folds, seed=self.seed,
                         estimator=model)
         extra = {"clock_offset_s": self.offset_s, "clock_offset_r": self.offset_r,
-                 "block_m": self.params.block_m}
+                 "block_m": self.block_m}
         return [("model", self.model), ("sites", sites),
                 ("metrics", self._metrics("cv_grouped", now_s, cv["cv_grouped"], extra)),
                 ("metrics", self._metrics("cv_random", now_s, cv["cv_random"], extra))]
+
+    def _block_m(self, east, north, X) -> float:
+        if self.params.block_m != "auto":
+            return float(self.params.block_m)
+        from .validate import block_size_m
+
+        block, how = block_size_m(east, north, X, n_splits=self.params.cv_folds, seed=self.seed)
+        self.log.info("grouped CV blocks: %.0f m (%s)", block, how)
+        return block
 
     def _roi_of(self, ds, frame: LocalFrame) -> np.ndarray:
         """ROI id of each sample (nearest containing centre), -1 outside every ROI."""
@@ -418,7 +447,7 @@ class HabitatMission:
             self.log.warning("no stage-2 samples inside the ROIs: nothing held out to score")
         train = complete & (ds["stage"] >= 1)
         X, y = ds["X"][train], ds["label"][train]
-        refined = self._fit(X, y, "all stages")
+        refined = self._fit(X, y, "all stages", self._refit_weights(ds, train))
         self.final_done = True
         if refined is None:
             return out
@@ -429,7 +458,9 @@ class HabitatMission:
                        f"ROIs {[r.roi_id for r in self.rois.rois]}")
         out.append(("model", self.model))
         # Groups: each ROI is one group; the rest are spatial blocks (ids after the ROIs').
-        blocks = spatial_blocks(ds["east"][train], ds["north"][train], self.params.block_m)
+        if self.block_m is None:  # restored from a snapshot made before the stage-1 fit
+            self.block_m = self._block_m(ds["east"][train], ds["north"][train], X)
+        blocks = spatial_blocks(ds["east"][train], ds["north"][train], self.block_m)
         r = rid[train]
         groups = np.where(r >= 0, r, blocks + (int(rid.max()) + 1 if rid.size else 0))
         res = cross_validate(X, y, groups=groups, n_splits=self.params.cv_folds,
@@ -442,6 +473,18 @@ class HabitatMission:
             if pm is not None:
                 out.append(("map", pm))
         return out
+
+    def _refit_weights(self, ds, train) -> Optional[np.ndarray]:
+        """Sample weights of the refined fit (``refit_weights``), mean 1; None for "none"."""
+        if self.params.refit_weights == "none":
+            return None
+        from .validate import density_weights
+
+        w = density_weights(ds["east"][train], ds["north"][train], self.params.density_cell_m)
+        if self.params.refit_weights == "sqrt_density":
+            w = np.sqrt(w)
+            w = w / w.mean()
+        return w
 
     def _map(self, model, frame, roi, ds, complete, now_s) -> Optional[ProbabilityMap]:
         from .surface import fit_probability_map, inside_circle

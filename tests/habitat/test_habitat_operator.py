@@ -12,7 +12,7 @@ from operators.habitat.habitat_op import OPERATOR
 from operators.habitat.mission import HabitatParams, State
 from operators.habitat.model import HabitatClassifier
 
-from .synth import FRAME, Lake, sample_route, zigzag
+from .synth import FEATURES, FRAME, Lake, sample_route, zigzag
 
 OFFSET_S = 6.3  # sonar clock minus GPS clock
 
@@ -46,7 +46,7 @@ def mission():
     lake = Lake(0, w=(3.0, -2.0, 4.0, -1.6), b=-3.0)
     rng = np.random.default_rng(1)
     s1, ts1, y1, e1, n1, X1, t_end = leg(lake, rng, zigzag(0, 0, 300, 200, 11), 0.0)
-    hot = HabitatClassifier().fit(X1, y1).p_fish(X1) > 0.6
+    hot = HabitatClassifier(FEATURES, calibration="none").fit(X1, y1).p_fish(X1) > 0.6
     centres = KMeans(3, n_init=4, random_state=0).fit(
         np.column_stack([e1[hot], n1[hot]])).cluster_centers_
     rois = []
@@ -65,6 +65,16 @@ def mission():
 def run(h, msgs):
     for name, msg in msgs:
         h.feed(name, msg)
+
+
+def stage1_published(mission, params):
+    """What a harness with ``params`` (over PARAMS) published at the end of stage 1."""
+    h = Harness(OPERATOR, {**PARAMS, **params}).start()
+    h.feed("mission", status(1, "survey", 0.0))
+    run(h, mission["s1"])
+    h.feed("mission", status(1, "survey_done", 1.0))
+    h.stop()
+    return h.published
 
 
 def status(stage, state, t):
@@ -112,6 +122,36 @@ def test_full_mission_outputs(mission):
     assert {k: len(v) for k, v in pub.items()} == n
     assert h.states, "state snapshots were saved"
     h.stop()
+
+
+@pytest.mark.parametrize("weights", ["density", "sqrt_density"])
+def test_refit_weights_down_weight_the_dense_rois(mission, weights):
+    def refined(params):
+        h = Harness(OPERATOR, params).start()
+        h.feed("mission", status(1, "survey", 0.0))
+        run(h, mission["s1"])
+        h.feed("mission", status(1, "survey_done", 1.0))
+        h.feed("rois", mission["rois"])
+        h.feed("mission", status(2, "running", 2.0))
+        run(h, mission["s2"])
+        h.feed("mission", status(3, "returning", 3.0))
+        model = h.published["model"][-1]
+        h.stop()
+        return model
+
+    plain = refined({**PARAMS, "calibration": "prior"})
+    weighted = refined({**PARAMS, "calibration": "prior", "refit_weights": weights})
+    assert plain.version == weighted.version == 2 and plain.n_train == weighted.n_train
+    assert plain.coef != weighted.coef  # the weights changed the fit
+    assert np.array_equal(np.sign(weighted.coef), [1, -1, 1, -1])
+
+
+def test_auto_block_size_is_derived_and_published(mission):
+    cv = stage1_published(mission, {"block_m": "auto"})["metrics"][0]
+    # 300 x 200 m: between extent / 20 and extent / (2 folds).
+    extent = np.hypot(300, 200)
+    assert extent / 20 <= cv.values["block_m"] <= extent / 10 + 1e-9
+    assert cv.values["block_m"] != 50.0 and cv.values["n_unscored"] == 0
 
 
 def test_rois_after_stage3_still_trigger_final(mission):
@@ -177,13 +217,9 @@ def test_detects_fish_from_pings_and_publishes_them():
 
 
 def test_clock_offset_estimated_from_temperatures(mission):
-    h = Harness(OPERATOR, {**PARAMS, "clock_offset_s": "estimate"}).start()
-    h.feed("mission", status(1, "survey", 0.0))
-    run(h, mission["s1"])
-    h.feed("mission", status(1, "survey_done", 1.0))
-    m = h.published["metrics"][0]
-    assert abs(m.values["clock_offset_s"] - OFFSET_S) < 0.2
-    assert h.published["sites"][0].observed == mission["y1"].tolist()
+    pub = stage1_published(mission, {"clock_offset_s": "estimate"})
+    assert abs(pub["metrics"][0].values["clock_offset_s"] - OFFSET_S) < 0.2
+    assert pub["sites"][0].observed == mission["y1"].tolist()
 
 
 def test_bad_inputs_are_dropped_and_counted():
@@ -211,7 +247,9 @@ def test_a_stage_1_without_fish_still_answers_the_planner_with_no_sites(mission)
 
 @pytest.mark.parametrize("bad", [{"features": ["ph", "salinity"]}, {"c": 0},
                                  {"clock_offset_s": "later"}, {"cv_folds": 1},
-                                 {"unknown": 1}])
+                                 {"unknown": 1}, {"refit_weights": "magic"}, {"block_m": 0},
+                                 {"block_m": "big"},
+                                 {"density_cell_m": 0}])
 def test_bad_params_are_rejected(bad):
     with pytest.raises((ValueError, msgspec.ValidationError)):
         Harness(OPERATOR, bad)

@@ -105,14 +105,20 @@ def cmd_run(args) -> int:
             return done
     else:
         watch = None
+    timeout_s = args.timeout if args.timeout is not None else launcher.mission_timeout_s(flow)
+    if flow.mission.timeout_s is None and args.timeout is None:
+        print(f"mission {flow.mission.name}: stops after {timeout_s:.0f} s of wall time at most "
+              "(timeout_s derived from the mission; docs/dataflow.md)")
+    reasons: list[str] = []
     try:
-        code = launcher.run(flow, args.host, until=until,
-                            timeout_s=args.timeout if args.timeout is not None else flow.mission.timeout_s)
+        code = launcher.run(flow, args.host, until=until, timeout_s=timeout_s, reasons=reasons)
     finally:
         if watch is not None:
             watch.close()
     if watch is not None:
         watch.print_summary()
+    for why in reasons:
+        print(f"mission ended early: {why}")
     rep = flow.mission.report
     if rep is not None and Path(rep.store).exists():
         argv = [rep.store, "--out", rep.out]

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from . import dataflow as df
-from .worker import EXIT_CONFIG
+from .worker import CANNOT_START, EXIT_CONFIG
 
 log = logging.getLogger("oboat.launcher")
 
@@ -61,6 +61,8 @@ class Child:
     threads: list = field(default_factory=list)
     #: Publishes nothing (a recorder, the viewer): stopped after the others.
     sink: bool = False
+    #: The worker's "cannot start:" line, the reason of a configuration error.
+    cannot_start: str = ""
 
     @property
     def label(self) -> str:
@@ -93,6 +95,8 @@ class Launcher:
         self._stop = threading.Event()
         self._out_lock = threading.Lock()
         self.events: list[str] = []
+        #: Why the mission cannot go on (an operator's configuration error); set once.
+        self.fatal: str = ""
 
     # ----------------------------------------------------------------- start
     def start(self) -> "Launcher":
@@ -151,7 +155,10 @@ class Launcher:
 
     def _forward(self, c: Child, proc: subprocess.Popen) -> None:
         for line in proc.stdout:
-            self.say(f"{c.label:<22}| {line.rstrip()}")
+            line = line.rstrip()
+            if f"{c.label} {CANNOT_START}" in line:
+                c.cannot_start = line[line.index(c.label):]
+            self.say(f"{c.label:<22}| {line}")
 
     def say(self, line: str) -> None:
         """Print a line among the forwarded operator logs (one writer at a time)."""
@@ -180,7 +187,12 @@ class Launcher:
                     return
                 if code == EXIT_CONFIG:
                     c.gave_up = True
-                    self._event(f"{c.label} cannot start (bad configuration): not restarted")
+                    c.proc.wait()
+                    for th in c.threads:  # the forwarder holds the worker's last line
+                        th.join(timeout=1.0)
+                    reason = c.cannot_start or f"{c.label} cannot start (bad configuration)"
+                    self._event(f"{reason}: not restarted; the mission ends")
+                    self.fatal = self.fatal or reason
                     continue
                 if code == 0:
                     c.gave_up = True
@@ -234,11 +246,53 @@ class Launcher:
         self.routers.clear()
 
 
+#: ``oboat run``'s exit code when the mission hit its ``timeout_s``.
+EXIT_TIMEOUT = 2
+#: ... when every operator had ended and some had died (given up after their restarts).
+EXIT_OPERATORS_DIED = 1
+#: Wall seconds a mission needs around its operators' own limits: the processes
+#: and routers starting, and the last model fit after the route.
+STARTUP_ALLOWANCE_S = 60.0
+#: The limit of a mission whose operators give none (a field mission, no simulator): 6 h.
+DEFAULT_TIMEOUT_S = 6 * 3600.0
+
+
+def mission_timeout_s(flow: df.Dataflow) -> float:
+    """The wall-clock limit of ``oboat run`` (s; 0 = none).
+
+    ``mission.timeout_s`` when the dataflow gives one; otherwise the
+    longest of the operators' ``wall_limit_s`` (the simulator's: its
+    battery drained by the hull's hotel load alone, at its speedup) plus
+    ``final_wait_s`` and ``STARTUP_ALLOWANCE_S``; ``DEFAULT_TIMEOUT_S`` when
+    no operator gives one. See docs/dataflow.md.
+    """
+    if flow.mission.timeout_s is not None:
+        return flow.mission.timeout_s
+    limits = []
+    for name in flow.operators:
+        cls = df.operator_class(flow, name)
+        limit = cls.wall_limit_s(df.operator_params(flow, name, cls))
+        if limit is not None:
+            limits.append(limit)
+    if not limits:
+        return DEFAULT_TIMEOUT_S
+    return max(limits) + flow.mission.final_wait_s + STARTUP_ALLOWANCE_S
+
+
 def run(flow: df.Dataflow, hosts: Optional[list[str]] = None,
-        until: Optional[Callable[["Launcher"], bool]] = None, timeout_s: float = 0.0) -> int:
-    """Run until Ctrl-C/SIGTERM, ``until(launcher)`` is true, or the timeout; return an exit code."""
+        until: Optional[Callable[["Launcher"], bool]] = None, timeout_s: float = 0.0,
+        reasons: Optional[list[str]] = None) -> int:
+    """Run until Ctrl-C/SIGTERM, ``until(launcher)`` is true, the timeout, or a
+    configuration error; return an exit code.
+
+    Exit codes: 0; ``EXIT_CONFIG`` when an operator's configuration ended the
+    mission; ``EXIT_TIMEOUT``; ``EXIT_OPERATORS_DIED`` when every operator
+    ended and some had died. ``reasons`` (a list) receives why the mission
+    ended early, one line each, for the summary.
+    """
     stopping = []
     reason = {"code": 0}
+    reasons = [] if reasons is None else reasons
 
     def on_signal(signum, frame):
         # No lock here (Event.set takes one): a second signal that lands while the
@@ -255,14 +309,23 @@ def run(flow: df.Dataflow, hosts: Optional[list[str]] = None,
             time.sleep(0.2)
             if stopping:
                 break
+            if launcher.fatal:
+                reasons.append(launcher.fatal)
+                reason["code"] = EXIT_CONFIG
+                break
             if until is not None and until(launcher):
                 break
             if timeout_s and time.monotonic() - t0 > timeout_s:
                 launcher._event(f"timeout after {timeout_s:.0f} s")
-                reason["code"] = 2
+                reasons.append(f"timeout after {timeout_s:.0f} s of wall time (mission.timeout_s)")
+                reason["code"] = EXIT_TIMEOUT
                 break
             if launcher.children and all(c.gave_up for c in launcher.children):
                 launcher._event("every operator has ended")
+                died = [e for e in launcher.events if "gave up after" in e]
+                if died:
+                    reasons.extend(died)
+                    reason["code"] = EXIT_OPERATORS_DIED
                 break
     finally:
         launcher.stop()

@@ -57,6 +57,18 @@ class Output:
     per_boat: bool = False
 
 
+class ParamError(ValueError):
+    """Parameters that decode but cannot work (a lake that does not exist, a
+    threshold out of range). ``field`` is the path of the parameter in the
+    operator's ``with:`` mapping (``lake``, ``world.lake``); ``oboat check``
+    turns it into the file's line."""
+
+    def __init__(self, field: str, reason: str):
+        super().__init__(f"{field}: {reason}" if field else reason)
+        self.field = field
+        self.reason = reason
+
+
 class NoParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of an operator that takes none."""
 
@@ -190,9 +202,33 @@ class Operator:
         """Decode the dataflow's ``with:`` mapping into ``Params`` (raises on bad fields)."""
         return msgspec.convert(raw or {}, cls.Params)
 
+    @classmethod
+    def check(cls, params: Any, seed: int = 0) -> None:
+        """Check what decoded parameters mean; raise :class:`ParamError` when they cannot work.
+
+        Called by ``oboat check`` and by the worker before the operator
+        starts, so a configuration that would fail in ``start()`` (a lake
+        name that resolves to nothing, a GeoJSON that does not parse, a port
+        URL of an unknown scheme) is reported before any mission runs. It
+        reads files but opens no port and starts nothing. ``seed`` is the
+        mission's. The default accepts everything the ``Params`` type does.
+        """
+
+    @classmethod
+    def wall_limit_s(cls, params: Any) -> Optional[float]:
+        """The longest wall time (s) the mission can need for this operator, or
+        None when it sets no limit (the default). ``oboat run`` derives the
+        mission's default ``timeout_s`` from it (``launcher.mission_timeout_s``)."""
+        return None
+
     # -------------------------------------------------------------- lifecycle
     def start(self) -> None:
-        """Called once before any input or timer."""
+        """Called once before any input or timer.
+
+        A ``ValueError`` raised here is a configuration error: the worker
+        exits with ``EXIT_CONFIG`` and the mission ends. Any other exception
+        is a crash of this run, restarted with back-off (docs/runtime.md).
+        """
 
     def stop(self) -> None:
         """Called once at shutdown, after the last callback."""

@@ -84,6 +84,8 @@ class Node(Binding):
         self.blocked_s = 0.0  # wall seconds those puts took
         self.role = "starting"
         self.activations = 0
+        #: The exception of a failed ``Operator.start()``; the node then stays "failed".
+        self.start_error: Optional[BaseException] = None
 
         self._stop = threading.Event()
         self._lock = threading.RLock()  # guards role changes; op.lock guards callbacks
@@ -416,8 +418,8 @@ class Node(Binding):
 
     # ----------------------------------------------------------- placement
     def _elect(self, snapshot_after: Optional[float] = None) -> None:
-        if self._stop.is_set():
-            return
+        if self._stop.is_set() or self.start_error is not None:
+            return  # a failed start is final for this process
         with self._lock:
             alive = [h for h in self.preference if h in self._alive]
             want_active = bool(alive) and alive[0] == self.host
@@ -456,13 +458,23 @@ class Node(Binding):
             log.info("%s@%s: active", self.name, self.host)
             try:
                 op.start()
-            except Exception:
+            except Exception as exc:
+                # A half-started operator gets no input, timer, query or stop(): the
+                # node is failed and the worker exits (``start_error``).
                 self.errors["start"] += 1
-                log.exception("%s: error in start", self.name)
-            with self._held_lock:
-                held, self._held = self._held, {}
-            for (iname, key), msg in sorted(held.items(), key=lambda kv: getattr(kv[1], "t", 0.0)):
-                self._deliver(op, iname, key, msg)
+                self._op = None
+                self._instance = None
+                instance.stop_event.set()
+                self.role = "failed"
+                self.start_error = exc
+            else:
+                with self._held_lock:
+                    held, self._held = self._held, {}
+                for (iname, key), msg in sorted(held.items(), key=lambda kv: getattr(kv[1], "t", 0.0)):
+                    self._deliver(op, iname, key, msg)
+        if self.start_error is not None:
+            self._undeclare_live()  # not under op.lock: a callback in flight may wait for it
+            return
         self._timer_wake.set()
 
     def _undeclare_live(self) -> None:

@@ -15,8 +15,15 @@ import signal
 import sys
 import threading
 
-#: Exit code of a worker that could not start (bad configuration): not restarted.
+#: Exit code of a worker that could not start (bad configuration): not restarted,
+#: and the launcher ends the mission (sysexits' EX_CONFIG).
 EXIT_CONFIG = 78
+#: Exit code of a worker whose operator's ``start()`` crashed on something other
+#: than its configuration (a port busy, a device missing): restarted with back-off.
+EXIT_START_CRASHED = 70
+#: What the one line of a worker that cannot start begins with after its label
+#: (the launcher quotes that line as the reason the mission ended).
+CANNOT_START = "cannot start:"
 
 
 def _die_with_parent() -> None:
@@ -53,13 +60,14 @@ def main(argv=None) -> int:
     from . import dataflow as df
     from .clock import SimClock, UtcClock
 
+    label = f"{args.operator}@{args.host}"
     try:
         flow = df.load(args.dataflow, check_modules=False)
         cls = df.operator_class(flow, args.operator)
         spec = flow.operators[args.operator]
-        params = cls.decode_params(spec.with_)
+        params = df.operator_params(flow, args.operator, cls)
     except (df.DataflowError, ValueError, TypeError) as exc:
-        log.error("cannot start %s: %s", args.operator, exc)
+        log.error("%s %s %s", label, CANNOT_START, exc)
         return EXIT_CONFIG
 
     if spec.nice:
@@ -85,12 +93,21 @@ def main(argv=None) -> int:
                 placement=spec.hosts)
     try:
         node.start()
-        while not stop.wait(0.5):
+        # A standby's start() runs when it takes over, so a failure is watched for throughout.
+        while node.start_error is None and not stop.wait(0.2):
             pass
     finally:
         node.close()
         session.close()
-    return 0
+    exc = node.start_error
+    if exc is None:
+        return 0
+    if isinstance(exc, ValueError):
+        log.error("%s %s %s", label, CANNOT_START, exc)
+        log.debug("%s: start() raised", label, exc_info=exc)
+        return EXIT_CONFIG
+    log.error("%s: start() crashed: %s: %s", label, type(exc).__name__, exc, exc_info=exc)
+    return EXIT_START_CRASHED
 
 
 if __name__ == "__main__":

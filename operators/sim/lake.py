@@ -180,6 +180,24 @@ def make_lake(name: str = "demo", seed: int = 0,
     return Lake(name=name, frame=LocalFrame(*origin_deg), polygon=poly, dock_en=dock)
 
 
+def load_lake(name: str, seed: int = 0,
+              origin_deg: tuple[float, float] = DEFAULT_ORIGIN_DEG) -> Lake:
+    """A lake by name (``make_lake``) or GeoJSON path (``lake_from_geojson``).
+
+    Raises
+    ------
+    ValueError
+        ``no lake 'demoo' (demo, small, big or a .geojson path)`` for a name
+        that is neither, and the loader's reason for a file that does not
+        parse or whose polygon or dock is not valid.
+    """
+    if name in LAKE_NAMES:
+        return make_lake(name, seed, origin_deg)
+    if isinstance(name, str) and name.endswith((".geojson", ".json")):
+        return lake_from_geojson(name)
+    raise ValueError(f"no lake {name!r} ({', '.join(LAKE_NAMES)} or a .geojson path)")
+
+
 def _inside_from(poly: Polygon, p_en, dist_m: float) -> tuple[float, float]:
     """The first point towards the lake's interior that is ``dist_m`` from any shore."""
     c = np.asarray(poly.representative_point().coords[0])

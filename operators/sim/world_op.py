@@ -147,6 +147,24 @@ class WorldOp(Operator):
             return cls.inputs
         return {k: v for k, v in cls.inputs.items() if k != "thrusters"}
 
+    @classmethod
+    def check(cls, params: WorldOpParams, seed: int = 0) -> None:
+        from oboat.operator import ParamError
+
+        from .lake import load_lake
+
+        field, name = ("lake", params.lake) if params.lake else ("world.lake", params.world.lake)
+        try:
+            load_lake(name, seed, (params.world.origin_lat_deg, params.world.origin_lon_deg))
+        except ValueError as exc:
+            raise ParamError(field, str(exc)) from None
+
+    @classmethod
+    def wall_limit_s(cls, params: WorldOpParams) -> float:
+        # No mission outlasts the battery: drained by the hotel load alone, at the speedup.
+        wp = params.world
+        return wp.battery_wh * 3600.0 / max(wp.hull.hotel_load_w, 1.0) / params.speedup
+
     def start(self) -> None:
         p = self.params
         wp = msgspec.structs.replace(p.world, lake=p.lake) if p.lake else p.world

@@ -114,3 +114,34 @@ class Dispatcher(Operator):
     def on_ping(self, msg: Ping):
         # The payload names the boat: b<seq>, or an invalid id for seq 0.
         self.publish("order", msgspec.structs.replace(msg, boat=f"b{msg.seq}" if msg.seq else "B!"))
+
+
+class FailingParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    #: What start() raises: "value" (a configuration error), "os" (a port busy), "" (none).
+    fail_with: str = "value"
+    #: Rejected by ``check`` (the meaning check before start) when True.
+    reject: bool = False
+
+
+class Failing(Operator):
+    """An operator whose start() fails half-way (``_wake`` is made after the failure)."""
+
+    Params = FailingParams
+    outputs = {"tick": Output("test/tick", Ping)}
+
+    @classmethod
+    def check(cls, params: FailingParams, seed: int = 0) -> None:
+        from oboat.operator import ParamError
+
+        if params.reject:
+            raise ParamError("reject", "this operator refuses to run")
+
+    def start(self):
+        if self.params.fail_with == "value":
+            raise ValueError("no lake 'demoo'")
+        if self.params.fail_with == "os":
+            raise OSError(98, "Address already in use")
+        self._wake = True
+
+    def stop(self):
+        assert self._wake  # an AttributeError when stop() follows a failed start()

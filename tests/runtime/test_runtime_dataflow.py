@@ -1,4 +1,6 @@
 
+import re
+
 import pytest
 
 from oboat import dataflow as df
@@ -28,32 +30,32 @@ BROKEN = {
     "unknown operator field": (GOOD.replace("with: {rate_hz: 5}", "wiht: {rate_hz: 5}"),
                                "unknown field `wiht`"),
     "niceness out of range": (GOOD.replace("with: {rate_hz: 5}", "nice: 20, with: {rate_hz: 5}"),
-                              "Expected `int` <= 19 - at `operators[...].nice`"),
+                              "flow.yaml:7: operators.src.nice: Expected `int` <= 19"),
     "undeclared host": (GOOD.replace("on: boat-1,", "on: boat-2,"),
-                        "operators.src.on: host 'boat-2' is not declared"),
+                        "flow.yaml:7: operators.src.on: host 'boat-2' is not declared"),
     "missing module": (GOOD.replace("tests.runtime.opmods.source", "operators.nothing_here"),
                        "operators.src.run: no module named 'operators.nothing_here'"),
     "module without OPERATOR": (GOOD.replace("tests.runtime.opmods.source", "oboat.keys"),
                                 "has no OPERATOR"),
     "duplicate operator id": (GOOD + "  src: {run: tests.runtime.opmods.relay, on: shore}\n",
-                              "duplicate key 'src'"),
+                              "flow.yaml:9: duplicate key 'src'"),
     "bad endpoint": (GOOD.replace('listen: ["tcp/127.0.0.1:7447"]', 'listen: ["tcp:127.0.0.1"]'),
                      "hosts.shore.listen[0]: bad endpoint 'tcp:127.0.0.1'"),
     "port out of range": (GOOD.replace('connect: ["tcp/127.0.0.1:7447"]', 'connect: ["tcp/127.0.0.1:99999"]'),
                           "hosts.boat-1.connect[0]: bad endpoint"),
     "bad parameter name": (GOOD.replace("rate_hz: 5", "rate: 5"),
-                           "operators.src.with: Object contains unknown field `rate`"),
+                           "flow.yaml:7: operators.src.with.rate: Object contains unknown field `rate`"),
     "bad parameter value": (GOOD.replace("rate_hz: 5", "rate_hz: -1"),
-                            "operators.src.with: rate_hz must be > 0"),
+                            "flow.yaml:7: operators.src.with.rate_hz: rate_hz must be > 0"),
     "bad parameter type": (GOOD.replace("rate_hz: 5", "rate_hz: fast"),
-                           "Expected `float`, got `str` - at `rate_hz`"),
+                           "flow.yaml:7: operators.src.with.rate_hz: Expected `float`, got `str`"),
     "bad boat id": (GOOD.replace("boat: b1", "boat: Boat_1"), "hosts.boat-1.boat: bad boat id"),
     "host listed twice": (GOOD.replace("on: [shore, boat-1]", "on: [shore, shore]"),
                           "operators.relay.on: a host is listed twice"),
     "host without network": (GOOD.replace('{boat: b1, connect: ["tcp/127.0.0.1:7447"]}', "{boat: b1}"),
                              "hosts.boat-1: neither listen nor connect"),
     "missing mission": ("\n".join(GOOD.splitlines()[2:]), "missing required field `mission`"),
-    "not yaml": ("mission: [unclosed", "not valid YAML"),
+    "not yaml": ("mission: [unclosed", "flow.yaml:1: not valid YAML"),
     "two hosts, one boat": (GOOD.replace("shore: {listen", "shore: {boat: b1, listen"),
                             "boat 'b1' is already the boat of host"),
 }
@@ -65,7 +67,7 @@ def test_broken_dataflow_gets_its_own_specific_error(case):
     with pytest.raises(df.DataflowError) as info:
         df.parse(text, "flow.yaml")
     assert expected in str(info.value), str(info.value)
-    assert str(info.value).startswith("flow.yaml: ")
+    assert re.match(r"flow\.yaml:\d+: ", str(info.value)), str(info.value)
 
 
 def test_the_errors_are_all_different():

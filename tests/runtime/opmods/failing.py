@@ -1,0 +1,1 @@
+from tests.runtime.ops import Failing as OPERATOR  # noqa: F401

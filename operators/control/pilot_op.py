@@ -31,7 +31,7 @@ import numpy as np
 
 from oboat.messages import (Battery, Event, GpsFix, Heading, MissionCommand, NavState, Route,
                             ThrusterCommand, ThrusterStatus)
-from oboat.operator import Input, Operator, Output, timer
+from oboat.operator import Input, Operator, Output, ParamError, timer
 from operators.geodesy import LocalFrame
 from operators.sim.dynamics import Thruster, default_thrusters, thrust_matrix
 
@@ -99,11 +99,11 @@ def _resolve_water(params: PilotOpParams, seed: int):
     """(frame, fence or None, dock_en or None) from the parameters."""
     lake = None
     if not params.geofence:
-        from operators.sim.lake import lake_from_geojson, make_lake
+        from operators.sim.lake import lake_from_geojson, load_lake
         if params.lake_geojson:
             lake = lake_from_geojson(params.lake_geojson)
         elif params.lake:
-            lake = make_lake(params.lake, seed=seed)
+            lake = load_lake(params.lake, seed=seed)
     if lake is not None:
         frame = lake.frame
         fence = Geofence(lake.polygon, params.pilot.fence_margin_m)
@@ -137,6 +137,14 @@ class PilotOperator(Operator):
         "nav": Output("state/nav", NavState, history=1),
         "event": Output("state/event", Event, history=50),
     }
+
+    @classmethod
+    def check(cls, params: PilotOpParams, seed: int = 0) -> None:
+        field = "geofence" if params.geofence else "lake_geojson" if params.lake_geojson else "lake"
+        try:
+            _resolve_water(params, seed)
+        except ValueError as exc:
+            raise ParamError(field, str(exc)) from None
 
     def start(self):
         prm = self.params

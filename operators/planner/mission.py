@@ -98,6 +98,8 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"strips must be >= 1, got {self.strips}")
         if self.max_passes < 1:
             raise ValueError(f"max_passes must be >= 1, got {self.max_passes}")
+        if not 0.0 <= self.threshold < 1.0:
+            raise ValueError(f"threshold must be in [0, 1) (a fish probability), got {self.threshold}")
         if not 0.0 <= self.reserve_fraction < 1.0:
             raise ValueError(f"reserve_fraction must be in [0, 1), got {self.reserve_fraction}")
         if self.value_mode not in ("sum", "mean"):
@@ -185,7 +187,7 @@ class Mission:
                 lake = simlake.lake_from_geojson(p.geojson)
             else:
                 seed = self.seed if p.lake_seed < 0 else p.lake_seed
-                lake = simlake.make_lake(p.lake, seed, (p.origin_lat_deg, p.origin_lon_deg))
+                lake = simlake.load_lake(p.lake, seed, (p.origin_lat_deg, p.origin_lon_deg))
         if lake is not None:
             self.frame: LocalFrame = lake.frame
             water_poly = lake.polygon

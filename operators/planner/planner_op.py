@@ -26,7 +26,7 @@ import msgspec
 
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, RoiSet, Route,
                             SitePredictions, StagePlan)
-from oboat.operator import Input, Operator, Output, timer
+from oboat.operator import Input, Operator, Output, ParamError, timer
 
 from .mission import Mission, PlannerParams, PlannerState
 
@@ -133,6 +133,15 @@ class Planner(MissionOperator):
         "route": Output("cmd/route", Route, history=1),
         "status": Output("state/mission", MissionStatus, history=1),
     }
+
+    @classmethod
+    def check(cls, params: PlannerParams, seed: int = 0) -> None:
+        # The survey area as the mission will load it: the lake or GeoJSON, the area inside it.
+        field = "geojson" if params.geojson else "lake" if params.lake else "area"
+        try:
+            Mission(params, "b1", seed)
+        except ValueError as exc:
+            raise ParamError(field, str(exc)) from None
 
     def new_mission(self, rank: int, n_instances: int) -> Mission:
         return Mission(self.params, self.boat, self.seed, rank=rank, n_instances=n_instances)

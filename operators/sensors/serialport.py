@@ -7,6 +7,8 @@ a TCP bridge (``socket://host:port``, the simulator's devices) and
 
 from __future__ import annotations
 
+from urllib.parse import urlsplit
+
 #: Largest chunk taken from a port in one read, bytes.
 MAX_CHUNK_BYTES = 4096
 
@@ -16,6 +18,28 @@ def open_serial(url: str, baud: int, timeout_s: float):
     import serial  # drivers may import serial; the pure parsers do not
 
     return serial.serial_for_url(url, baudrate=baud, timeout=timeout_s)
+
+
+def check_url(url: str) -> None:
+    """Raise ValueError when ``url`` cannot name a port: an unknown scheme, or a
+    ``socket://`` / ``rfc2217://`` URL without ``host:port`` (nothing is opened)."""
+    import serial
+
+    if not url:
+        raise ValueError("empty port URL")
+    try:
+        serial.serial_for_url(url, do_not_open=True)
+    except ValueError as exc:
+        schemes = "socket, rfc2217, loop, spy, alt, hwgrep, cp2110"
+        raise ValueError(f"{url!r}: {exc} (a device path or a URL of {schemes})") from None
+    if url.startswith(("socket://", "rfc2217://")):
+        try:
+            parts = urlsplit(url)
+            port = parts.port
+        except ValueError:
+            port = None
+        if not parts.hostname or port is None or not 0 < port < 65536:
+            raise ValueError(f"{url!r}: expected {url.split('://')[0]}://HOST:PORT with PORT 1..65535")
 
 
 def read_available(port, max_bytes: int = MAX_CHUNK_BYTES) -> bytes:

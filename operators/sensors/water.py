@@ -25,10 +25,11 @@ from typing import Optional
 import msgspec
 
 from oboat.messages import WaterSample
-from oboat.operator import Operator, Output
+from oboat.operator import Operator, Output, ParamError
 
 from .ezo import EzoProbe
 from .modbus import TurbidityProbe
+from .serialport import check_url
 
 SAMPLE_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")
 
@@ -77,6 +78,20 @@ def read_replay_csv(path: str) -> list[dict[str, Optional[float]]]:
 class WaterOp(Operator):
     Params = WaterParams
     outputs = {"water": Output("sensor/water", WaterSample)}
+
+    @classmethod
+    def check(cls, params: WaterParams, seed: int = 0) -> None:
+        if params.replay:
+            if not Path(params.replay).is_file():
+                raise ParamError("replay", f"no replay file {params.replay!r}")
+            return
+        for field in ("ph_url", "do_url", "ec_url", "rtd_url", "turbidity_url"):
+            url = getattr(params, field)
+            if url:  # "" = that probe is not fitted
+                try:
+                    check_url(url)
+                except ValueError as exc:
+                    raise ParamError(field, str(exc)) from None
 
     def start(self) -> None:
         p = self.params

@@ -39,7 +39,7 @@ import numpy as np
 import rerun as rr
 
 from oboat import messages as m
-from oboat.operator import Input, Operator
+from oboat.operator import Input, Operator, ParamError
 from operators.geodesy import LocalFrame
 
 from . import scene
@@ -134,6 +134,16 @@ class Viz(Operator):
     }
     outputs = {}
 
+    @classmethod
+    def check(cls, params: VizParams, seed: int = 0) -> None:
+        if params.lake:
+            from operators.sim.lake import load_lake
+
+            try:
+                load_lake(params.lake, seed if params.lake_seed < 0 else params.lake_seed)
+            except ValueError as exc:
+                raise ParamError("lake", str(exc)) from None
+
     def start(self):
         p = self.params
         self.rec = rr.RecordingStream("oboat", recording_id=f"oboat-{self.boat}-{self.seed}")
@@ -152,9 +162,9 @@ class Viz(Operator):
         self.frame: Optional[LocalFrame] = None
         self.lake = None
         if p.lake:
-            from operators.sim.lake import make_lake
+            from operators.sim.lake import load_lake
 
-            self.lake = make_lake(p.lake, self.seed if p.lake_seed < 0 else p.lake_seed)
+            self.lake = load_lake(p.lake, self.seed if p.lake_seed < 0 else p.lake_seed)
             self.frame = self.lake.frame
         if p.origin_lat_deg is not None:
             self.frame = LocalFrame(p.origin_lat_deg, p.origin_lon_deg)

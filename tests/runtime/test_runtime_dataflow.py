@@ -84,10 +84,11 @@ def test_on_is_a_key_not_a_boolean():
     assert "src" in flow.operators  # YAML 1.1 would have read `on:` as True
 
 
-def test_shipped_dataflows_check(tmp_path):
+def test_shipped_dataflows_check(tmp_path, monkeypatch):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(root)  # their GeoJSON paths are relative to where `oboat run` starts
     files = [root / "dataflow.yaml", *sorted((root / "dataflows").glob("*.yaml"))]
     for f in files:
         if f.exists():

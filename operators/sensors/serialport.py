@@ -7,6 +7,7 @@ a TCP bridge (``socket://host:port``, the simulator's devices) and
 
 from __future__ import annotations
 
+from pathlib import Path
 from urllib.parse import urlsplit
 
 #: Largest chunk taken from a port in one read, bytes.
@@ -40,6 +41,24 @@ def check_url(url: str) -> None:
             port = None
         if not parts.hostname or port is None or not 0 < port < 65536:
             raise ValueError(f"{url!r}: expected {url.split('://')[0]}://HOST:PORT with PORT 1..65535")
+
+
+def check_sources(params, url_fields: tuple[str, ...]) -> None:
+    """The ``Operator.check`` of a driver: its ``replay`` file exists, or each
+    non-empty URL field names a port (:func:`check_url`); raises ParamError."""
+    from oboat.operator import ParamError
+
+    if params.replay:
+        if not Path(params.replay).is_file():
+            raise ParamError("replay", f"no replay file {params.replay!r}")
+        return
+    for field in url_fields:
+        url = getattr(params, field)
+        if url:  # "" = that probe is not fitted
+            try:
+                check_url(url)
+            except ValueError as exc:
+                raise ParamError(field, str(exc)) from None
 
 
 def read_available(port, max_bytes: int = MAX_CHUNK_BYTES) -> bytes:

@@ -12,11 +12,11 @@ from typing import Iterator, Optional
 
 import msgspec
 
-from oboat.operator import Operator, ParamError
+from oboat.operator import Operator
 
 from .nmea import NmeaDecoder, NmeaError, NmeaFramer, Sentence, parse_tod
 from .proprietary import decode_proprietary
-from .serialport import check_url, open_serial, read_available
+from .serialport import check_sources, open_serial, read_available
 
 #: Where the time of day sits in sentences that carry one (field index).
 _TOD_FIELD = {"GGA": 0, "RMC": 0, "GLL": 4, "ZDA": 0, "GST": 0, "GNS": 0}
@@ -98,14 +98,7 @@ class NmeaPortOperator(Operator):
 
     @classmethod
     def check(cls, params: NmeaPortParams, seed: int = 0) -> None:
-        if params.replay:
-            if not Path(params.replay).is_file():
-                raise ParamError("replay", f"no capture file {params.replay!r}")
-            return
-        try:
-            check_url(params.port)
-        except ValueError as exc:
-            raise ParamError("port", str(exc)) from None
+        check_sources(params, ("port",))
 
     def start(self) -> None:
         self.decoder = NmeaDecoder()

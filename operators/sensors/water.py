@@ -25,11 +25,11 @@ from typing import Optional
 import msgspec
 
 from oboat.messages import WaterSample
-from oboat.operator import Operator, Output, ParamError
+from oboat.operator import Operator, Output
 
 from .ezo import EzoProbe
 from .modbus import TurbidityProbe
-from .serialport import check_url
+from .serialport import check_sources
 
 SAMPLE_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")
 
@@ -81,17 +81,7 @@ class WaterOp(Operator):
 
     @classmethod
     def check(cls, params: WaterParams, seed: int = 0) -> None:
-        if params.replay:
-            if not Path(params.replay).is_file():
-                raise ParamError("replay", f"no replay file {params.replay!r}")
-            return
-        for field in ("ph_url", "do_url", "ec_url", "rtd_url", "turbidity_url"):
-            url = getattr(params, field)
-            if url:  # "" = that probe is not fitted
-                try:
-                    check_url(url)
-                except ValueError as exc:
-                    raise ParamError(field, str(exc)) from None
+        check_sources(params, ("ph_url", "do_url", "ec_url", "rtd_url", "turbidity_url"))
 
     def start(self) -> None:
         p = self.params

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
+import signal
 import sys
 import threading
 import time
@@ -12,6 +15,23 @@ from pathlib import Path
 from typing import Optional
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+#: Exit code of a bad argument (a key expression, an endpoint, an id), as argparse's.
+EXIT_USAGE = 2
+#: Wall seconds a command waits for a router before it gives up.
+CONNECT_TIMEOUT_S = 3.0
+
+
+class CliError(Exception):
+    """What a command prints as its one ``error:`` line, and its exit code."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    # Zenoh's messages end with the Rust source position, of no use to a user.
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?\s*$", "", str(exc)).strip()
 
 
 def _flow(path: str):
@@ -131,14 +151,57 @@ def cmd_run(args) -> int:
 
 
 def _session(args):
+    import zenoh
+
+    from .dataflow import DataflowError, check_endpoint
     from .session import open_client
 
-    return open_client(args.connect or [DEFAULT_CONNECT])
+    endpoints = args.connect or [DEFAULT_CONNECT]
+    for ep in endpoints:
+        try:
+            check_endpoint(ep, "--connect")
+        except DataflowError as exc:
+            raise CliError(EXIT_USAGE, str(exc)) from None
+    try:
+        return open_client(endpoints, timeout_s=CONNECT_TIMEOUT_S)
+    except zenoh.ZError as exc:
+        raise CliError(1, f"no router at {', '.join(endpoints)} within {CONNECT_TIMEOUT_S:g} s "
+                          f"({_zenoh_reason(exc)}); start one with `oboat run` or name it "
+                          "with --connect") from None
+
+
+def _key_expr(key: str) -> str:
+    """The user's key expression, or CliError (exit 2) saying what is wrong with it."""
+    import zenoh
+
+    from . import keys
+
+    try:
+        zenoh.KeyExpr(key)
+    except zenoh.ZError as exc:
+        raise CliError(EXIT_USAGE, f"bad key expression {key!r}: {_zenoh_reason(exc)}") from None
+    try:
+        return keys.check_selector(key)
+    except ValueError as exc:
+        raise CliError(EXIT_USAGE, str(exc)) from None
+
+
+def _ids(**values) -> None:
+    """Check ids given on the command line (operator, host, boat): CliError, exit 2."""
+    from . import keys
+
+    for what, value in values.items():
+        if value is not None:
+            try:
+                keys.check_id(value, what)
+            except ValueError as exc:
+                raise CliError(EXIT_USAGE, str(exc)) from None
 
 
 def cmd_echo(args) -> int:
     from . import codec
 
+    key = _key_expr(args.key)
     s = _session(args)
     n = {"count": 0}
     done = threading.Event()
@@ -155,13 +218,16 @@ def cmd_echo(args) -> int:
         if args.count and n["count"] >= args.count:
             done.set()
 
-    sub = s.declare_subscriber(args.key, cb)
+    sub = s.declare_subscriber(key, cb)
     try:
         done.wait(args.timeout) if args.timeout else done.wait()
     except KeyboardInterrupt:
         pass
     sub.undeclare()
     s.close()
+    if args.timeout and n["count"] < max(args.count, 1):
+        want = f"{args.count} messages" if args.count else "a message"
+        raise CliError(1, f"{n['count']} messages on {key} in {args.timeout:g} s, wanted {want}")
     return 0
 
 
@@ -172,6 +238,7 @@ def _jsonable(msg):
 
 
 def cmd_hz(args) -> int:
+    key = _key_expr(args.key)
     s = _session(args)
     stamps: dict[str, deque] = {}
     lock = threading.Lock()
@@ -180,7 +247,7 @@ def cmd_hz(args) -> int:
         with lock:
             stamps.setdefault(str(sample.key_expr), deque(maxlen=1000)).append(time.monotonic())
 
-    sub = s.declare_subscriber(args.key, cb)
+    sub = s.declare_subscriber(key, cb)
     t_end = time.monotonic() + args.duration if args.duration else None
     try:
         while t_end is None or time.monotonic() < t_end:
@@ -222,6 +289,12 @@ def cmd_migrate(args) -> int:
     from . import codec, keys
     from .messages import MissionCommand
 
+    _ids(**{"operator id": args.operator, "host name": args.to})
+    if args.boat is not None:
+        try:
+            keys.check_boat(args.boat)
+        except ValueError as exc:
+            raise CliError(EXIT_USAGE, str(exc)) from None
     s = _session(args)
     boats = [args.boat] if args.boat else sorted({
         keys.parse_op_token(str(r.ok.key_expr))[0]
@@ -279,16 +352,21 @@ def cmd_replay(args) -> int:
 
     setup_logging()
     src = Path(args.store).resolve()
+    import sqlite3
+
     try:
         st = MissionStore(src, readonly=True)
+        try:
+            info = st.mission() or {}
+            span = st.time_range()
+        finally:
+            st.close()
     except FileNotFoundError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    try:
-        info = st.mission() or {}
-        span = st.time_range()
-    finally:
-        st.close()
+    except sqlite3.DatabaseError as exc:
+        print(f"error: {src}: not a mission store ({exc})", file=sys.stderr)
+        return 1
     if span is None:
         print(f"error: {src} holds no messages", file=sys.stderr)
         return 1
@@ -438,13 +516,35 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
+    """Run one command; a bad input ends it with one ``error:`` line and an exit code.
+
+    1: the command could not do its work (no router, a file that is not a
+    dataflow or a store); 2: a bad argument (as argparse). A traceback is
+    shown only with ``OBOAT_TRACEBACK=1``.
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
-    # export/report take their own options (operators.recorder.cli, operators.viz.cli).
-    if argv and argv[0] in ("export", "report"):
-        ns = argparse.Namespace(rest=argv[1:])
-        return (cmd_export if argv[0] == "export" else cmd_report)(ns) or 0
-    args = build_parser().parse_args(argv)
-    return args.fn(args) or 0
+    if argv[:1] not in (["run"], ["replay"]) and hasattr(signal, "SIGPIPE"):
+        # `oboat check | head`: end quietly when the reader goes, as Unix tools do.
+        # Not for the launchers, which must stop their operators first.
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    try:
+        # export/report take their own options (operators.recorder.cli, operators.viz.cli).
+        if argv and argv[0] in ("export", "report"):
+            ns = argparse.Namespace(rest=argv[1:])
+            return (cmd_export if argv[0] == "export" else cmd_report)(ns) or 0
+        args = build_parser().parse_args(argv)
+        return args.fn(args) or 0
+    except CliError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # the last net: one line, not a traceback
+        if os.environ.get("OBOAT_TRACEBACK"):
+            raise
+        print(f"error: {type(exc).__name__}: {_zenoh_reason(exc)} (OBOAT_TRACEBACK=1 shows where)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -47,6 +47,22 @@ def check_suffix(suffix: str) -> str:
     return suffix
 
 
+_SELECTOR_CHUNK = re.compile(r"^(\*\*|@?[a-z0-9_$*-]+)$")
+
+
+def check_selector(expr: str) -> str:
+    """Validate a key expression typed by a user (``oboat echo oboat/*/sensor/gps``):
+    chunks are lower-case words, ``*``, ``**`` or ``$*`` patterns, as Oboat publishes
+    nothing else; Zenoh's own syntax is checked by Zenoh."""
+    chunks = expr.split("/") if isinstance(expr, str) else [""]
+    bad = [c for c in chunks if not _SELECTOR_CHUNK.match(c)]
+    if bad:
+        raise KeyError_(
+            f"bad key expression {expr!r}: chunk {bad[0]!r} is not a lower-case word, '*' or '**' "
+            "(e.g. oboat/*/sensor/gps)")
+    return expr
+
+
 def boat_key(boat: str, suffix: str) -> str:
     """``oboat/<boat>/<suffix>``."""
     return f"{ROOT}/{check_boat(boat)}/{check_suffix(suffix)}"

@@ -152,8 +152,14 @@ def open_router(listen: list[str], connect: Optional[list[str]] = None,
     return zenoh.open(conf)
 
 
-def open_client(connect: list[str], multicast: bool = False, lease_ms: int = 0) -> zenoh.Session:
+def open_client(connect: list[str], multicast: bool = False, lease_ms: int = 0,
+                timeout_s: Optional[float] = None) -> zenoh.Session:
+    """A client session; with ``timeout_s``, ``zenoh.open`` raises ZError when no
+    router of ``connect`` answers within that many seconds (a command line tool)."""
     conf = base_config(multicast, lease_ms)
     _set(conf, "mode", "client")
     _set(conf, "connect/endpoints", list(connect))
+    if timeout_s is not None:
+        _set(conf, "connect/timeout_ms", int(timeout_s * 1000))
+        _set(conf, "connect/exit_on_failure", True)
     return zenoh.open(conf)

@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import TYPE_CHECKING, Any, Literal, Optional, Union
+from collections import Counter
+from typing import TYPE_CHECKING, Any, Callable, Literal, Optional, Union
 
 import msgspec
 import numpy as np
@@ -147,6 +148,38 @@ def _unpack(data: bytes, width: int) -> list:
 
 def _f(v) -> float:
     return float("nan") if v is None else float(v)
+
+
+def _identity(row: tuple) -> tuple:
+    """A buffered row as a dict key: NaN (a value not measured) equal to NaN."""
+    return tuple(None if v != v else v for v in row)
+
+
+def _water_identity(row: tuple) -> tuple:
+    # (t, stage, values...): the stage is this instance's tag, not part of the sample.
+    return _identity(row[:1] + row[2:])
+
+
+def merge_rows(mine: list, theirs: list, identity: Callable[[tuple], tuple] = _identity) -> list:
+    """Multiset union of two instances' buffered rows, in time order.
+
+    A row is identified by its content (``identity``), not its time: four
+    samples a second that share one timestamp stay four. Each distinct row
+    is kept as many times as the instance that holds it more often has it,
+    so merging a state twice, or an instance's own, adds nothing, and a row
+    both heard is kept once. (Two identical samples that only one side each
+    heard are indistinguishable from one both heard: kept once.) The sort
+    is stable, this instance's rows first among equal times.
+    """
+    have = Counter(identity(r) for r in mine)
+    seen: Counter = Counter()
+    extra = []
+    for r in theirs:
+        k = identity(r)
+        seen[k] += 1
+        if seen[k] > have[k]:
+            extra.append(r)
+    return sorted(list(mine) + extra, key=lambda r: r[0])
 
 
 class HabitatMission:
@@ -473,18 +506,13 @@ class HabitatMission:
     def merge(self, state: State) -> None:
         """Add what another instance gathered while this one could not hear it.
 
-        Rows are kept once per time (and depth, for fish events); the stage,
-        fits and flags take the further of the two.
+        Rows are merged by identity (:func:`merge_rows`); the stage, fits and
+        flags take the further of the two.
         """
-        def union(mine: list, theirs: bytes, width: int, key) -> list:
-            rows = {key(r): r for r in _unpack(theirs, width)}
-            rows.update({key(r): r for r in mine})
-            return sorted(rows.values())
-
-        self.gps = union(self.gps, state.gps, 3, lambda r: r[0])
-        self.water = union(self.water, state.water, _WIDTH["water"], lambda r: r[0])
-        self.events = union(self.events, state.events, 4, lambda r: (r[0], r[1]))
-        self.sonar_temp = union(self.sonar_temp, state.sonar_temp, 2, lambda r: r[0])
+        self.gps = merge_rows(self.gps, _unpack(state.gps, _WIDTH["gps"]))
+        self.water = merge_rows(self.water, _unpack(state.water, _WIDTH["water"]), _water_identity)
+        self.events = merge_rows(self.events, _unpack(state.events, _WIDTH["events"]))
+        self.sonar_temp = merge_rows(self.sonar_temp, _unpack(state.sonar_temp, _WIDTH["sonar_temp"]))
         self.stage = max(self.stage, state.stage)
         if state.rois is not None and (self.rois is None or state.rois.t > self.rois.t):
             self.rois = state.rois

@@ -32,6 +32,7 @@ from operators.geodesy import LocalFrame
 from operators.recorder.store import MissionStore
 
 from . import scene
+from .odometer import DEADBAND_M, WINDOW_S, odometer_m
 
 SECTIONS = ("route", "water", "fish", "rois", "maps", "metrics")
 
@@ -84,10 +85,14 @@ def mission_metrics(data: MissionData, frame: LocalFrame) -> list[tuple[str, str
                                 f"boat {data.mission.get('boat')})"))
     if data.time_range:
         rows.append(("duration", f"{data.time_range[1] - data.time_range[0]:.1f} s"))
-    track = _track(data.fixes, frame)
-    rows.append(("distance driven (GPS)", f"{scene.track_length_m(track):.1f} m"))
+    # The GPS track's noise is not distance: summed while docked and waiting it was
+    # once 23.9 km for 5.0 km driven (operators/viz/odometer.py).
+    driven = odometer_m([f.t for f in data.fixes], _track(data.fixes, frame))
+    rows.append(("distance driven (GPS, noise filtered)",
+                 f"{driven:.1f} m (fixes averaged over {WINDOW_S:g} s, {DEADBAND_M:g} m dead band)"))
     if data.truth:
-        rows.append(("distance driven (truth)", f"{scene.track_length_m(_track(data.truth, frame)):.1f} m"))
+        rows.append(("distance driven (simulator truth)",
+                     f"{scene.track_length_m(_track(data.truth, frame)):.1f} m"))
     if data.battery:
         used = data.battery[0].energy_wh - data.battery[-1].energy_wh
         rows.append(("energy used (battery)", f"{used:.2f} Wh"))

@@ -2,16 +2,18 @@
 
 import re
 
+import numpy as np
 import pytest
 from PIL import Image
 
-from oboat.messages import Event, GpsFix
+from oboat.messages import Event, GpsFix, TruePose
 from operators.geodesy import LocalFrame
 from operators.recorder.cli import export_main
 from operators.recorder.store import MissionStore
 from operators.sim.lake import make_lake
 from operators.viz import scene
 from operators.viz.cli import report_main
+from operators.viz.odometer import odometer_m
 from operators.viz.report import SECTIONS, make_report
 from tests.viz.synth_mission import LAKE, write_store
 
@@ -40,8 +42,9 @@ def test_report_has_every_section_and_real_images(tmp_path, seed):
     # The figures are the mission's.
     fixes = [x for _, x in msgs if isinstance(x, GpsFix)]
     fr = make_lake(LAKE, 0).frame
-    dist = scene.track_length_m(scene.to_local(fr, [f.lat_deg for f in fixes], [f.lon_deg for f in fixes]))
-    assert _cell(text, "distance driven (GPS)") == f"{dist:.1f} m"
+    dist = odometer_m([f.t for f in fixes],
+                      scene.to_local(fr, [f.lat_deg for f in fixes], [f.lon_deg for f in fixes]))
+    assert _cell(text, "distance driven (GPS, noise filtered)").startswith(f"{dist:.1f} m (")
     n = lambda name: sum(type(x).__name__ == name for _, x in msgs)  # noqa: E731
     assert _cell(text, "water samples") == str(n("WaterSample"))
     assert _cell(text, "fish events") == str(n("FishEvent"))
@@ -65,7 +68,7 @@ def test_report_of_an_empty_store_says_no_data(tmp_path):
 def test_report_without_truth_uses_the_first_fix_and_escapes_text(tmp_path):
     st = MissionStore(tmp_path / "m.db")
     fr = LocalFrame(45.0, 7.0)
-    for i in range(10):
+    for i in range(101):
         lat, lon = fr.to_geodetic(float(i), 0.0)
         st.insert(GpsFix(boat="b1", t=float(i), lat_deg=float(lat), lon_deg=float(lon)), "oboat/b1/sensor/gps")
     st.insert(Event(boat="b1", t=3.0, kind="failsafe", text="<script>x</script>"), "oboat/b1/state/event")
@@ -73,7 +76,34 @@ def test_report_without_truth_uses_the_first_fix_and_escapes_text(tmp_path):
     text = make_report(tmp_path / "m.db", tmp_path / "rep").read_text()
     assert "45.000000, 7.000000" in text
     assert "<script>" not in text and "&lt;script&gt;" in text
-    assert _cell(text, "distance driven (GPS)") == "9.0 m"
+    driven = float(_cell(text, "distance driven (GPS, noise filtered)").split(" m")[0])
+    assert 95.0 <= driven <= 100.0  # 100 m; the averaging shortens the ends by a metre or two
+
+
+def test_the_distance_driven_leaves_out_the_gps_noise_of_a_wait_at_the_dock(tmp_path):
+    # 200 m along a lane, then an hour at the dock with the receiver's jitter and wander.
+    rng = np.random.default_rng(5)
+    st = MissionStore(tmp_path / "m.db")
+    fr = LocalFrame(45.0, 7.0)
+    bias = np.zeros(2)
+    for i in range(400 + 7200):
+        t = 0.5 * i
+        e = min(t * 1.0, 200.0)
+        bias = np.exp(-0.5 / 60) * bias + rng.normal(0, 1.5 * np.sqrt(1 - np.exp(-1 / 60)), 2)
+        ne = np.array([e, 0.0]) + bias + rng.normal(0, 0.6, 2)
+        lat, lon = fr.to_geodetic(float(ne[0]), float(ne[1]))
+        st.insert(GpsFix(boat="b1", t=t, lat_deg=float(lat), lon_deg=float(lon)), "oboat/b1/sensor/gps")
+        if i % 2 == 0:
+            lat, lon = fr.to_geodetic(e, 0.0)
+            st.insert(TruePose(boat="b1", t=t, lat_deg=float(lat), lon_deg=float(lon), heading_deg=90.0,
+                               speed_mps=0.0, energy_wh=0.0, east_m=e, north_m=0.0), "oboat/b1/sim/truth")
+    st.close()
+    text = make_report(tmp_path / "m.db", tmp_path / "rep").read_text()
+    truth = float(_cell(text, "distance driven (simulator truth)").split(" m")[0])
+    driven = float(_cell(text, "distance driven (GPS, noise filtered)").split(" m")[0])
+    assert abs(truth - 200.0) < 1.0
+    # What is left is the wander out of the dead band (tens of m an hour); the plain sum: over 7 km.
+    assert abs(driven - truth) < 100.0, driven
 
 
 def test_report_cli(tmp_path, capsys):

@@ -10,6 +10,8 @@
   boat is about to run (from its position along its course, as far as the
   brake horizon or the next waypoint, whichever is nearer) and, when that
   leaves the water, gives a hold point ``margin_m`` inside the shore.
+- :class:`Latch`: one failsafe episode from a flickering condition (set at
+  once, cleared only after a minimum hold and a quiet spell).
 - :func:`battery_low`: energy left below a fraction of capacity.
 """
 
@@ -161,6 +163,55 @@ class Geofence:
         if ok:
             return None
         return self.safe_point(east_m, north_m)
+
+
+class Latch:
+    """One episode of a failsafe whose condition flickers.
+
+    Set as soon as the condition is true; cleared only when the episode has
+    lasted ``min_hold_s`` and the condition has been false for
+    ``clear_after_s`` without a break. A geofence hold whose test flipped
+    with every step near the shore (8 holds and clears in 10 s of a mission)
+    is then one hold, and one event.
+
+    Parameters
+    ----------
+    min_hold_s, clear_after_s : float
+        Mission seconds, >= 0.
+    """
+
+    def __init__(self, min_hold_s: float, clear_after_s: float):
+        if not (min_hold_s >= 0 and clear_after_s >= 0):
+            raise ValueError(f"latch: need min_hold_s, clear_after_s >= 0, got "
+                             f"{min_hold_s}, {clear_after_s}")
+        self.min_hold_s = float(min_hold_s)
+        self.clear_after_s = float(clear_after_s)
+        self.since_s: Optional[float] = None
+        self._false_since_s: Optional[float] = None
+
+    @property
+    def on(self) -> bool:
+        return self.since_s is not None
+
+    def update(self, t_s: float, condition: bool) -> bool:
+        """Feed the condition at mission time ``t_s``; returns whether the latch is on."""
+        if condition:
+            if self.since_s is None:
+                self.since_s = float(t_s)
+            self._false_since_s = None
+            return True
+        if self.since_s is None:
+            return False
+        if self._false_since_s is None:
+            self._false_since_s = float(t_s)
+        if t_s - self.since_s >= self.min_hold_s and t_s - self._false_since_s >= self.clear_after_s:
+            self.reset()
+            return False
+        return True
+
+    def reset(self) -> None:
+        self.since_s = None
+        self._false_since_s = None
 
 
 def battery_low(energy_wh: float, capacity_wh: float, fraction: float) -> bool:

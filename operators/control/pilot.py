@@ -30,7 +30,7 @@ from oboat.messages import (Battery, GpsFix, Heading, MissionCommand, NavState, 
 from operators.geodesy import LocalFrame
 
 from .allocation import ThrustAllocator, facing_direction
-from .failsafe import Geofence, Watchdog, battery_low
+from .failsafe import Geofence, Latch, Watchdog, battery_low
 from .los import LosGuidance, LosParams
 from .pid import HeadingController, HeadingGains, SpeedController, SpeedGains, wrap_pi
 from .redundancy import (EscFailureDetector, EscParams, MotionFailureDetector, MotionParams,
@@ -66,6 +66,10 @@ class PilotParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     low_battery_fraction: float = 0.2
     fence_horizon_s: float = 3.0
     fence_margin_m: float = 3.0
+    #: A geofence hold lasts at least this long, and clears only after the track
+    #: ahead has been in the water this long (mission s): one hold, one event.
+    fence_min_hold_s: float = 5.0
+    fence_clear_after_s: float = 2.0
     brake_below_mps: float = 0.1
 
     def __post_init__(self):
@@ -87,6 +91,8 @@ class PilotParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("low_battery_fraction must be in [0, 1)")
         if not self.fence_margin_m >= 0:
             raise ValueError("fence_margin_m must be >= 0")
+        if not (self.fence_min_hold_s >= 0 and self.fence_clear_after_s >= 0):
+            raise ValueError("fence_min_hold_s and fence_clear_after_s must be >= 0")
         if not (self.retry_after_s >= 0 and math.isfinite(self.retry_after_s)):
             raise ValueError(f"retry_after_s must be >= 0 (0 = never), got {self.retry_after_s}")
 
@@ -166,6 +172,7 @@ class Pilot:
         self._paused_from = "follow"
         self.low_battery = False
         self._fence_hold: Optional[np.ndarray] = None
+        self._fence_latch = Latch(params.fence_min_hold_s, params.fence_clear_after_s)
         self._overlay = ""
         self._last_step_t: Optional[float] = None
         self._last_telemetry_t: Optional[float] = None
@@ -306,6 +313,7 @@ class Pilot:
         self.guidance = None  # built from the boat's position at the next step
         self.route_done = False
         self._fence_hold = None
+        self._fence_latch.reset()
         self.speed_ctl.reset()
         self._event("route_accepted", f"route {route.route_id} (stage {route.stage}): "
                     f"{len(en)} waypoints at {route.speed_mps:.2f} m/s, end {route.end}")
@@ -325,9 +333,18 @@ class Pilot:
                                                self.params.low_battery_fraction):
             return
         self.low_battery = True
+        at_dock = self.mode == "docked" or (
+            self.mode == "idle" and self.dock_en is not None and self.pos_en is not None
+            and np.hypot(*(self.pos_en - self.dock_en)) <= self.params.dock_radius_m)
+        if at_dock:
+            action = "at the dock: staying there"
+        elif self.mode == "stopped":
+            action = "stopped: thrusters stay off"
+        else:
+            action = "returning to dock"
         self._event("low_battery", f"battery low: {msg.energy_wh:.1f} of "
-                    f"{msg.capacity_wh:.1f} Wh; returning to dock")
-        if self.mode not in ("docked", "stopped"):
+                    f"{msg.capacity_wh:.1f} Wh; {action}")
+        if action == "returning to dock":
             self._start_return("battery low")
 
     def on_mission(self, cmd: MissionCommand, t_s: Optional[float] = None) -> None:
@@ -472,10 +489,10 @@ class Pilot:
                 if self._fence_hold is not None:
                     reach *= 2.0  # hysteresis: clear only with room to spare
                 hold = self.fence.guard(self.pos_en[0], self.pos_en[1], course, reach)
-                if hold is not None:
-                    if self._fence_hold is None:
-                        self._fence_hold = np.array(hold)
-                        self._holding_drive = False
+                if hold is not None and self._fence_hold is None:
+                    self._fence_hold = np.array(hold)
+                    self._holding_drive = False
+                if self._fence_latch.update(t_s, hold is not None):
                     overlay = "geofence: the track ahead leaves the water; holding"
                     course, speed_ref = self._station(self._fence_hold)
                 else:

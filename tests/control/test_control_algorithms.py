@@ -380,3 +380,21 @@ def test_geofence_outside_and_guard():
     assert hold is not None and fence.inner.buffer(1e-6).contains(Point(hold))
     assert battery_low(10, 100, 0.2) and not battery_low(30, 100, 0.2)
     assert not battery_low(float("nan"), 100, 0.2)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_latch_makes_one_episode_of_a_flicker_and_holds_the_minimum(seed):
+    from operators.control.failsafe import Latch
+
+    rng = np.random.default_rng(seed)
+    latch = Latch(min_hold_s=5.0, clear_after_s=2.0)
+    t = np.arange(0, 60, 0.1)
+    cond = (t >= 10) & (t < 10 + rng.uniform(0.1, 20)) & (rng.random(len(t)) < 0.5)
+    out = np.array([latch.update(float(x), bool(c)) for x, c in zip(t, cond)])
+    on = np.flatnonzero(out)
+    assert len(on) and np.all(np.diff(on) == 1)  # one episode, no gap
+    first, last_true = t[np.flatnonzero(cond)[0]], t[np.flatnonzero(cond)[-1]]
+    assert t[on[0]] == first
+    end = t[on[-1]] + 0.1  # first step off
+    assert end - first >= 5.0 - 1e-9 and end - last_true >= 2.0 - 1e-9
+    assert end - max(first + 5.0, last_true + 2.0) < 0.2

@@ -288,3 +288,60 @@ def test_route_ending_at_dock_docks():
     cl.run(200.0, until=lambda c: c.pilot.mode == "docked")
     assert cl.pilot.mode == "docked" and cl.pilot.route_done
     assert cl.trace.nav[-1].route_done
+
+
+class FlickeringFence(Geofence):
+    """A fence whose check of the stretch ahead flips at every call between t0 and t1,
+    as it did along a shore in the default mission (8 holds and clears in 10 s)."""
+
+    def __init__(self, polygon, t0: float, t1: float, clock):
+        super().__init__(polygon, margin_m=3.0)
+        self.t0, self.t1, self.clock, self.calls = t0, t1, clock, 0
+
+    def guard(self, east_m, north_m, course_rad, reach_m):
+        self.calls += 1
+        if self.t0 <= self.clock() < self.t1 and self.calls % 2:
+            return self.safe_point(east_m, north_m)
+        return None
+
+
+def test_a_flickering_geofence_check_is_one_hold_and_one_event():
+    lake = [(-200, -200), (200, -200), (200, 200), (-200, 200)]
+    cl = ClosedLoop(cfg=SimConfig(seed=3), start_en=START)
+    cl.pilot.fence = FlickeringFence(lake, 20.0, 30.0, lambda: cl.t)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+    cl.run(60.0)
+    ev = [(t, k) for t, k, txt in cl.trace.events if k.startswith("failsafe")]
+    assert [k for _, k in ev] == ["failsafe", "failsafe_cleared"], ev
+    start, end = ev[0][0], ev[1][0]
+    assert 20.0 <= start < 20.5 and 31.5 <= end < 32.5  # held until 2 s after the last flicker
+    modes = [n.mode for n in cl.trace.nav if start + 0.2 < n.t < end - 0.2]
+    assert set(modes) == {"failsafe"}
+
+
+def test_a_short_geofence_alarm_still_holds_the_minimum_time():
+    lake = [(-200, -200), (200, -200), (200, 200), (-200, 200)]
+    cl = ClosedLoop(cfg=SimConfig(seed=3), start_en=START)
+    cl.pilot.fence = FlickeringFence(lake, 20.0, 20.15, lambda: cl.t)
+    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
+    cl.run(40.0)
+    ev = [(t, k) for t, k, txt in cl.trace.events if k.startswith("failsafe")]
+    assert [k for _, k in ev] == ["failsafe", "failsafe_cleared"], ev
+    assert ev[1][0] - ev[0][0] >= PilotParams().fence_min_hold_s
+
+
+@pytest.mark.parametrize("mode", ["docked", "idle"])
+def test_low_battery_at_the_dock_does_not_return_and_says_so(mode):
+    dock = (0.0, -20.0)
+    cl = ClosedLoop(cfg=SimConfig(seed=8), start_en=dock, dock_en=dock)
+    cl.run(5.0)  # fixes arrive: the pilot knows where it is
+    if mode == "docked":
+        cl.pilot._set_mode("docked", "test")
+    cl.pilot.on_battery(Battery(boat="b1", t=cl.t, voltage_v=13.0, energy_wh=10.0,
+                                capacity_wh=100.0), cl.t)
+    cl.run(10.0)
+    events = cl.pilot.take_events() + [(k, txt) for _, k, txt in cl.trace.events]
+    low = [txt for k, txt in events if k == "low_battery"]
+    assert len(low) == 1 and "at the dock: staying there" in low[0] and "returning" not in low[0]
+    assert cl.pilot.mode == mode
+    assert all(n.mode != "return" for n in cl.trace.nav)

@@ -305,13 +305,19 @@ class FlickeringFence(Geofence):
         return None
 
 
-def test_a_flickering_geofence_check_is_one_hold_and_one_event():
+def _flicker(t0, t1, run_s):
+    """Follow the zig-zag on open water whose fence check flickers from t0 to t1;
+    the closed loop and its failsafe events (t, kind)."""
     lake = [(-200, -200), (200, -200), (200, 200), (-200, 200)]
     cl = ClosedLoop(cfg=SimConfig(seed=3), start_en=START)
-    cl.pilot.fence = FlickeringFence(lake, 20.0, 30.0, lambda: cl.t)
+    cl.pilot.fence = FlickeringFence(lake, t0, t1, lambda: cl.t)
     cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
-    cl.run(60.0)
-    ev = [(t, k) for t, k, txt in cl.trace.events if k.startswith("failsafe")]
+    cl.run(run_s)
+    return cl, [(t, k) for t, k, txt in cl.trace.events if k.startswith("failsafe")]
+
+
+def test_a_flickering_geofence_check_is_one_hold_and_one_event():
+    cl, ev = _flicker(20.0, 30.0, 60.0)
     assert [k for _, k in ev] == ["failsafe", "failsafe_cleared"], ev
     start, end = ev[0][0], ev[1][0]
     assert 20.0 <= start < 20.5 and 31.5 <= end < 32.5  # held until 2 s after the last flicker
@@ -320,12 +326,7 @@ def test_a_flickering_geofence_check_is_one_hold_and_one_event():
 
 
 def test_a_short_geofence_alarm_still_holds_the_minimum_time():
-    lake = [(-200, -200), (200, -200), (200, 200), (-200, 200)]
-    cl = ClosedLoop(cfg=SimConfig(seed=3), start_en=START)
-    cl.pilot.fence = FlickeringFence(lake, 20.0, 20.15, lambda: cl.t)
-    cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
-    cl.run(40.0)
-    ev = [(t, k) for t, k, txt in cl.trace.events if k.startswith("failsafe")]
+    _, ev = _flicker(20.0, 20.15, 40.0)
     assert [k for _, k in ev] == ["failsafe", "failsafe_cleared"], ev
     assert ev[1][0] - ev[0][0] >= PilotParams().fence_min_hold_s
 

@@ -156,6 +156,8 @@ class NmeaPortOperator(Operator):
             try:
                 data = read_available(self.port)
             except Exception as exc:  # noqa: BLE001 - link lost: reopen
+                if self.stopping:
+                    return  # stop() closed the port under this read: not a lost link
                 self.log.warning("%s: %s; reconnecting", p.port, exc)
                 self.counts["reconnects"] += 1
                 self._close_port()

@@ -433,3 +433,24 @@ def test_thruster_bridge_round_trip():
     assert st.commanded_n == [10.0, -30.0]  # the batch names the command it answers
     assert st.voltage_v == pytest.approx(15.8)
     assert (bat.voltage_v, bat.energy_wh, bat.capacity_wh) == (15.8, 420.0, 500.0)
+
+
+def test_a_driver_stopped_mid_read_logs_nothing(caplog):
+    # The runtime's order (oboat.runtime.Node.close): the stop flag, stop() closing the
+    # port under the read loop, then the threads. The read then failed on the closed
+    # socket and logged "'NoneType' object has no attribute 'recv'; reconnecting".
+    import logging
+
+    caplog.set_level(logging.WARNING)
+    for _ in range(5):
+        with SerialServer() as srv:
+            h = Harness(gps.Gps, {"port": srv.url}).start()
+            wait_connections(h, srv, 1)
+            h._stop.set()
+            with h.op.lock:
+                h.op.stop()
+            for th in h._threads:
+                th.join(timeout=2.0)
+            assert not any(th.is_alive() for th in h._threads)
+    assert [r.getMessage() for r in caplog.records] == []
+    assert h.op.counts["reconnects"] == 0

@@ -183,6 +183,8 @@ class MissionStatus(Message, frozen=True):
     stage: int
     state: str
     detail: str = ""
+    #: ROI ids surveyed in stage 2 so far (the planner's record).
+    rois_done: list[int] = []
 
 
 # ------------------------------------------------------------------ plan/model
@@ -209,6 +211,12 @@ class StagePlan(Message, frozen=True):
     energy_wh: float
     rois: list[Roi] = []
     dropped_rois: list[int] = []
+    #: Why this plan was made ("8 ROIs", "replan 1: battery 40.2 Wh, plan expected 55.0 Wh").
+    reason: str = ""
+    #: ROI ids already surveyed when this plan was made (a replan's).
+    done_rois: list[int] = []
+    #: Why each of ``dropped_rois`` was left out (same order).
+    dropped_why: list[str] = []
 
 
 class RoiSet(Message, frozen=True):

@@ -17,7 +17,8 @@ from typing import Optional
 from . import codec
 from .dataflow import Dataflow
 from .messages import (Battery, ClockTick, Depth, FishEvent, Metrics, MissionStatus, NavState,
-                       StagePlan, TruePose, WaterSample)
+                       RoiSet, StagePlan, TruePose, WaterSample)
+from .mission_outcome import outcome_lines, stage2_outcome
 
 #: Wall seconds between progress lines.
 PROGRESS_EVERY_S = 5.0
@@ -31,6 +32,10 @@ class MissionWatch:
         self.status: dict[str, MissionStatus] = {}
         self.metrics: dict[str, dict[str, Metrics]] = {}
         self.plans: dict[str, dict[int, StagePlan]] = {}
+        #: Every plan per boat, by route id (stage 2 is replanned), and every status.
+        self.all_plans: dict[str, dict[int, StagePlan]] = {}
+        self.statuses: dict[str, list[MissionStatus]] = {}
+        self.roisets: dict[str, RoiSet] = {}
         self.truth: dict[str, TruePose] = {}
         self.first_truth: dict[str, TruePose] = {}
         self.mission_t = 0.0
@@ -59,6 +64,7 @@ class MissionWatch:
             s.declare_subscriber("oboat/*/state/mission", self._cb(MissionStatus, self._on_status)),
             s.declare_subscriber("oboat/*/habitat/metrics", self._cb(Metrics, self._on_metrics)),
             s.declare_subscriber("oboat/*/plan/*", self._cb(StagePlan, self._on_plan)),
+            s.declare_subscriber("oboat/*/plan/rois", self._cb(RoiSet, self._on_roiset)),
             s.declare_subscriber("oboat/*/sim/truth", self._cb(TruePose, self._on_truth)),
             s.declare_subscriber("oboat/*/sim/clock", self._cb(ClockTick, self._on_clock)),
             s.declare_subscriber("oboat/*/state/nav", self._cb(NavState, self._on_nav)),
@@ -83,6 +89,7 @@ class MissionWatch:
 
     def _on_status(self, st: MissionStatus) -> None:
         with self._lock:
+            self.statuses.setdefault(st.boat, []).append(st)
             self.status[st.boat] = st
             if st.state in ("done", "lost"):  # lost: the fleet planner gave up on it
                 self.done_at.setdefault(st.boat, time.monotonic())
@@ -94,6 +101,12 @@ class MissionWatch:
     def _on_plan(self, p: StagePlan) -> None:
         with self._lock:
             self.plans.setdefault(p.boat, {})[p.stage] = p
+            self.all_plans.setdefault(p.boat, {})[p.route_id] = p
+
+    def _on_roiset(self, r: RoiSet) -> None:
+        with self._lock:
+            if r.boat not in self.roisets or r.t >= self.roisets[r.boat].t:
+                self.roisets[r.boat] = r
 
     def _on_truth(self, p: TruePose) -> None:
         with self._lock:
@@ -179,16 +192,22 @@ class MissionWatch:
                  f"{wall:.0f} s of wall time ({self.mission_t / max(wall, 1e-9):.1f}x real time)"]
         for b in self.boats:
             st = self.status.get(b)
-            lines.append(f"boat {b}: " + (f"stage {st.stage} {st.state} — {st.detail}" if st
+            outcome = stage2_outcome(self.all_plans.get(b, {}).values(), self.statuses.get(b, []),
+                                     self.roisets.get(b))
+            state = "DEGRADED (planner: done)" if outcome.degraded else st.state if st else ""
+            lines.append(f"boat {b}: " + (f"stage {st.stage} {state} — {st.detail}" if st
                                           else "no mission status"))
+            if outcome.degraded:
+                lines.append(f"  degraded: {outcome.degraded}")
             t0, t1 = self.first_truth.get(b), self.truth.get(b)
             if t0 and t1:
                 lines.append(f"  energy used {t0.energy_wh - t1.energy_wh:.1f} Wh, "
                              f"{t1.energy_wh:.1f} Wh left")
-            for stage, p in sorted(self.plans.get(b, {}).items()):
-                extra = (f", ROIs {[r.roi_id for r in p.rois]}, dropped {p.dropped_rois}"
-                         if stage == 2 else "")
-                lines.append(f"  stage {stage} plan: {p.length_m:.0f} m, {p.energy_wh:.1f} Wh{extra}")
+            p1 = self.plans.get(b, {}).get(1)
+            if p1 is not None:
+                lines.append(f"  stage 1 plan: {p1.length_m:.0f} m, {p1.energy_wh:.1f} Wh")
+            if p1 is not None or outcome.plans:
+                lines += [f"  {line}" for line in outcome_lines(outcome)]
             for name, m in sorted(self.metrics.get(b, {}).items()):
                 v = m.values
                 lines.append(f"  model {name}: " + ", ".join(

@@ -64,6 +64,8 @@ class FinePlan:
     fits : bool
     passes : dict of int -> int, optional
         Passes flown over each visited ROI (None from :func:`realise_route`).
+    dropped_why : dict of int -> str, optional
+        Why each dropped ROI was (``NO_STRIPS`` or ``OVER_BUDGET``).
     """
 
     waypoints_m: np.ndarray
@@ -75,6 +77,12 @@ class FinePlan:
     budget_wh: float
     fits: bool = True
     passes: Optional[dict[int, int]] = None  # ROI id -> passes over it (None: one each)
+    dropped_why: Optional[dict[int, str]] = None
+
+
+#: Why a ROI was left out of a stage-2 plan.
+NO_STRIPS = "no strip of it lies in safe water"
+OVER_BUDGET = "over the energy budget"
 
 
 def strip_patterns(roi: RegionOfInterest, water: WaterMap, model: EnergyModel,
@@ -285,8 +293,9 @@ def plan_fine_survey(start_m, dock_m, rois: list[RegionOfInterest], water: Water
     if max_passes > 1 and plan.visited and plan.fits:
         plan, passes = _add_passes(start, dock, usable, plan, pats, water, model, budget_wh,
                                    max_passes, n_orientations)
+    why = {rid: NO_STRIPS if not pats[rid] else OVER_BUDGET for rid in dropped}
     return FinePlan(plan.waypoints_m, plan.lane, plan.visited, sorted(dropped), plan.energy_wh,
-                    plan.length_m, plan.budget_wh, plan.fits, passes)
+                    plan.length_m, plan.budget_wh, plan.fits, passes, why)
 
 
 def _insert_left_out(start, dock, usable: list[RegionOfInterest], plan: FinePlan, pats: dict,

@@ -234,7 +234,8 @@ class Mission:
     def _status(self, t: float, detail: str = ""):
         # Kept as the status in force: a new instance re-sends it (in_force).
         self.s.status = MissionStatus(boat=self.boat, t=t, stage=self.s.stage,
-                                      state=self.s.state, detail=detail)
+                                      state=self.s.state, detail=detail,
+                                      rois_done=list(self.s.roi_done))
         return ("status", self.s.status)
 
     # ------------------------------------------------------------- inputs
@@ -484,7 +485,10 @@ class Mission:
         self.s.stage2 = StagePlan(boat=self.boat, t=t, stage=2, route_id=rid, waypoints=wps,
                                   length_m=plan.length_m, energy_wh=plan.energy_wh,
                                   rois=[by_id[i] for i in plan.visited],
-                                  dropped_rois=plan.dropped)
+                                  dropped_rois=plan.dropped, reason=detail,
+                                  done_rois=list(self.s.roi_done),
+                                  dropped_why=[(plan.dropped_why or {}).get(i, "")
+                                               for i in plan.dropped])
         self.s.stage2_route_id = rid
         self.s.route = route
         self.s.plan_energy_wh = energy

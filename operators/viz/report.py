@@ -28,6 +28,7 @@ from typing import Any, Optional, Union
 import numpy as np
 
 from oboat import messages as m
+from oboat.mission_outcome import outcome_lines, stage2_outcome
 from operators.geodesy import LocalFrame
 from operators.recorder.store import MissionStore
 
@@ -54,7 +55,9 @@ class MissionData:
         self.fish = store.messages("FishEvent")
         self.battery = store.messages("Battery")
         self.events = store.messages("Event")
-        self.plans: dict[int, m.StagePlan] = {p.stage: p for p in store.messages("StagePlan")}
+        self.all_plans = store.messages("StagePlan")
+        self.plans: dict[int, m.StagePlan] = {p.stage: p for p in self.all_plans}
+        self.statuses = store.messages("MissionStatus")
         self.roiset: Optional[m.RoiSet] = store.last("RoiSet")
         self.maps: dict[int, m.ProbabilityMap] = {p.roi_id: p for p in store.messages("ProbabilityMap")}
         self.metrics: dict[str, m.Metrics] = {x.name: x for x in store.messages("Metrics")}
@@ -101,10 +104,19 @@ def mission_metrics(data: MissionData, frame: LocalFrame) -> list[tuple[str, str
     rows.append(("water samples", str(len(data.samples))))
     rows.append(("fish events", str(len(data.fish))))
     for stage, p in sorted(data.plans.items()):
+        if stage == 2:
+            continue  # every stage-2 plan, below
         rows.append((f"stage {stage} plan", f"{p.length_m:.1f} m, {p.energy_wh:.2f} Wh, "
-                                            f"{len(p.waypoints)} waypoints"
-                                            + (f", {len(p.rois)} ROIs" if p.rois else "")
-                                            + (f", dropped ROIs {p.dropped_rois}" if p.dropped_rois else "")))
+                                            f"{len(p.waypoints)} waypoints"))
+    outcome = stage2_outcome(data.all_plans, data.statuses, data.roiset)
+    if outcome.plans or data.plans:
+        for line in outcome_lines(outcome):
+            name, _, value = line.partition(": ")
+            rows.append((name, value))
+    if data.statuses:
+        last = max(data.statuses, key=lambda s: s.t)
+        rows.append(("mission outcome", f"degraded: {outcome.degraded}" if outcome.degraded
+                     else f"stage {last.stage} {last.state}"))
     rows.append(("regions of interest", str(len(data.rois))))
     rows.append(("events", str(len(data.events))))
     rows.append(("messages stored", str(data.n_messages)))

@@ -123,3 +123,19 @@ def test_export_cli(tmp_path, capsys):
     assert (tmp_path / "c" / "water_sample.csv").exists() and (tmp_path / "p" / "gps_fix.parquet").exists()
     assert export_main([str(tmp_path / "m.db")]) == 2  # nothing asked
     assert export_main([str(tmp_path / "nope.db"), "--csv", str(tmp_path / "c")]) == 2
+
+
+def test_the_report_gives_stage_2_as_a_whole_and_says_degraded(tmp_path):
+    from tests.runtime.test_runtime_mission_outcome import ROIS, _plan, _status
+
+    st = MissionStore(tmp_path / "m.db")
+    for key, msg in [("plan/rois", ROIS), ("plan/stage2", _plan(4300.0, 2, [], range(8), "8 ROIs")),
+                     ("state/mission", _status(1000.0, 1, "survey_done")),
+                     ("state/mission", _status(4400.0, 4, "done"))]:
+        st.insert(msg, f"oboat/b1/{key}")
+    st.close()
+    text = make_report(tmp_path / "m.db", tmp_path / "rep").read_text()
+    assert _cell(text, "mission outcome").startswith(
+        "degraded: stage 2 surveyed no ROI of 8, planned 3300 s after stage 1 ended")
+    assert _cell(text, "stage 2 plan 1 (route 2, t 4300 s)").startswith("100 m, 5.0 Wh, ROIs []")
+    assert _cell(text, "stage 2 dropped ROI 7").startswith("over the energy budget")

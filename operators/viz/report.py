@@ -61,6 +61,9 @@ class MissionData:
         self.roiset: Optional[m.RoiSet] = store.last("RoiSet")
         self.maps: dict[int, m.ProbabilityMap] = {p.roi_id: p for p in store.messages("ProbabilityMap")}
         self.metrics: dict[str, m.Metrics] = {x.name: x for x in store.messages("Metrics")}
+        #: The stage-1 model's predictions at the held-out stage-2 samples inside the ROIs.
+        self.heldout: Optional[m.SitePredictions] = next(
+            (s for s in reversed(store.messages("SitePredictions")) if s.stage == 2), None)
         self.n_messages = store.count()
 
     @property
@@ -286,18 +289,75 @@ def _img(name: Optional[str], alt: str) -> str:
     return f'<img src="{html.escape(name)}" alt="{html.escape(alt)}">' if name else "<p>no data</p>"
 
 
-def _model_html(data: MissionData) -> str:
+#: What each of the habitat model's Metrics measures (docs/habitat.md, "Reading the metrics").
+METRIC_MEANING = {
+    "cv_grouped": "stage-1 model, cross-validated over 50 m blocks of the stage-1 zig-zag: "
+                  "how well the water explains the fish on ground it was not fitted on. "
+                  "The figure to trust for stage 1.",
+    "cv_random": "the same with random folds: neighbouring samples fall on both sides of a "
+                 "fold, so it is optimistic where fish cluster in ways the water does not "
+                 "explain; shown beside cv_grouped to make that visible.",
+    "heldout_rois": "the stage-1 model scored on the stage-2 samples inside the ROIs, never "
+                    "seen in its fit. The ROIs were chosen where it predicted fish, so their "
+                    "samples cover a narrow band of high predictions: its AUC ranks within "
+                    "that band and is expected to be well below stage 1's (0.5 = no ranking "
+                    "left, not a failed model). Its calibration, below, says whether p was right "
+                    "on average there.",
+    "final": "the model refitted on stages 1 and 2, cross-validated with each ROI as one "
+             "group and the rest in 50 m blocks: a whole ROI is left out at a time, so it "
+             "is between heldout_rois and cv_grouped.",
+}
+
+
+def calibration_at_rois(sites: Optional[m.SitePredictions], rois: list[m.Roi],
+                        frame: LocalFrame) -> list[tuple[str, str, str, str]]:
+    """Mean predicted p against the observed fish rate, per ROI and overall.
+
+    Rows (ROI, samples, mean p, observed fish rate) over the held-out sites
+    with a known label; a site belongs to the nearest ROI whose circle holds it.
+    """
+    if sites is None or not sites.p_fish:
+        return []
+    p = np.asarray(sites.p_fish, float)
+    obs = np.asarray(sites.observed if sites.observed else [-1] * len(p), float)
+    en = scene.to_local(frame, sites.lat_deg, sites.lon_deg)
+    rid = np.full(len(p), -1)
+    best = np.full(len(p), np.inf)
+    for r in rois:
+        c = scene.to_local(frame, [r.lat_deg], [r.lon_deg])[0]
+        d = np.hypot(*(en - c).T)
+        take = (d <= r.radius_m) & (d < best)
+        rid[take], best[take] = r.roi_id, d[take]
+    known = obs >= 0
+    rows = []
+    for label, sel in [*[(str(r.roi_id), rid == r.roi_id) for r in rois],
+                       ("all", np.ones(len(p), bool))]:
+        sel = sel & known
+        if sel.any():
+            rows.append((label, str(int(sel.sum())), f"{p[sel].mean():.3f}", f"{obs[sel].mean():.3f}"))
+    return rows
+
+
+def _model_html(data: MissionData, frame: LocalFrame) -> str:
     if not data.metrics:
         return "<p>no model metrics recorded</p>"
     parts = []
     for name, mt in sorted(data.metrics.items()):
         parts.append(f"<h3>model: {html.escape(name)} (t = {mt.t:.1f} s)</h3>")
+        if name in METRIC_MEANING:
+            parts.append(f"<p>{html.escape(METRIC_MEANING[name])}</p>")
         parts.append(_table([(k, f"{v:.4g}") for k, v in sorted(mt.values.items())], ("metric", "value")))
         if mt.confusion:
             n = len(mt.confusion)
             parts.append("<p>confusion matrix (rows: observed, columns: predicted)</p>")
             parts.append(_table([[f"obs {i}"] + list(r) for i, r in enumerate(mt.confusion)],
                                 [""] + [f"pred {j}" for j in range(n)]))
+        if name == "heldout_rois":
+            cal = calibration_at_rois(data.heldout, data.rois, frame)
+            if cal:
+                parts.append("<p>calibration at the ROIs: the stage-1 model's mean p against "
+                             "the fish rate the sonar observed there</p>")
+                parts.append(_table(cal, ("ROI", "samples", "mean p", "observed fish rate")))
     return "".join(parts)
 
 
@@ -361,7 +421,7 @@ def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any
         _img(figs["maps"], "probability maps") if figs["maps"] else "<p>no probability maps recorded</p>",
         "</section>",
         '<section id="metrics"><h2>Metrics</h2>', _table(mission_metrics(data, frame), ("figure", "value")),
-        _model_html(data), "<h3>events</h3>",
+        _model_html(data, frame), "<h3>events</h3>",
         _table(events, ("t (s)", "kind", "text", "source")) if events else "<p>no events</p>", "</section>",
     ]
     page = (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>{e(title)}</title>"

@@ -139,3 +139,28 @@ def test_the_report_gives_stage_2_as_a_whole_and_says_degraded(tmp_path):
         "degraded: stage 2 surveyed no ROI of 8, planned 3300 s after stage 1 ended")
     assert _cell(text, "stage 2 plan 1 (route 2, t 4300 s)").startswith("100 m, 5.0 Wh, ROIs []")
     assert _cell(text, "stage 2 dropped ROI 7").startswith("over the energy budget")
+
+
+def test_the_metrics_are_explained_and_the_heldout_calibration_shown(tmp_path):
+    from oboat.messages import Metrics, Roi, RoiSet, SitePredictions
+
+    fr = LocalFrame(45.0, 7.0)
+    lat, lon = fr.to_geodetic(np.array([0.0, 1.0, 2.0, 100.0, 101.0]), np.zeros(5))
+    st = MissionStore(tmp_path / "m.db")
+    rois = [Roi(roi_id=4, lat_deg=float(lat[0]), lon_deg=float(lon[0]), radius_m=10.0),
+            Roi(roi_id=9, lat_deg=float(lat[3]), lon_deg=float(lon[3]), radius_m=10.0)]
+    st.insert(GpsFix(boat="b1", t=0.0, lat_deg=45.0, lon_deg=7.0), "oboat/b1/sensor/gps")
+    st.insert(RoiSet(boat="b1", t=1.0, rois=rois, threshold=0.7, k=2), "oboat/b1/plan/rois")
+    st.insert(SitePredictions(boat="b1", t=2.0, model_version=1, stage=2, lat_deg=[float(x) for x in lat],
+                              lon_deg=[float(x) for x in lon], p_fish=[0.9, 0.8, 0.7, 0.6, 0.8],
+                              observed=[1, 0, 0, 1, -1]), "oboat/b1/habitat/sites")
+    for name in ("cv_grouped", "heldout_rois", "final"):
+        st.insert(Metrics(boat="b1", t=3.0, name=name, values={"auc": 0.5}), "oboat/b1/habitat/metrics")
+    st.close()
+    text = make_report(tmp_path / "m.db", tmp_path / "rep").read_text()
+    assert "cross-validated over 50 m blocks" in text and "a whole ROI is left out" in text
+    assert "0.5 = no ranking" in text
+    # ROI 4: three samples, mean p 0.8, one with fish; ROI 9: one labelled sample.
+    assert "<tr><td>4</td><td>3</td><td>0.800</td><td>0.333</td></tr>" in text
+    assert "<tr><td>9</td><td>1</td><td>0.600</td><td>1.000</td></tr>" in text
+    assert "<tr><td>all</td><td>4</td><td>0.750</td><td>0.500</td></tr>" in text

@@ -31,7 +31,7 @@ class CliError(Exception):
 
 def _zenoh_reason(exc: Exception) -> str:
     # Zenoh's messages end with the Rust source position, of no use to a user.
-    return re.sub(r"\s+at /\S+\.rs:\d+\.?\s*$", "", str(exc)).strip()
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(exc)).strip()
 
 
 def _flow(path: str):
@@ -522,6 +522,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     dataflow or a store); 2: a bad argument (as argparse). A traceback is
     shown only with ``OBOAT_TRACEBACK=1``.
     """
+    from .dataflow import DataflowError
+    from .launcher import LaunchError
+
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] not in (["run"], ["replay"]) and hasattr(signal, "SIGPIPE"):
         # `oboat check | head`: end quietly when the reader goes, as Unix tools do.
@@ -537,6 +540,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     except CliError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.code
+    except (DataflowError, LaunchError) as exc:
+        print(f"error: {_zenoh_reason(exc)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
     except Exception as exc:  # the last net: one line, not a traceback

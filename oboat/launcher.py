@@ -26,6 +26,10 @@ from .worker import CANNOT_START, EXIT_CONFIG
 
 log = logging.getLogger("oboat.launcher")
 
+
+class LaunchError(ValueError):
+    """The launcher cannot start the mission (a router that cannot listen)."""
+
 #: Back-off before restart k (s): BACKOFF_S * 2**k, capped.
 BACKOFF_S = 0.5
 BACKOFF_MAX_S = 8.0
@@ -107,7 +111,12 @@ class Launcher:
         for h in self.hosts:
             host = self.flow.hosts[h]
             if host.listen:
-                session = zenoh.open(router_config(self.flow, h))
+                try:
+                    session = zenoh.open(router_config(self.flow, h))
+                except zenoh.ZError as exc:
+                    self.stop()
+                    raise LaunchError(f"the router of host {h} cannot listen on "
+                                      f"{', '.join(host.listen)}: {exc}") from None
                 self.routers[h] = session
                 locs = router_locators(session)
                 connect_override[h] = [loopback_endpoint(e) for e in locs] or None

@@ -437,8 +437,12 @@ class Node(Binding):
                 self._snapshot_cv.wait_for(
                     lambda: self._snapshot_arrival >= snapshot_after, HANDOVER_WAIT_S)
         instance = _Instance(self)
-        op = self.cls(name=self.name, boat=self.boat, host=self.host, params=self.params,
-                      seed=self.seed, binding=instance, placement=self.placement)
+        try:
+            op = self.cls(name=self.name, boat=self.boat, host=self.host, params=self.params,
+                          seed=self.seed, binding=instance, placement=self.placement)
+        except Exception as exc:  # a constructor that fails is a start that fails
+            self._failed(exc)
+            return
         with op.lock:
             snap = self._latest_snapshot
             if snap is not None and self.cls.State is not None:
@@ -459,14 +463,11 @@ class Node(Binding):
             try:
                 op.start()
             except Exception as exc:
-                # A half-started operator gets no input, timer, query or stop(): the
-                # node is failed and the worker exits (``start_error``).
-                self.errors["start"] += 1
+                # A half-started operator gets no input, timer, query or stop().
                 self._op = None
                 self._instance = None
                 instance.stop_event.set()
-                self.role = "failed"
-                self.start_error = exc
+                self._failed(exc)
             else:
                 with self._held_lock:
                     held, self._held = self._held, {}
@@ -476,6 +477,12 @@ class Node(Binding):
             self._undeclare_live()  # not under op.lock: a callback in flight may wait for it
             return
         self._timer_wake.set()
+
+    def _failed(self, exc: BaseException) -> None:
+        """The operator could not start: the node stays failed and the worker exits."""
+        self.errors["start"] += 1
+        self.role = "failed"
+        self.start_error = exc
 
     def _undeclare_live(self) -> None:
         live, self._live = self._live, []

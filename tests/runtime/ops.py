@@ -145,3 +145,11 @@ class Failing(Operator):
 
     def stop(self):
         assert self._wake  # an AttributeError when stop() follows a failed start()
+
+
+class FailingInit(Failing):
+    """An operator whose constructor fails (the planner loads its lake there)."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        raise ValueError("area polygon is invalid")

@@ -23,7 +23,16 @@ def _oboat(*args, timeout=60):
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
+def busy_port():
+    """A port something else listens on."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        yield s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, busy_port):
     d = tmp_path_factory.mktemp("bad")
     (d / "typo.yaml").write_text(textwrap.dedent("""\
         mission: {name: t}
@@ -32,6 +41,11 @@ def files(tmp_path_factory):
           world: {run: operators.sim.world_op, on: shore, with: {lake: demoo}}
         """))
     (d / "syntax.yaml").write_text("mission: {name: t\nhosts:\n")
+    (d / "busy.yaml").write_text(textwrap.dedent(f"""\
+        mission: {{name: t, end_when_done: false}}
+        hosts: {{shore: {{listen: ["tcp/127.0.0.1:{busy_port}"]}}}}
+        operators: {{relay: {{run: tests.runtime.opmods.relay, on: shore}}}}
+        """))
     (d / "text.db").write_text("not a database\n")
     (d / "binary.yaml").write_bytes(b"\xff\xfe\x00garbage")
     return d
@@ -48,6 +62,8 @@ def _cases(d, nobody):
         (["check", str(d)], 1, "cannot read: Is a directory"),
         (["run", str(d / "typo.yaml")], 1, "no lake 'demoo'"),
         (["run", str(d / "missing.yaml")], 1, "cannot read"),
+        (["run", str(d / "busy.yaml"), "--host", "nowhere"], 1, "--host 'nowhere': not declared"),
+        (["run", str(d / "busy.yaml"), "--timeout", "10"], 1, "the router of host shore cannot listen"),
         (["echo", "a//b", *down], 2, "bad key expression 'a//b'"),
         (["echo", "oboat/ BAD /**", *down], 2, "chunk ' BAD ' is not a lower-case word"),
         (["hz", "a//b", *down], 2, "bad key expression 'a//b'"),

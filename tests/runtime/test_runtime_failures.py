@@ -9,7 +9,7 @@ import time
 from oboat import dataflow as df, launcher
 from oboat.testing import running, wait_until
 from oboat.worker import EXIT_CONFIG, EXIT_START_CRASHED
-from tests.runtime.ops import Failing
+from tests.runtime.ops import Failing, FailingInit
 
 
 def _flow(tmp_path, router, operators: str):
@@ -32,6 +32,12 @@ def test_a_failed_start_leaves_the_node_failed_not_active_and_stop_is_not_called
         assert node.activations == 1 and node._op is None
     # running() closed the node: Failing.stop() would have raised AttributeError('_wake').
     assert "error in stop" not in caplog.text
+
+
+def test_a_failing_constructor_is_a_failed_start(router):
+    with running(router, FailingInit, name="failing", host="shore") as node:
+        assert isinstance(node.start_error, ValueError) and node.role == "failed"
+        assert node._op is None and node.errors["start"] == 1
 
 
 def test_a_configuration_error_in_start_exits_the_worker_with_one_line(tmp_path, router):

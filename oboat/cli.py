@@ -38,7 +38,17 @@ def _flow(path: str):
     from . import dataflow as df
 
     try:
-        return df.load(path)
+        flow = df.load(path)
+        rep = flow.mission.report
+        if rep is not None and rep.lake:
+            # The report runs after the mission: its lake is checked before it.
+            from operators.sim.lake import load_lake
+
+            try:
+                load_lake(rep.lake, flow.mission.seed)
+            except ValueError as exc:
+                raise df.DataflowError(f"{df.where(flow, 'mission', 'report', 'lake')}: {exc}") from None
+        return flow
     except df.DataflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(1) from None

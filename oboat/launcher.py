@@ -172,7 +172,14 @@ class Launcher:
     def say(self, line: str) -> None:
         """Print a line among the forwarded operator logs (one writer at a time)."""
         with self._out_lock:
-            self.out(line)
+            try:
+                self.out(line)
+            except BrokenPipeError:
+                # `oboat run | head`: the reader left. The mission goes on to its end
+                # (its store and report are what matter); what it prints goes nowhere.
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())
+                os.close(devnull)
 
     def _event(self, text: str) -> None:
         self.events.append(text)

@@ -41,6 +41,11 @@ def files(tmp_path_factory, busy_port):
           world: {run: operators.sim.world_op, on: shore, with: {lake: demoo}}
         """))
     (d / "syntax.yaml").write_text("mission: {name: t\nhosts:\n")
+    (d / "report.yaml").write_text(textwrap.dedent("""\
+        mission: {name: t, report: {store: x.db, lake: demoo}}
+        hosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}
+        operators: {relay: {run: tests.runtime.opmods.relay, on: shore}}
+        """))
     (d / "busy.yaml").write_text(textwrap.dedent(f"""\
         mission: {{name: t, end_when_done: false}}
         hosts: {{shore: {{listen: ["tcp/127.0.0.1:{busy_port}"]}}}}
@@ -57,6 +62,7 @@ def _cases(d, nobody):
     return [
         (["check", str(d / "typo.yaml")], 1, "operators.world.with.lake: no lake 'demoo'"),
         (["check", str(d / "syntax.yaml")], 1, "syntax.yaml:2: not valid YAML"),
+        (["check", str(d / "report.yaml")], 1, "report.yaml:1: mission.report.lake: no lake 'demoo'"),
         (["check", str(d / "binary.yaml")], 1, "not a text file"),
         (["check", str(d / "missing.yaml")], 1, "cannot read: No such file or directory"),
         (["check", str(d)], 1, "cannot read: Is a directory"),
@@ -113,3 +119,16 @@ def test_check_into_head_ends_quietly(tmp_path):
                        shell=True, capture_output=True, text=True, timeout=60)
     assert p.stdout.count("\n") == 1 and "ok" in p.stdout
     assert p.stderr == "", p.stderr  # no BrokenPipeError
+
+
+def test_run_into_head_goes_on_quietly(tmp_path):
+    path = tmp_path / "f.yaml"
+    path.write_text('mission: {name: t, end_when_done: false}\n'
+                    'hosts: {shore: {boat: b1, listen: ["tcp/127.0.0.1:0"]}}\n'
+                    'operators: {src: {run: tests.runtime.opmods.source, on: shore}}\n')
+    p = subprocess.run(f"{sys.executable} -m oboat.cli run {path} --timeout 4 | head -1; "
+                       "echo rc=${PIPESTATUS[0]} >&2",
+                       shell=True, executable="/bin/bash", capture_output=True, text=True, timeout=60)
+    assert p.stdout.startswith("router shore listening on")
+    assert p.stderr.strip().splitlines()[-1] == "rc=2", p.stderr  # its timeout, not a crash
+    assert "BrokenPipe" not in p.stderr and "Traceback" not in p.stderr, p.stderr

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 from typing import Union
 
+import msgspec
+
 from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Metrics,
                             MissionStatus, ProbabilityMap, RoiSet, SitePredictions,
                             WaterSample)
@@ -77,8 +79,12 @@ class Habitat(Operator):
             self.log.info("loaded %d manual marks (%d bad rows)", len(marks), len(errors))
 
     def _emit(self, pairs):
+        # Stamped when sent: a fit charged to mission time can take minutes of it at a
+        # high speedup, and a model stamped when its fit began (t = 4548 s, published
+        # some 3300 s later) said its ROIs and the stage-2 plan were older than they were.
+        t = self.now()
         for output, msg in pairs:
-            self.publish(output, msg)
+            self.publish(output, msgspec.structs.replace(msg, t=max(msg.t, t)))
 
     def on_gps(self, msg: GpsFix):
         self.mission.add_fix(msg)

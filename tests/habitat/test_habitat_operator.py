@@ -250,3 +250,22 @@ def test_a_late_status_of_an_earlier_stage_is_ignored(mission):
     h.feed("mission", status(2, "fine_survey", 2.0))
     h.feed("mission", status(1, "survey_done", 1.0))  # from a cache, after the newer one
     assert h.op.mission.stage == 2 and not h.published.get("model")
+
+
+def test_what_a_fit_publishes_is_stamped_when_it_is_sent(mission):
+    # A fit charged to mission time: 3300 s pass while it runs (55 s of wall time at 60x).
+    h = Harness(OPERATOR, PARAMS).start()
+    h.feed("mission", status(1, "survey", 0.0))
+    run(h, mission["s1"])
+    h.jump(4548.0)
+    fit = h.op.mission._stage1
+
+    def slow_fit(now_s):
+        out = fit(now_s)
+        h.jump(now_s + 3300.0)
+        return out
+
+    h.op.mission._stage1 = slow_fit
+    h.feed("mission", status(1, "survey_done", 4548.0))
+    sent = [m for name in ("model", "sites", "metrics") for m in h.published[name]]
+    assert sent and all(m.t == 4548.0 + 3300.0 for m in sent), sorted({m.t for m in sent})

@@ -86,6 +86,8 @@ class Node(Binding):
         self.activations = 0
         #: The exception of a failed ``Operator.start()``; the node then stays "failed".
         self.start_error: Optional[BaseException] = None
+        #: Whether the last activation took over from another host (it had stood by).
+        self.start_was_takeover = False
 
         self._stop = threading.Event()
         self._lock = threading.RLock()  # guards role changes; op.lock guards callbacks
@@ -432,6 +434,7 @@ class Node(Binding):
                 log.info("%s@%s: standby (active on %s)", self.name, self.host, alive[0] if alive else "?")
 
     def _activate(self, snapshot_after: Optional[float]) -> None:
+        self.start_was_takeover = self.role == "standby"
         if snapshot_after is not None and self.cls.State is not None:
             with self._snapshot_cv:
                 self._snapshot_cv.wait_for(

@@ -102,11 +102,16 @@ def main(argv=None) -> int:
     exc = node.start_error
     if exc is None:
         return 0
-    if isinstance(exc, ValueError):
+    if isinstance(exc, ValueError) and not node.start_was_takeover:
         log.error("%s %s %s", label, CANNOT_START, exc)
         log.debug("%s: start() raised", label, exc_info=exc)
         return EXIT_CONFIG
-    log.error("%s: start() crashed: %s: %s", label, type(exc).__name__, exc, exc_info=exc)
+    if isinstance(exc, ValueError):
+        # A standby that cannot take over must not end the mission of a boat under
+        # way (its pilot and drivers run on): restarted, it stands by again.
+        log.error("%s: cannot take over: %s", label, exc)
+    else:
+        log.error("%s: start() crashed: %s: %s", label, type(exc).__name__, exc, exc_info=exc)
     return EXIT_START_CRASHED
 
 

@@ -9,7 +9,7 @@ import time
 from oboat import dataflow as df, launcher
 from oboat.testing import running, wait_until
 from oboat.worker import EXIT_CONFIG, EXIT_START_CRASHED
-from tests.runtime.ops import Failing, FailingInit
+from tests.runtime.ops import Failing, FailingInit, Relay
 
 
 def _flow(tmp_path, router, operators: str):
@@ -26,7 +26,7 @@ def _flow(tmp_path, router, operators: str):
 
 def test_a_failed_start_leaves_the_node_failed_not_active_and_stop_is_not_called(router, caplog):
     with running(router, Failing, name="failing", host="shore") as node:
-        assert isinstance(node.start_error, ValueError)
+        assert isinstance(node.start_error, ValueError) and not node.start_was_takeover
         assert node.role == "failed" and node._op is None
         node._elect()  # a liveliness change later must not start it again
         assert node.activations == 1 and node._op is None
@@ -99,3 +99,14 @@ def test_the_default_timeout_is_finite_and_follows_the_simulated_battery(tmp_pat
     (tmp_path / "h.yaml").write_text(text.replace("operators.sim.world_op", "tests.runtime.opmods.relay")
                                      .replace(", with: {speedup: 50, world: {battery_wh: 100}}", ""))
     assert launcher.mission_timeout_s(df.load(tmp_path / "h.yaml")) == launcher.DEFAULT_TIMEOUT_S
+
+
+def test_a_standby_that_cannot_take_over_is_not_a_configuration_error(router):
+    placement = ["shore", "boat-1"]
+    with running(router, Relay, name="op", host="shore", placement=placement) as shore:
+        wait_until(lambda: shore.role == "active", 20, what="the shore active")
+        with running(router, Failing, name="op", host="boat-1", placement=placement) as boat:
+            wait_until(lambda: boat.role == "standby", 20, what="the boat standing by")
+            shore.close()  # the shore goes: the boat takes over, and its start() fails
+            wait_until(lambda: boat.start_error is not None, 20, what="the takeover")
+            assert boat.start_was_takeover and boat.role == "failed"

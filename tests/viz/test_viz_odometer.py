@@ -24,7 +24,7 @@ def test_a_boat_waiting_an_hour_at_the_dock_drives_almost_nothing(seed):
     t = np.arange(len(track)) * 0.5
     raw = track_length_m(track)
     assert raw > 7000  # the plain sum: kilometres of noise
-    # What is left is the receiver's wander out of the dead band (10-70 m in these seeds).
+    # What is left is the receiver's wander out of the dead band (13-74 m in these seeds).
     assert odometer_m(t, track) < 100
 
 

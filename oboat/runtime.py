@@ -88,6 +88,10 @@ class Node(Binding):
         self.blocked_s = 0.0  # wall seconds those puts took
         self.role = "starting"
         self.activations = 0
+        #: The exception of a failed ``Operator.start()``; the node then stays "failed".
+        self.start_error: Optional[BaseException] = None
+        #: Whether the last activation took over from another host (it had stood by).
+        self.start_was_takeover = False
 
         self._stop = threading.Event()
         self._lock = threading.RLock()  # guards role changes; op.lock guards callbacks
@@ -421,8 +425,8 @@ class Node(Binding):
 
     # ----------------------------------------------------------- placement
     def _elect(self, snapshot_after: Optional[float] = None) -> None:
-        if self._stop.is_set():
-            return
+        if self._stop.is_set() or self.start_error is not None:
+            return  # a failed start is final for this process
         with self._lock:
             alive = [h for h in self.preference if h in self._alive]
             want_active = bool(alive) and alive[0] == self.host
@@ -435,13 +439,18 @@ class Node(Binding):
                 log.info("%s@%s: standby (active on %s)", self.name, self.host, alive[0] if alive else "?")
 
     def _activate(self, snapshot_after: Optional[float]) -> None:
+        self.start_was_takeover = self.role == "standby"
         if snapshot_after is not None and self.cls.State is not None:
             with self._snapshot_cv:
                 self._snapshot_cv.wait_for(
                     lambda: self._snapshot_arrival >= snapshot_after, HANDOVER_WAIT_S)
         instance = _Instance(self)
-        op = self.cls(name=self.name, boat=self.boat, host=self.host, params=self.params,
-                      seed=self.seed, binding=instance, placement=self.placement)
+        try:
+            op = self.cls(name=self.name, boat=self.boat, host=self.host, params=self.params,
+                          seed=self.seed, binding=instance, placement=self.placement)
+        except Exception as exc:  # a constructor that fails is a start that fails
+            self._failed(exc)
+            return
         with op.lock:
             snap = self._latest_snapshot
             if snap is not None and self.cls.State is not None:
@@ -461,14 +470,27 @@ class Node(Binding):
             log.info("%s@%s: active", self.name, self.host)
             try:
                 op.start()
-            except Exception:
-                self.errors["start"] += 1
-                log.exception("%s: error in start", self.name)
-            with self._held_lock:
-                held, self._held = self._held, {}
-            for (iname, key), msg in sorted(held.items(), key=lambda kv: getattr(kv[1], "t", 0.0)):
-                self._deliver(op, iname, key, msg)
+            except Exception as exc:
+                # A half-started operator gets no input, timer, query or stop().
+                self._op = None
+                self._instance = None
+                instance.stop_event.set()
+                self._failed(exc)
+            else:
+                with self._held_lock:
+                    held, self._held = self._held, {}
+                for (iname, key), msg in sorted(held.items(), key=lambda kv: getattr(kv[1], "t", 0.0)):
+                    self._deliver(op, iname, key, msg)
+        if self.start_error is not None:
+            self._undeclare_live()  # not under op.lock: a callback in flight may wait for it
+            return
         self._timer_wake.set()
+
+    def _failed(self, exc: BaseException) -> None:
+        """The operator could not start: the node stays failed and the worker exits."""
+        self.errors["start"] += 1
+        self.role = "failed"
+        self.start_error = exc
 
     def _undeclare_live(self) -> None:
         live, self._live = self._live, []

@@ -16,7 +16,7 @@ from oboat.operator import Operator
 
 from .nmea import NmeaDecoder, NmeaError, NmeaFramer, Sentence, parse_tod
 from .proprietary import decode_proprietary
-from .serialport import open_serial, read_available
+from .serialport import check_sources, open_serial, read_available
 
 #: Where the time of day sits in sentences that carry one (field index).
 _TOD_FIELD = {"GGA": 0, "RMC": 0, "GLL": 4, "ZDA": 0, "GST": 0, "GNS": 0}
@@ -100,6 +100,8 @@ class PortOwner:
         try:
             return read_available(self.port)
         except Exception as exc:  # noqa: BLE001 - link lost: reopen
+            if self.stopping:
+                return None  # stop() closed the port under this read: not a lost link
             self.log.warning("%s: %s; reconnecting", self.params.port, exc)
             self.counts["reconnects"] += 1
             self._close_port()
@@ -124,6 +126,10 @@ class NmeaPortOperator(PortOwner, Operator):
     proprietary records) and may override ``end_of_replay()``."""
 
     Params = NmeaPortParams
+
+    @classmethod
+    def check(cls, params: NmeaPortParams, seed: int = 0) -> None:
+        check_sources(params, ("port",))
 
     def start(self) -> None:
         self.decoder = NmeaDecoder()

@@ -31,6 +31,7 @@ from oboat.operator import Operator, Output
 
 from .ezo import EzoProbe
 from .modbus import TurbidityProbe
+from .serialport import check_sources
 
 SAMPLE_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")
 
@@ -103,6 +104,10 @@ def read_replay_csv(path: str) -> tuple[list[dict[str, Optional[float]]], list[s
 class WaterOp(Operator):
     Params = WaterParams
     outputs = {"water": Output("sensor/water", WaterSample)}
+
+    @classmethod
+    def check(cls, params: WaterParams, seed: int = 0) -> None:
+        check_sources(params, ("ph_url", "do_url", "ec_url", "rtd_url", "turbidity_url"))
 
     def start(self) -> None:
         p = self.params

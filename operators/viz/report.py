@@ -28,10 +28,12 @@ from typing import Any, Optional, Union
 import numpy as np
 
 from oboat import messages as m
+from oboat.mission_outcome import outcome_lines, stage2_outcome
 from operators.geodesy import LocalFrame
 from operators.recorder.store import MissionStore
 
 from . import scene
+from .odometer import DEADBAND_M, WINDOW_S, odometer_m
 
 SECTIONS = ("route", "water", "fish", "rois", "maps", "metrics")
 
@@ -55,10 +57,15 @@ class MissionData:
         self.fish = store.messages("FishEvent")
         self.battery = store.messages("Battery")
         self.events = store.messages("Event")
-        self.plans: dict[int, m.StagePlan] = {p.stage: p for p in store.messages("StagePlan")}
+        self.all_plans = store.messages("StagePlan")
+        self.plans: dict[int, m.StagePlan] = {p.stage: p for p in self.all_plans}
+        self.statuses = store.messages("MissionStatus")
         self.roiset: Optional[m.RoiSet] = store.last("RoiSet")
         self.maps: dict[int, m.ProbabilityMap] = {p.roi_id: p for p in store.messages("ProbabilityMap")}
         self.metrics: dict[str, m.Metrics] = {x.name: x for x in store.messages("Metrics")}
+        #: The stage-1 model's predictions at the held-out stage-2 samples inside the ROIs.
+        self.heldout: Optional[m.SitePredictions] = next(
+            (s for s in reversed(store.messages("SitePredictions")) if s.stage == 2), None)
         self.n_messages = store.count()
 
     @property
@@ -86,10 +93,14 @@ def mission_metrics(data: MissionData, frame: LocalFrame) -> list[tuple[str, str
                                 f"boat {data.mission.get('boat')})"))
     if data.time_range:
         rows.append(("duration", f"{data.time_range[1] - data.time_range[0]:.1f} s"))
-    track = _track(data.fixes, frame)
-    rows.append(("distance driven (GPS)", f"{scene.track_length_m(track):.1f} m"))
+    # The GPS track's noise is not distance: summed while docked and waiting it was
+    # once 23.9 km for 5.0 km driven (operators/viz/odometer.py).
+    driven = odometer_m([f.t for f in data.fixes], _track(data.fixes, frame))
+    rows.append(("distance driven (GPS, noise filtered)",
+                 f"{driven:.1f} m (fixes averaged over {WINDOW_S:g} s, {DEADBAND_M:g} m dead band)"))
     if data.truth:
-        rows.append(("distance driven (truth)", f"{scene.track_length_m(_track(data.truth, frame)):.1f} m"))
+        rows.append(("distance driven (simulator truth)",
+                     f"{scene.track_length_m(_track(data.truth, frame)):.1f} m"))
     if data.battery:
         used = data.battery[0].energy_wh - data.battery[-1].energy_wh
         rows.append(("energy used (battery)", f"{used:.2f} Wh"))
@@ -99,10 +110,19 @@ def mission_metrics(data: MissionData, frame: LocalFrame) -> list[tuple[str, str
     rows.append(("implausible water values", _implausible(data.samples)))
     rows.append(("fish events", str(len(data.fish))))
     for stage, p in sorted(data.plans.items()):
+        if stage == 2:
+            continue  # every stage-2 plan, below
         rows.append((f"stage {stage} plan", f"{p.length_m:.1f} m, {p.energy_wh:.2f} Wh, "
-                                            f"{len(p.waypoints)} waypoints"
-                                            + (f", {len(p.rois)} ROIs" if p.rois else "")
-                                            + (f", dropped ROIs {p.dropped_rois}" if p.dropped_rois else "")))
+                                            f"{len(p.waypoints)} waypoints"))
+    outcome = stage2_outcome(data.all_plans, data.statuses, data.roiset)
+    if outcome.plans or data.plans:
+        for line in outcome_lines(outcome):
+            name, _, value = line.partition(": ")
+            rows.append((name, value))
+    if data.statuses:
+        last = max(data.statuses, key=lambda s: s.t)
+        rows.append(("mission outcome", f"degraded: {outcome.degraded}" if outcome.degraded
+                     else f"stage {last.stage} {last.state}"))
     rows.append(("regions of interest", str(len(data.rois))))
     rows.append(("events", str(len(data.events))))
     rows.append(("messages stored", str(data.n_messages)))
@@ -283,18 +303,75 @@ def _img(name: Optional[str], alt: str) -> str:
     return f'<img src="{html.escape(name)}" alt="{html.escape(alt)}">' if name else "<p>no data</p>"
 
 
-def _model_html(data: MissionData) -> str:
+#: What each of the habitat model's Metrics measures (docs/habitat.md, "Reading the metrics").
+METRIC_MEANING = {
+    "cv_grouped": "stage-1 model, cross-validated over 50 m blocks of the stage-1 zig-zag: "
+                  "how well the water explains the fish on ground it was not fitted on. "
+                  "The figure to trust for stage 1.",
+    "cv_random": "the same with random folds: neighbouring samples fall on both sides of a "
+                 "fold, so it is optimistic where fish cluster in ways the water does not "
+                 "explain; shown beside cv_grouped to make that visible.",
+    "heldout_rois": "the stage-1 model scored on the stage-2 samples inside the ROIs, never "
+                    "seen in its fit. The ROIs were chosen where it predicted fish, so their "
+                    "samples cover a narrow band of high predictions: its AUC ranks within "
+                    "that band and is expected to be well below stage 1's (0.5 = no ranking "
+                    "left, not a failed model). Its calibration, below, says whether p was right "
+                    "on average there.",
+    "final": "the model refitted on stages 1 and 2, cross-validated with each ROI as one "
+             "group and the rest in 50 m blocks: a whole ROI is left out at a time, so it "
+             "is between heldout_rois and cv_grouped.",
+}
+
+
+def calibration_at_rois(sites: Optional[m.SitePredictions], rois: list[m.Roi],
+                        frame: LocalFrame) -> list[tuple[str, str, str, str]]:
+    """Mean predicted p against the observed fish rate, per ROI and overall.
+
+    Rows (ROI, samples, mean p, observed fish rate) over the held-out sites
+    with a known label; a site belongs to the nearest ROI whose circle holds it.
+    """
+    if sites is None or not sites.p_fish:
+        return []
+    p = np.asarray(sites.p_fish, float)
+    obs = np.asarray(sites.observed if sites.observed else [-1] * len(p), float)
+    en = scene.to_local(frame, sites.lat_deg, sites.lon_deg)
+    rid = np.full(len(p), -1)
+    best = np.full(len(p), np.inf)
+    for r in rois:
+        c = scene.to_local(frame, [r.lat_deg], [r.lon_deg])[0]
+        d = np.hypot(*(en - c).T)
+        take = (d <= r.radius_m) & (d < best)
+        rid[take], best[take] = r.roi_id, d[take]
+    known = obs >= 0
+    rows = []
+    for label, sel in [*[(str(r.roi_id), rid == r.roi_id) for r in rois],
+                       ("all", np.ones(len(p), bool))]:
+        sel = sel & known
+        if sel.any():
+            rows.append((label, str(int(sel.sum())), f"{p[sel].mean():.3f}", f"{obs[sel].mean():.3f}"))
+    return rows
+
+
+def _model_html(data: MissionData, frame: LocalFrame) -> str:
     if not data.metrics:
         return "<p>no model metrics recorded</p>"
     parts = []
     for name, mt in sorted(data.metrics.items()):
         parts.append(f"<h3>model: {html.escape(name)} (t = {mt.t - data.t0:.1f} s)</h3>")
+        if name in METRIC_MEANING:
+            parts.append(f"<p>{html.escape(METRIC_MEANING[name])}</p>")
         parts.append(_table([(k, f"{v:.4g}") for k, v in sorted(mt.values.items())], ("metric", "value")))
         if mt.confusion:
             n = len(mt.confusion)
             parts.append("<p>confusion matrix (rows: observed, columns: predicted)</p>")
             parts.append(_table([[f"obs {i}"] + list(r) for i, r in enumerate(mt.confusion)],
                                 [""] + [f"pred {j}" for j in range(n)]))
+        if name == "heldout_rois":
+            cal = calibration_at_rois(data.heldout, data.rois, frame)
+            if cal:
+                parts.append("<p>calibration at the ROIs: the stage-1 model's mean p against "
+                             "the fish rate the sonar observed there</p>")
+                parts.append(_table(cal, ("ROI", "samples", "mean p", "observed fish rate")))
     return "".join(parts)
 
 
@@ -358,7 +435,7 @@ def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any
         _img(figs["maps"], "probability maps") if figs["maps"] else "<p>no probability maps recorded</p>",
         "</section>",
         '<section id="metrics"><h2>Metrics</h2>', _table(mission_metrics(data, frame), ("figure", "value")),
-        _model_html(data), "<h3>events</h3>",
+        _model_html(data, frame), "<h3>events</h3>",
         _table(events, ("t from the first message (s)", "kind", "text", "source")) if events
         else "<p>no events</p>", "</section>",
     ]

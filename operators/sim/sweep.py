@@ -55,6 +55,12 @@ PAIRED = (("fish_per_km", "fish-positive samples per km"), ("rmse_lake", "map RM
           ("rmse_hotspots", "map RMSE in the true hotspots"), ("energy_wh", "energy used"))
 
 
+def _result_keys() -> frozenset:
+    from .evaluate import MissionResult
+
+    return frozenset(MissionResult.__struct_fields__) | set(FIGURES) | {"error"}
+
+
 class SweepError(ValueError):
     """A sweep that cannot run (the message is the one line the user sees)."""
 
@@ -217,11 +223,14 @@ def bootstrap_mean(values: np.ndarray, seed: int = 0, draws: int = BOOTSTRAP_DRA
     return float(v.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
+_RESULT_KEYS = _result_keys()
+
+
 def paired_ratios(rows: list[dict], column: str) -> dict[str, np.ndarray]:
     """c2f / lawnmower of ``column`` per pair (same lake, seed and parameters), by lake."""
-    def point_key(r):
+    def point_key(r):  # the grid point but its planner
         return tuple(sorted((k, str(v)) for k, v in r.items()
-                            if k not in FIGURES and k not in ("planner", "model_note")))
+                            if k not in _RESULT_KEYS and k != "planner"))
 
     by = {}
     for r in rows:
@@ -276,7 +285,8 @@ def write_html(rows: list[dict], summary: list[dict], path: Path, wall_s: float)
         if not lakes:
             continue
         fig, ax = plt.subplots(figsize=(5, 3))
-        ax.boxplot([ratios[k][np.isfinite(ratios[k])] for k in lakes], labels=lakes)
+        ax.boxplot([ratios[k][np.isfinite(ratios[k])] for k in lakes])
+        ax.set_xticks(range(1, len(lakes) + 1), lakes)
         ax.axhline(1.0, color="grey", lw=0.8)
         ax.set_title(f"c2f / lawnmower: {what}")
         figs.append(_png(fig))

@@ -107,12 +107,13 @@ class ComputeCost(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 def _default_costs() -> dict[str, ComputeCost]:
-    # Calibrated at 1x on the 2-core reference machine by bench/lockstep.py's
-    # "jobs" table (wall time of each fit and plan of the default mission);
-    # docs/simulator.md, "What long work costs".
-    return {"habitat-fit": ComputeCost(job_s=1.5, per_sample_s=0.002),
-            "plan": ComputeCost(job_s=1.0, per_sample_s=0.0),
-            "default": ComputeCost(job_s=1.0)}
+    # Calibrated at 1x on the 2-core reference machine: the least-squares fit
+    # of bench/lockstep.py's "jobs" table (the default mission's fits and plans,
+    # wall time in the lockstep process), 2026-12-18; docs/simulator.md,
+    # "What long work costs".
+    return {"habitat-fit": ComputeCost(job_s=0.78, per_sample_s=0.001),
+            "plan": ComputeCost(job_s=0.22, per_sample_s=0.0),
+            "default": ComputeCost(job_s=0.5)}
 
 
 class ComputeSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -145,7 +145,9 @@ def cmd_run(args) -> int:
     if lockstep:
         from .lockstep import run_flow
 
-        code, _, watch = run_flow(flow, skip=skip, charge=args.charge, timeout_s=args.timeout,
+        # The same wall-time limit as in process mode: lockstep runs at least as fast.
+        timeout_s = args.timeout if args.timeout is not None else launcher.mission_timeout_s(flow)
+        code, _, watch = run_flow(flow, skip=skip, charge=args.charge, timeout_s=timeout_s,
                                   end_when_done=flow.mission.end_when_done and not args.no_end)
         watch.print_summary()
         _report(flow)

@@ -34,7 +34,6 @@ import itertools
 import logging
 import threading
 import time
-import typing
 from collections import Counter, deque
 from typing import Any, Callable, Optional
 
@@ -128,11 +127,6 @@ class Scheduler:
         fn(*args)
         return True
 
-    def next_time(self) -> Optional[float]:
-        if self._ready:
-            return self.t
-        return self._heap[0][0] if self._heap else None
-
     # ----------------------------------------------------------------- tasks
     def _resume(self, task: _Task, wait_id: int) -> None:
         if task.done or wait_id != task.wait_id:
@@ -194,11 +188,6 @@ class Scheduler:
         for task in self.tasks:
             if not task.done:
                 log.warning("lockstep: task %s did not end at stop", task.name)
-
-
-def _types_of(typ: Any) -> tuple:
-    args = typing.get_args(typ)
-    return tuple(args) if args else (typ,)
 
 
 class _Sub:
@@ -270,7 +259,7 @@ class LockstepNode(Binding):
         self._outputs: dict[str, tuple[str, tuple]] = {}
         for oname, out in cls.outputs.items():
             key = "" if out.per_boat else keys.resolve(boat, out.key)
-            self._outputs[oname] = (key, _types_of(out.type))
+            self._outputs[oname] = (key, out.types)
 
     # ------------------------------------------------------------ wiring
     def subscribe(self) -> None:
@@ -526,10 +515,6 @@ class LockstepRun:
             while sched._ready:
                 sched.step()
         memports.install(None)
-
-    def stats(self) -> dict:
-        return {n.name: {"received": sum(n.received.values()), "dropped": dict(n.dropped),
-                         "errors": dict(n.errors), "sent": dict(n.sent)} for n in self.nodes}
 
 
 # ------------------------------------------------------------------ dataflows

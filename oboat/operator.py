@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import typing
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar, Optional, Sequence
 
@@ -56,6 +57,11 @@ class Output:
     type: Any
     history: int = 0
     per_boat: bool = False
+
+    @property
+    def types(self) -> tuple[type, ...]:
+        """The message types this output takes (the members of a Union)."""
+        return tuple(typing.get_args(self.type)) or (self.type,)
 
 
 class ParamError(ValueError):

@@ -12,7 +12,6 @@ import logging
 import queue
 import threading
 import time
-import typing
 from collections import Counter
 from typing import Any, Callable, Optional
 
@@ -38,11 +37,6 @@ PUT_BLOCKED_S = 0.25
 #: clock at 1x until it ends (``Operator.job``); shorter ones never do, so the
 #: planner's many quick steps do not make the world change pace.
 HOLD_AFTER_S = 0.05
-
-
-def _types_of(typ: Any) -> tuple[type, ...]:
-    args = typing.get_args(typ)
-    return tuple(args) if args else (typ,)
 
 
 class Node(Binding):
@@ -191,7 +185,7 @@ class Node(Binding):
 
     def _declare_output(self, key: str, out) -> tuple[Any, tuple[type, ...], Any]:
         s = self.session
-        types = _types_of(out.type)
+        types = out.types
         enc = zenoh.Encoding(codec.encoding_name(types[0])) if len(types) == 1 else None
         if out.history > 0:
             import zenoh.ext as zext

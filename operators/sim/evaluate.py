@@ -12,7 +12,6 @@ mission's own samples, over the whole lake grid and inside the true hotspots
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Union
 
@@ -30,7 +29,6 @@ from .world import World
 LABEL_TOLERANCE_S = 5.0
 #: Where the truth counts as a hotspot.
 HOTSPOT_P = 0.5
-_VISITED = re.compile(r"visited ROIs \[([^\]]*)\]")
 
 
 class MissionResult(msgspec.Struct, frozen=True):
@@ -101,11 +99,7 @@ def evaluate_mission(db: Union[str, Path], world: World) -> MissionResult:
         rmse_s = float(np.sqrt(np.mean((p_model - p_true) ** 2))) if n_model else float("nan")
         rmse_l, rmse_h = lake_rmse(world, model, model_msg.feature_names)
         note = f"v{model_msg.version}: {model_msg.trained_on}"
-    visited = 0
-    for st in status:
-        m = _VISITED.search(st.detail)
-        if m:
-            visited = len([x for x in m.group(1).split(",") if x.strip()])
+    visited = max((len(st.rois_done) for st in status), default=0)
     dropped = {int(r) for p in plans for r in p.dropped_rois}
     return MissionResult(mission_s, distance_km, energy_wh, len(samples), int(labels.sum()),
                          n_model, rmse_s, rmse_l, rmse_h,

@@ -162,9 +162,9 @@ def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
         if op["run"] == "operators.sim.world_op":
             w["lake"] = str(Path(lake).resolve()) if geo else lake
         elif op["run"] == "operators.control.pilot_op":
-            w.update(lake="", lake_geojson=str(Path(lake).resolve())) if geo else w.update(lake=lake)
+            w.update({"lake": "", "lake_geojson": str(Path(lake).resolve())} if geo else {"lake": lake})
         elif op["run"] == "operators.planner.planner_op":
-            w.update(lake="", geojson=str(Path(lake).resolve())) if geo else w.update(lake=lake)
+            w.update({"lake": "", "geojson": str(Path(lake).resolve())} if geo else {"lake": lake})
             w.update(PLANNERS[point["planner"]])
     for key, value in point.items():
         if key not in ("lake", "seed", "planner"):

@@ -8,7 +8,7 @@ from oboat import codec
 from oboat.clock import SimClock, UtcClock
 from oboat.harness import Harness
 from oboat.messages import ClockHold, Ping
-from oboat.operator import Input, Operator
+from oboat.operator import Input, Operator, Output
 from oboat.testing import Collector, running, wait_until
 from operators.sim.world_op import OPERATOR as WorldOp
 
@@ -18,11 +18,13 @@ class Fitter(Operator):
 
     own_thread = True
     inputs = {"ping": Input("test/ping", Ping)}
+    outputs = {"done": Output("test/done", Ping)}
 
     def on_ping(self, msg: Ping):
         with self.job("habitat-fit") as job:
-            time.sleep(msg.seq / 1000.0)
+            time.sleep(msg.seq / 1000.0)  # the job's work
             job.charge(samples=1)
+        self.publish("done", msg)
 
 
 def _ping(pub, seq):
@@ -32,6 +34,7 @@ def _ping(pub, seq):
 def test_a_long_job_holds_the_clock_and_releases_it_a_short_one_does_not(router):
     watch = router.client()
     holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
+    done = Collector(watch, "oboat/b1/test/done", Ping)
     pub = watch.declare_publisher("oboat/b1/test/ping")
     clock = SimClock()
     clock.tick(0.0, 60.0)
@@ -40,8 +43,10 @@ def test_a_long_job_holds_the_clock_and_releases_it_a_short_one_does_not(router)
         wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
         _ping(pub, 5)  # 5 ms: shorter than HOLD_AFTER_S
         _ping(pub, 400)
-        wait_until(lambda: len(holds.messages) >= 2, 5.0, what="hold and release")
-        time.sleep(0.1)  # a third message would come within this if the short job held
+        # Each job's hold and release are sent before its "done": once both
+        # are done, every hold there was to be has been sent.
+        wait_until(lambda: len(done.messages) == 2 and len(holds.messages) >= 2, 5.0,
+                   what="both jobs done, a hold and its release")
     assert [(h.held, h.holder) for h in holds.messages] == [
         (True, "fitter@test:habitat-fit"), (False, "fitter@test:habitat-fit")]
 
@@ -49,13 +54,13 @@ def test_a_long_job_holds_the_clock_and_releases_it_a_short_one_does_not(router)
 def test_without_the_simulators_clock_a_job_holds_nothing(router):
     watch = router.client()
     holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
+    done = Collector(watch, "oboat/b1/test/done", Ping)
     pub = watch.declare_publisher("oboat/b1/test/ping")
     with running(router, Fitter, clock=UtcClock()) as node:
         wait_until(lambda: node.role == "active", 5.0, what="active")
         wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
-        _ping(pub, 200)
-        wait_until(lambda: node.received, 5.0, what="ping received")
-        time.sleep(0.4)
+        _ping(pub, 200)  # a hold would be sent 150 ms before the job ends
+        wait_until(lambda: done.messages, 5.0, what="job done")
     assert holds.messages == []
 
 

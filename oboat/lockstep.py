@@ -59,8 +59,10 @@ class _Task:
     thread scheduling (bench/lockstep.py measured both).
     """
 
-    def __init__(self, sched: "Scheduler", fn: Callable[[], None], name: str):
+    def __init__(self, sched: "Scheduler", fn: Callable[[], None], name: str,
+                 errors: Optional[Counter] = None):
         self.sched, self.fn, self.name = sched, fn, name
+        self.errors = errors
         self.wait_id = 0
         self.g = greenlet.greenlet(self._main)
 
@@ -72,6 +74,9 @@ class _Task:
         try:
             self.fn()
         except Exception:
+            # Counted with its operator's errors, which the run's end reports.
+            if self.errors is not None:
+                self.errors[self.name] += 1
             log.exception("lockstep: task %s failed", self.name)
 
 
@@ -108,8 +113,8 @@ class Scheduler:
     def soon(self, fn: Callable, *args) -> None:
         self._ready.append((fn, args))
 
-    def spawn(self, fn: Callable[[], None], name: str) -> None:
-        task = _Task(self, fn, name)
+    def spawn(self, fn: Callable[[], None], name: str, errors: Optional[Counter] = None) -> None:
+        task = _Task(self, fn, name, errors)
         self.tasks.append(task)
         self.soon(self._resume, task, task.wait_id)
 
@@ -355,7 +360,7 @@ class LockstepNode(Binding):
         """Nothing to hand over: a lockstep operator has no standby."""
 
     def background(self, fn: Callable[[], None], name: str) -> None:
-        self.sched.spawn(fn, f"{self.name}-{name}")
+        self.sched.spawn(fn, f"{self.name}-{name}", self.errors)
 
     def query(self, key: str, params: dict, timeout_s: float) -> list:
         return self.run.query(keys.resolve(self.boat, key), params)
@@ -415,6 +420,7 @@ class LockstepRun:
         self.sched = Scheduler()
         self.bus = Bus(self.sched)
         self.jobs: list[dict] = []
+        self._defaulted: set[str] = set()
         self.net = memports.MemoryNet(self.sched)
         self.nodes: list[LockstepNode] = []
         self.published = 0
@@ -427,7 +433,13 @@ class LockstepRun:
             return 0.0
         if self.charge == "measured":
             return wall_s
-        c = self.costs.get(job.kind) or self.costs.get("default")
+        c = self.costs.get(job.kind)
+        if c is None and job.kind not in self._defaulted:
+            # Not silent: a kind the cost table does not know is charged the default.
+            self._defaulted.add(job.kind)
+            log.warning("lockstep: no compute cost for job kind %r: charged the 'default' one",
+                        job.kind)
+        c = c or self.costs.get("default")
         if c is None:
             raise LockstepError(f"no compute cost for job kind {job.kind!r} "
                                 f"(mission.compute.costs has {sorted(self.costs)})")

@@ -65,6 +65,21 @@ def test_stop_ends_a_task_parked_forever():
     assert ended == [0.0] and all(t.done for t in sched.tasks)
 
 
+def test_a_task_that_fails_is_counted_with_its_operators_errors():
+    from collections import Counter
+
+    sched, errors = Scheduler(), Counter()
+
+    def task():
+        sched.sleep(1.0)
+        raise RuntimeError("driver bug")
+
+    sched.spawn(task, "gps-read_loop", errors)
+    while sched.step():
+        pass
+    assert errors == {"gps-read_loop": 1} and sched.t == 1.0
+
+
 def test_sleep_in_a_callback_is_refused():
     with pytest.raises(LockstepError, match="outside a background task"):
         Scheduler().sleep(1.0)

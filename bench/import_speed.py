@@ -1,8 +1,12 @@
 """Import speed: a 100k-row sonde CSV (KorEXO layout, with positions) into a mission store.
 
-Prints the time of each step (read the table, build messages, write the
+Prints the time of each step (read the table and build messages, write the
 store) and the whole, against the target of 5 s for 100k rows, and the same
 for a 10k-row file beside it (the per-row cost should not grow with size).
+Beside each, in the same run, a baseline that no import can beat by much:
+one ``csv.reader`` pass over the same file (read, decode, split into cells,
+``float()`` of every number cell), and the import's times as multiples of
+it, so that a loaded machine shows in both (this machine is shared).
 
     python3 bench/import_speed.py [--rows 100000]
 """
@@ -10,6 +14,7 @@ for a 10k-row file beside it (the per-row cost should not grow with size).
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import sys
 import tempfile
@@ -42,10 +47,22 @@ def write_csv(path: str, rows: int, seed: int = 0) -> None:
                     f"{59.9 + i * 1e-6:.7f},{10.7 + i * 1e-6:.7f}\n")
 
 
+def baseline_s(path: str) -> float:
+    """Seconds of one plain csv.reader pass over the file, every number cell float()ed."""
+    t0 = time.perf_counter()
+    with open(path, "rb") as fh:
+        lines = fh.read().decode("utf-8").splitlines()[3:]
+    n = 0
+    for row in csv.reader(lines):
+        n += len([float(c) for c in row[4:]])
+    return time.perf_counter() - t0
+
+
 def run(rows: int, tmp: str) -> dict[str, float]:
     csv_path = os.path.join(tmp, f"sonde{rows}.csv")
     write_csv(csv_path, rows)
     store = os.path.join(tmp, f"survey{rows}.db")
+    base = baseline_s(csv_path)
     t0 = time.perf_counter()
     res = importer.read_survey_file(csv_path, tz="UTC")
     t1 = time.perf_counter()
@@ -53,7 +70,7 @@ def run(rows: int, tmp: str) -> dict[str, float]:
     t2 = time.perf_counter()
     assert res.counts["water_samples"] == rows and not res.issues, res.counts
     return {"rows": rows, "messages": counts["new"], "read_s": t1 - t0, "write_s": t2 - t1,
-            "total_s": t2 - t0}
+            "total_s": t2 - t0, "base_s": base}
 
 
 def main() -> None:
@@ -64,10 +81,12 @@ def main() -> None:
         small = run(args.rows // 10, tmp)
         big = run(args.rows, tmp)
     print(f"{'rows':>8} {'messages':>9} {'read+messages s':>16} {'store s':>8} {'total s':>8} "
-          f"{'us/row':>7}")
+          f"{'us/row':>7} {'csv pass s':>11} {'read/csv':>9} {'store/csv':>10} {'total/csv':>10}")
     for r in (small, big):
+        b = r["base_s"]
         print(f"{r['rows']:8d} {r['messages']:9d} {r['read_s']:16.2f} {r['write_s']:8.2f} "
-              f"{r['total_s']:8.2f} {1e6 * r['total_s'] / r['rows']:7.1f}")
+              f"{r['total_s']:8.2f} {1e6 * r['total_s'] / r['rows']:7.1f} {b:11.2f} "
+              f"{r['read_s'] / b:8.1f}x {r['write_s'] / b:9.1f}x {r['total_s'] / b:9.1f}x")
     ratio = (big["total_s"] / big["rows"]) / (small["total_s"] / small["rows"])
     print(f"per-row cost {args.rows} vs {args.rows // 10} rows: {ratio:.2f}x")
     print(f"target: {args.rows} rows in <= 5 s: "

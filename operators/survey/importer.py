@@ -98,27 +98,35 @@ def _table_messages(tab: Table, boat: str, water: str, gps: str, sonar: str) -> 
     out = res.messages
     n = len(tab.t_s)
     names = sorted(tab.values)
-    # Plain lists: indexing numpy arrays element by element costs more than the rest.
-    col_of = {k: np.asarray(tab.values[k], float).tolist() for k in names}
-    fields = [(k, col_of[k]) for k in names if k in SAMPLE_FIELDS]
-    extras = [(k, col_of[k]) for k in names if k not in SAMPLE_FIELDS]
+    fnames = [k for k in names if k in SAMPLE_FIELDS]
+    xnames = [k for k in names if k not in SAMPLE_FIELDS]
+    # Rows as plain lists (indexing numpy arrays element by element costs more than
+    # the rest); a row with every value is a dict(zip()), the others drop their NaNs.
+    F = np.column_stack([np.asarray(tab.values[k], float) for k in fnames]) if fnames \
+        else np.zeros((n, 0))
+    E = np.column_stack([np.asarray(tab.values[k], float) for k in xnames]) if xnames \
+        else np.zeros((n, 0))
+    f_full = (~np.isnan(F)).all(axis=1).tolist()
+    x_full = (~np.isnan(E)).all(axis=1).tolist()
+    F, E = F.tolist(), E.tolist()
+    t_s = np.asarray(tab.t_s, float).tolist()
+    no_pos = np.isnan(np.asarray(tab.lat_deg, float)).tolist()
     n_water = n_fix = n_fish = 0
     for i in range(n):
-        t = tab.t_s[i]
-        if math.isnan(t):
+        t = t_s[i]
+        if t != t:  # NaN
             res.issues.append(Issue(tab.path, tab.lines[i], "no time"))
             continue
-        lat, lon = tab.lat_deg[i], tab.lon_deg[i]
-        if not math.isnan(lat):
-            out.append((GpsFix(boat=boat, t=t, lat_deg=lat, lon_deg=lon, fix_quality=1, mode=2,
-                               utc_s=t), gps))
+        if not no_pos[i]:
+            out.append((GpsFix(boat=boat, t=t, lat_deg=tab.lat_deg[i], lon_deg=tab.lon_deg[i],
+                               fix_quality=1, mode=2, utc_s=t), gps))
             n_fix += 1
         if tab.kind == "marks":
             if tab.presence[i] != 0:
                 out.append((FishEvent(boat=boat, t=t, source="manual", note=tab.note[i]), sonar))
                 n_fish += 1
             continue
-        if tab.kind == "stations" and math.isnan(lat):
+        if tab.kind == "stations" and no_pos[i]:
             # Between stations a position interpolated in time means nothing.
             res.issues.append(Issue(tab.path, tab.lines[i],
                                     "no position: station not used for the model"))
@@ -127,8 +135,9 @@ def _table_messages(tab: Table, boat: str, water: str, gps: str, sonar: str) -> 
             res.issues.append(Issue(tab.path, tab.lines[i],
                                     "presence not given: station not used for the model"))
             continue
-        kw = {k: c[i] for k, c in fields if c[i] == c[i]}  # x == x: not NaN
-        extra = {k: c[i] for k, c in extras if c[i] == c[i]}
+        f, x = F[i], E[i]
+        kw = dict(zip(fnames, f)) if f_full[i] else {k: v for k, v in zip(fnames, f) if v == v}
+        extra = dict(zip(xnames, x)) if x_full[i] else {k: v for k, v in zip(xnames, x) if v == v}
         if kw or extra:
             out.append((WaterSample(boat=boat, t=t, extra=extra, **kw), water))
             n_water += 1

@@ -185,24 +185,25 @@ def read_table(path: str, text: str, *, mapping: Mapping[str, str] = {},
         tab.warnings.append("no time column: every row is dropped (give --map COLUMN=time)")
     frac = by_role.get("frac")
     keep = []  # (lineno, row, t) of the rows with a time (or stations)
-    for lineno, row in rows:
-        t = math.nan
-        if parser is not None:
-            txt = time_text(row)
-            if txt.strip().lower() in MISSING:
-                if kind != "stations":
-                    tab.issues.append(Issue(path, lineno, "no time"))
-                    continue
+    if parser is not None:
+        texts = [time_text(r) for _, r in rows]
+        given = [k for k, txt in enumerate(texts) if txt.strip().lower() not in MISSING]
+        times, errors = parser.parse_many([texts[k] for k in given])
+        failed = {given[i]: reason for i, reason in errors}
+        t_of = dict(zip(given, times.tolist()))
+        for k, (lineno, row) in enumerate(rows):
+            if k in failed:
+                tab.issues.append(Issue(path, lineno, failed[k]))
+            elif k in t_of:
+                keep.append((lineno, row, t_of[k]))
+            elif kind != "stations":
+                tab.issues.append(Issue(path, lineno, "no time"))
             else:
-                try:
-                    t = parser(txt)
-                except ValueError as exc:
-                    tab.issues.append(Issue(path, lineno, str(exc)))
-                    continue
-        elif kind != "stations":
-            tab.issues.append(Issue(path, lineno, "no time"))
-            continue
-        keep.append((lineno, row, t))
+                keep.append((lineno, row, math.nan))
+    elif kind != "stations":
+        tab.issues.extend(Issue(path, lineno, "no time") for lineno, _ in rows)
+    else:
+        keep = [(lineno, row, math.nan) for lineno, row in rows]
     tab.lines = [k[0] for k in keep]
     tab.t_s = [k[2] for k in keep]
     cells = list(zip(*[k[1] for k in keep])) if keep else [() for _ in range(width)]

@@ -21,6 +21,8 @@ import re
 from datetime import datetime, timedelta, timezone, tzinfo
 from typing import Optional, Sequence
 
+import numpy as np
+
 _CANDIDATES = (
     "%m/%d/%Y %H:%M:%S", "%d/%m/%Y %H:%M:%S", "%m/%d/%Y %H:%M", "%d/%m/%Y %H:%M",
     "%d.%m.%Y %H:%M:%S", "%d.%m.%Y %H:%M", "%Y/%m/%d %H:%M:%S", "%Y/%m/%d %H:%M",
@@ -112,15 +114,74 @@ class TimeParser:
         if secs is None:
             return None
         self.naive = True
-        hour = int(secs // 3600)
+        return day * 86400.0 + secs - self._offset(day, int(secs // 3600))
+
+    def parse_many(self, texts: Sequence[str]) -> tuple[np.ndarray, list[tuple[int, str]]]:
+        """Epoch s of many texts (NaN where one fails) and ``(index, reason)`` of each failure.
+
+        The same values and reasons as calling the parser on each text; the
+        common "<date> HH:MM:SS" form is read with numpy (dates once per day,
+        offsets once per local hour), any other text one by one.
+        """
+        n = len(texts)
+        out = np.full(n, np.nan)
+        todo = range(n)
+        if self._split and n:
+            todo = self._split_many(texts, out)
+        errors = []
+        for i in todo:
+            try:
+                out[i] = self(texts[i])
+            except ValueError as exc:
+                errors.append((i, str(exc)))
+        return out, errors
+
+    def _split_many(self, texts: Sequence[str], out: np.ndarray) -> list[int]:
+        """Fill ``out`` where a text is "<date> HH:MM:SS" with a known date; the other indexes."""
+        parts = [s.strip().partition(" ") for s in texts]
+        tods = [p[2].strip() for p in parts]
+        days = np.full(len(texts), -1, np.int64)
+        for i, p in enumerate(parts):
+            day = self._days.get(p[0])
+            if day is None:
+                dt = _strptime(p[0], self._date_fmts)
+                if dt is None:
+                    continue
+                day = self._days[p[0]] = dt.toordinal() - _EPOCH_ORDINAL
+            days[i] = day
+        # Fixed-width "HH:MM:SS" as bytes -> digits; anything else goes one by one.
+        fixed = np.array([len(t) == 8 and t.isascii() for t in tods])
+        raw = np.frombuffer("".join(t for t, f in zip(tods, fixed) if f).encode("ascii"),
+                            np.uint8).reshape(-1, 8).astype(np.int64) - ord("0")
+        idx = np.flatnonzero(fixed)
+        digits = raw[:, [0, 1, 3, 4, 6, 7]]
+        colons = (raw[:, 2] == ord(":") - ord("0")) & (raw[:, 5] == ord(":") - ord("0"))
+        h = digits[:, 0] * 10 + digits[:, 1]
+        mi = digits[:, 2] * 10 + digits[:, 3]
+        sec = digits[:, 4] * 10 + digits[:, 5]
+        good = colons & np.all((digits >= 0) & (digits <= 9), axis=1) & (h <= 23) & (mi <= 59) \
+            & (sec < 61) \
+            & (days[idx] >= 0)
+        idx, h, secs = idx[good], h[good], (h * 3600 + mi * 60 + sec)[good].astype(float)
+        if idx.size:
+            self.naive = True
+            day = days[idx]
+            keys, inv = np.unique(day * 24 + h, return_inverse=True)
+            offs = np.array([self._offset(int(k // 24), int(k % 24)) for k in keys])
+            out[idx] = day * 86400.0 + secs - offs[inv.reshape(-1)]
+        done = np.zeros(len(texts), bool)
+        done[idx] = True
+        return np.flatnonzero(~done).tolist()
+
+    def _offset(self, day: int, hour: int) -> float:
+        """The zone's offset (s) at a local hour of a day (daylight saving changes on the hour)."""
         off = self._offsets.get((day, hour))
         if off is None:
-            # The zone's offset at that local hour (daylight saving changes on the hour).
             local = datetime.fromordinal(day + _EPOCH_ORDINAL).replace(hour=hour)
             zone = self.zone or timezone.utc
             off = local.replace(tzinfo=zone).utcoffset().total_seconds()
             self._offsets[(day, hour)] = off
-        return day * 86400.0 + secs - off
+        return off
 
     def __call__(self, text: str) -> float:
         """UTC epoch seconds; ValueError with the text when it does not parse."""

@@ -194,6 +194,44 @@ def test_time_parser_fast_path_agrees_with_strptime_across_daylight_saving():
     assert TimeParser(["1.5"]).kind == "epoch" and TimeParser(["1.5"])("2.5") == 2.5
 
 
+def test_time_parser_many_agrees_with_one_by_one():
+    """parse_many (numpy, the import's path) gives each text's value or error as __call__."""
+    from operators.survey.times import TimeParser, parse_zone
+
+    rng = np.random.default_rng(1)
+    texts = []
+    for _ in range(2000):
+        month, day = rng.integers(1, 14), rng.integers(1, 33)
+        hh, mm, ss = rng.integers(0, 26), rng.integers(0, 62), rng.integers(0, 62)
+        form = rng.integers(0, 6)
+        if form == 0:
+            texts.append(f"{month:02d}/{day:02d}/2021 {hh:02d}:{mm:02d}:{ss:02d}")
+        elif form == 1:
+            texts.append(f"{month}/{day}/2021 {hh}:{mm:02d}")
+        elif form == 2:
+            texts.append(f"{month:02d}/{day:02d}/2021 {hh:02d}:{mm:02d}:{ss:02d}.{ss}")
+        elif form == 3:
+            texts.append(f" {month:02d}/{day:02d}/2021  {hh:02d}:{mm:02d}:{ss:02d} ")
+        elif form == 4:
+            texts.append(f"{month:02d}/{day:02d}/2021 {hh:02d}-{mm:02d}-{ss:02d}")
+        else:
+            texts.append(f"{month:02d}/{day:02d}/2021 ٠١:{mm:02d}:{ss:02d}")  # Arabic digits
+    for zone in (None, parse_zone("Europe/Oslo")):
+        one = TimeParser(texts[:5], "%m/%d/%Y %H:%M:%S", zone)
+        many = TimeParser(texts[:5], "%m/%d/%Y %H:%M:%S", zone)
+        want, want_err = [], []
+        for i, s in enumerate(texts):
+            try:
+                want.append(one(s))
+            except ValueError as exc:
+                want.append(np.nan)
+                want_err.append((i, str(exc)))
+        got, got_err = many.parse_many(texts)
+        np.testing.assert_array_equal(got, np.array(want))
+        assert got_err == want_err and 100 < len(got_err) < 1900
+        assert many.naive == one.naive
+
+
 def test_replay_of_a_field_store_does_not_plan_in_the_demo_lake(tmp_path, capsys):
     out = str(tmp_path / "survey.db")
     assert cli.main(["import", str(fixtures.korexo(tmp_path)), "--out", out]) == 0

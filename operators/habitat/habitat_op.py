@@ -12,7 +12,8 @@ Outputs:
     metrics habitat/metrics Metrics          (cv_grouped, cv_random, heldout_rois, final)
     map     habitat/map     ProbabilityMap   (one per ROI; the message carries roi_id)
     fish    habitat/fish    FishEvent        (detected from echogram pings, when enabled)
-Parameters: HabitatParams (features, c, class_weight, label_tolerance_s/_m,
+Parameters: HabitatParams (features: WaterSample fields or variables of its
+    extra, e.g. salinity_psu, checked at start; c, class_weight, label_tolerance_s/_m,
     clock_offset_s or "estimate", grid_cell_m, n_draws, detect_from_pings +
     detect, cv_folds, block_m, min_train, save_every, marks_csv: a CSV of
     manual marks loaded at start; marks may also arrive as
@@ -33,10 +34,10 @@ import msgspec
 from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Metrics,
                             MissionStatus, ProbabilityMap, RoiSet, SitePredictions,
                             WaterSample)
-from oboat.operator import Input, Operator, Output
+from oboat.operator import Input, Operator, Output, ParamError
 
 from .labels import read_marks_csv
-from .mission import HabitatMission, HabitatParams, State
+from .mission import HabitatMission, HabitatParams, State, known_features, unknown_features
 
 
 class Habitat(Operator):
@@ -57,6 +58,14 @@ class Habitat(Operator):
         "map": Output("habitat/map", ProbabilityMap, history=16),
         "fish": Output("habitat/fish", FishEvent),
     }
+
+    @classmethod
+    def check(cls, params: HabitatParams, seed: int = 0) -> None:
+        bad = unknown_features(params.features)
+        if bad:
+            raise ParamError("features", f"unknown feature(s) {', '.join(bad)}: a feature is a "
+                             f"WaterSample field or a variable of its extra, one of "
+                             f"{', '.join(known_features())}")
 
     def __init__(self, **kw):
         super().__init__(**kw)

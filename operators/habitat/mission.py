@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import typing
 from collections import Counter
 from typing import TYPE_CHECKING, Any, Callable, Literal, Optional, Union
 
@@ -42,7 +43,7 @@ from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Me
 from operators.geodesy import LocalFrame
 
 from .detect import DetectParams, FishDetector
-from .features import DEFAULT_FEATURES
+from .features import DEFAULT_FEATURES, SAMPLE_FIELDS
 from .labels import Track, estimate_offset_signals, label_samples
 
 # .model, .surface and .validate bring scikit-learn, and pandas through it.
@@ -53,14 +54,34 @@ if TYPE_CHECKING:
     from .model import HabitatClassifier
 
 #: The WaterSample fields buffered (the model may use any of them).
-WATER_FIELDS = ("ph", "temp_c", "do_mgl", "turbidity_ntu", "tds_ppm", "ec_us_cm")
+WATER_FIELDS = SAMPLE_FIELDS
+#: Corrections of the refined fit for preferential sampling (HabitatParams.refit_weights).
+RefitWeights = Literal["none", "density", "sqrt_density", "capped_density", "decluster"]
+REFIT_WEIGHTS = typing.get_args(RefitWeights)
 #: Event clock column values.
 SONAR_CLOCK, REFERENCE_CLOCK = 0.0, 1.0
+
+
+def known_features() -> list[str]:
+    """The names a feature may take: the WaterSample fields, then the variables Oboat
+    knows (``operators.survey.units.VARIABLES``), which travel in ``WaterSample.extra``."""
+    from operators.survey.units import VARIABLES
+
+    return list(WATER_FIELDS) + [v for v in VARIABLES if v not in WATER_FIELDS]
+
+
+def unknown_features(features) -> list[str]:
+    """The names of ``features`` that are neither a WaterSample field nor a known variable."""
+    known = set(known_features())
+    return [f for f in features if f not in known]
 
 
 class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of the habitat operator (seconds, metres)."""
 
+    #: The model's features: WaterSample fields or variables of WaterSample.extra
+    #: (salinity_psu, chlorophyll_ugl, ...: known_features()). A sample without
+    #: one of them is left out of the fits and counted (dropped["missing_<name>"]).
     features: tuple[str, ...] = DEFAULT_FEATURES
     c: float = 1.0
     class_weight: Literal["balanced", "none"] = "balanced"
@@ -91,15 +112,12 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: "sqrt_density" (their square root) or "none" (bench/preferential.py:
     #: on its synthetic lakes the calibration, not the weights, is what
     #: brings the refined map to the truth; docs/habitat.md).
-    refit_weights: Literal["none", "density", "sqrt_density"] = "none"
+    refit_weights: RefitWeights = "none"
     density_cell_m: float = 20.0
 
     def __post_init__(self):
         if not self.features:
-            raise ValueError("features must name at least one WaterSample field")
-        bad = [f for f in self.features if f not in WATER_FIELDS]
-        if bad:
-            raise ValueError(f"unknown features {bad}; choose from {list(WATER_FIELDS)}")
+            raise ValueError("features must name at least one water variable")
         if len(set(self.features)) != len(self.features):
             raise ValueError(f"features repeat a name: {list(self.features)}")
         if not self.c > 0:
@@ -128,7 +146,9 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 class State(msgspec.Struct, frozen=True):
     """Everything a standby needs to take over: raw buffers (float64 bytes) and models.
 
-    ``gps`` rows: t, lat, lon; ``water``: t, stage, WATER_FIELDS (NaN = none);
+    ``gps`` rows: t, lat, lon; ``water``: t, stage, then ``water_columns``
+    (WATER_FIELDS and the extra features, NaN = none; empty: WATER_FIELDS, as
+    snapshots made before extra features were buffered);
     ``events``: t, depth, strength, clock (0 sonar, 1 reference);
     ``sonar_temp``: t, temp_c (sonar clock).
     """
@@ -146,9 +166,10 @@ class State(msgspec.Struct, frozen=True):
     final_done: bool = False
     dropped: dict[str, int] = {}
     events_loaded: bool = False
+    water_columns: list[str] = []
 
 
-_WIDTH = {"gps": 3, "water": 2 + len(WATER_FIELDS), "events": 4, "sonar_temp": 2}
+_WIDTH = {"gps": 3, "events": 4, "sonar_temp": 2}
 
 
 def _pack(rows: list, width: int) -> bytes:
@@ -212,7 +233,14 @@ class HabitatMission:
 
     def __init__(self, params: HabitatParams, boat: str, seed: int = 0,
                  log: Optional[logging.Logger] = None):
+        bad = unknown_features(params.features)
+        if bad:
+            raise ValueError(f"unknown feature(s) {bad}: a feature is a WaterSample field or "
+                             f"a variable of its extra, one of {known_features()}")
         self.params = params
+        #: Buffered water columns: every WaterSample field, then the extra features.
+        self.water_columns = list(WATER_FIELDS) + [f for f in params.features
+                                                   if f not in WATER_FIELDS]
         self.boat = boat
         self.seed = seed
         self.log = log or logging.getLogger("oboat.habitat")
@@ -253,7 +281,8 @@ class HabitatMission:
         """Buffer a water sample, tagged with the current stage."""
         if not math.isfinite(msg.t):
             return self._drop("water_bad_time")
-        vals = tuple(_f(getattr(msg, f)) for f in WATER_FIELDS)
+        vals = tuple(_f(getattr(msg, f)) for f in WATER_FIELDS) \
+            + tuple(_f(msg.extra.get(f)) for f in self.water_columns[len(WATER_FIELDS):])
         if all(math.isnan(v) for v in vals):
             return self._drop("water_empty")
         self.water.append((msg.t, float(self.stage)) + vals)
@@ -326,7 +355,7 @@ class HabitatMission:
         ``params.features``); rows without a position are left out (counted).
         """
         frame = self.frame()
-        W = np.asarray(self.water, float).reshape(-1, _WIDTH["water"])
+        W = np.asarray(self.water, float).reshape(-1, 2 + len(self.water_columns))
         if frame is None or W.shape[0] == 0:
             empty = np.zeros(0)
             return dict(t=empty, stage=empty, east=empty, north=empty, lat=empty, lon=empty,
@@ -342,7 +371,7 @@ class HabitatMission:
         W, t, e, n = W[ok], t[ok], e[ok], n[ok]
         lat, lon = frame.to_geodetic(e, n)
         label = self._labels(t, W, track)
-        cols = [2 + WATER_FIELDS.index(f) for f in self.params.features]
+        cols = [2 + self.water_columns.index(f) for f in self.params.features]
         return dict(t=t, stage=W[:, 1], east=e, north=n, lat=lat, lon=lon, label=label,
                     X=W[:, cols])
 
@@ -378,7 +407,21 @@ class HabitatMission:
         return off, r
 
     def _complete(self, ds, sel) -> np.ndarray:
-        return sel & ~np.isnan(ds["X"]).any(axis=1)
+        """``sel`` without the samples that lack a feature; those are counted by feature
+        (``dropped["missing_<name>"]``, the count of the last fit) and logged."""
+        lack = np.isnan(ds["X"]) & sel[:, None]
+        for j, name in enumerate(self.params.features):
+            n = int(lack[:, j].sum())
+            if n:
+                self.dropped[f"missing_{name}"] = n
+        n_out = int(lack.any(axis=1).sum())
+        if n_out:
+            self.log.warning("%d of %d samples lack a feature and are left out of the fit (%s)",
+                             n_out, int(sel.sum()), ", ".join(
+                                 f"{name}: {int(lack[:, j].sum())}"
+                                 for j, name in enumerate(self.params.features)
+                                 if lack[:, j].any()))
+        return sel & ~lack.any(axis=1)
 
     def _fit(self, X, y, what: str, sample_weight=None) -> Optional[HabitatClassifier]:
         if len(y) < self.params.min_train or np.unique(y).size < 2:
@@ -480,7 +523,8 @@ class HabitatMission:
             self.log.warning("no stage-2 samples inside the ROIs: nothing held out to score")
         train = complete & (ds["stage"] >= 1)
         X, y = ds["X"][train], ds["label"][train]
-        refined = self._fit(X, y, "all stages", self._refit_weights(ds, train))
+        refined = self._fit(X, y, "all stages",
+                            self._refit_weights(ds, train, self.params.refit_weights))
         self.final_done = True
         if refined is None:
             return out
@@ -507,17 +551,43 @@ class HabitatMission:
                 out.append(("map", pm))
         return out
 
-    def _refit_weights(self, ds, train) -> Optional[np.ndarray]:
-        """Sample weights of the refined fit (``refit_weights``), mean 1; None for "none"."""
-        if self.params.refit_weights == "none":
-            return None
-        from .validate import density_weights
+    def fit_refined(self, refit_weights: Optional[str] = None) -> Optional[HabitatClassifier]:
+        """The refined (all-stages) model on the samples held, as :meth:`_final` fits it.
 
-        w = density_weights(ds["east"][train], ds["north"][train], self.params.density_cell_m)
-        if self.params.refit_weights == "sqrt_density":
-            w = np.sqrt(w)
-            w = w / w.mean()
-        return w
+        ``refit_weights`` overrides the parameter of that name (a bench compares
+        the corrections on one mission's samples); None keeps it.
+        """
+        ds = self.dataset()
+        train = self._complete(ds, ds["stage"] >= 1)
+        method = self.params.refit_weights if refit_weights is None else refit_weights
+        return self._fit(ds["X"][train], ds["label"][train], "all stages",
+                         self._refit_weights(ds, train, method))
+
+    def _refit_weights(self, ds, train, method: str) -> Optional[np.ndarray]:
+        """Sample weights of the refined fit (``refit_weights``), mean 1; None for "none".
+
+        "capped_density" and "decluster" cap each ``density_cell_m`` square at the
+        stage-1 survey's own density (mean samples per occupied square).
+        """
+        if method not in REFIT_WEIGHTS:
+            raise ValueError(f"unknown refit_weights {method!r}; choose from {REFIT_WEIGHTS}")
+        if method == "none":
+            return None
+        from .validate import (capped_density_weights, decluster_weights, density_weights,
+                               stage_density)
+
+        e, n, cell = ds["east"][train], ds["north"][train], self.params.density_cell_m
+        if method in ("density", "sqrt_density"):
+            w = density_weights(e, n, cell)
+            if method == "sqrt_density":
+                w = np.sqrt(w)
+                w = w / w.mean()
+            return w
+        s1 = ds["stage"][train] == 1
+        cap = stage_density(e[s1], n[s1], cell) if s1.any() else 1.0
+        if method == "capped_density":
+            return capped_density_weights(e, n, cell, cap)
+        return decluster_weights(e, n, ds["t"][train], cell, max(1, int(round(cap))))
 
     def _map(self, model, frame, roi, ds, complete, now_s) -> Optional[ProbabilityMap]:
         from .surface import fit_probability_map, inside_circle
@@ -544,11 +614,13 @@ class HabitatMission:
 
     def snapshot(self) -> State:
         return State(features=list(self.params.features), stage=self.stage,
-                     gps=_pack(self.gps, 3), water=_pack(self.water, _WIDTH["water"]),
+                     gps=_pack(self.gps, 3),
+                     water=_pack(self.water, 2 + len(self.water_columns)),
                      events=_pack(self.events, 4), sonar_temp=_pack(self.sonar_temp, 2),
                      rois=self.rois, model1=self.model1, model=self.model,
                      stage1_done=self.stage1_done, final_done=self.final_done,
-                     dropped=dict(self.dropped), events_loaded=self.events_loaded)
+                     dropped=dict(self.dropped), events_loaded=self.events_loaded,
+                     water_columns=list(self.water_columns))
 
     def merge(self, state: State) -> None:
         """Add what another instance gathered while this one could not hear it.
@@ -557,7 +629,7 @@ class HabitatMission:
         flags take the further of the two.
         """
         self.gps = merge_rows(self.gps, _unpack(state.gps, _WIDTH["gps"]))
-        self.water = merge_rows(self.water, _unpack(state.water, _WIDTH["water"]), _water_identity)
+        self.water = merge_rows(self.water, self._water_rows(state), _water_identity)
         self.events = merge_rows(self.events, _unpack(state.events, _WIDTH["events"]))
         self.sonar_temp = merge_rows(self.sonar_temp, _unpack(state.sonar_temp, _WIDTH["sonar_temp"]))
         self.stage = max(self.stage, state.stage)
@@ -571,14 +643,25 @@ class HabitatMission:
             self.model = state.model
         self.events_loaded = self.events_loaded or state.events_loaded
 
+    def _water_rows(self, state: State) -> list:
+        """A snapshot's water rows in this instance's columns (NaN where it has none)."""
+        theirs = list(state.water_columns) or list(WATER_FIELDS)
+        rows = _unpack(state.water, 2 + len(theirs))
+        if theirs == self.water_columns:
+            return rows
+        idx = [theirs.index(c) + 2 if c in theirs else -1 for c in self.water_columns]
+        nan = float("nan")
+        return [r[:2] + tuple(r[i] if i >= 0 else nan for i in idx) for r in rows]
+
     def restore(self, state: State) -> None:
         if list(state.features) != list(self.params.features):
-            # Buffers hold every field, so only the fitted models depend on features.
+            # Buffers hold every field (and the snapshot's extra features): a feature
+            # the snapshot did not buffer is missing (NaN) in the samples before it.
             self.log.warning("snapshot was made with features %s, now %s",
                              state.features, list(self.params.features))
         self.stage = state.stage
         self.gps = _unpack(state.gps, 3)
-        self.water = _unpack(state.water, _WIDTH["water"])
+        self.water = self._water_rows(state)
         self.events = _unpack(state.events, 4)
         self.sonar_temp = _unpack(state.sonar_temp, 2)
         self.rois = state.rois

@@ -201,14 +201,64 @@ def density_weights(east_m, north_m, cell_m: float) -> np.ndarray:
     rest of the lake. With these weights each occupied cell counts once,
     however many samples it holds.
     """
+    k = _cell_counts(east_m, north_m, cell_m)
+    return _mean_one(np.divide(1.0, k, out=np.zeros(k.shape), where=k > 0))
+
+
+def _cell_counts(east_m, north_m, cell_m: float) -> np.ndarray:
+    """How many samples share each sample's ``cell_m`` square (0 without a position)."""
+    g = spatial_blocks(east_m, north_m, cell_m)
+    k = np.zeros(g.shape, float)
+    ok = g >= 0
+    if ok.any():
+        _, inv, counts = np.unique(g[ok], return_inverse=True, return_counts=True)
+        k[ok] = counts[inv.reshape(-1)]
+    return k
+
+
+def _mean_one(w: np.ndarray) -> np.ndarray:
+    """``w`` scaled to mean 1 over the samples with a weight (all zero stays zero)."""
+    ok = w > 0
+    return w * (ok.sum() / w.sum()) if ok.any() else w
+
+
+def capped_density_weights(east_m, north_m, cell_m: float, cap: float) -> np.ndarray:
+    """Weights that bring no ``cell_m`` square above ``cap`` samples' worth, mean 1.
+
+    A cell with ``k`` samples weighs ``min(k, cap)``: each of its samples
+    ``min(1, cap / k)``. With ``cap`` the survey's own density (samples per
+    occupied cell of stage 1), only what stage 2 added beyond it is down-weighted,
+    and the lanes of stage 1 count as they were sampled.
+    """
+    if not cap > 0:
+        raise ValueError(f"cap must be > 0, got {cap}")
+    k = _cell_counts(east_m, north_m, cell_m)
+    return _mean_one(np.divide(np.minimum(k, cap), k, out=np.zeros(k.shape), where=k > 0))
+
+
+def decluster_weights(east_m, north_m, t_s, cell_m: float, cap: int) -> np.ndarray:
+    """Spatial thinning as 0/1 weights: the first ``cap`` samples in time of each cell.
+
+    The declustered sample keeps every cell's first visits (the survey's
+    density) and leaves out the repeats stage 2 piled on top of them.
+    """
+    if cap < 1:
+        raise ValueError(f"cap must be >= 1, got {cap}")
     g = spatial_blocks(east_m, north_m, cell_m)
     w = np.zeros(g.shape, float)
-    ok = g >= 0
-    if not ok.any():
-        return w
-    _, inv, counts = np.unique(g[ok], return_inverse=True, return_counts=True)
-    w[ok] = 1.0 / counts[inv]
-    return w * (ok.sum() / w.sum())
+    order = np.lexsort((np.asarray(t_s, float), g))  # by cell, then time
+    gs = g[order]
+    start = np.r_[0, np.flatnonzero(np.diff(gs)) + 1]
+    rank = np.arange(gs.size) - np.repeat(start, np.diff(np.r_[start, gs.size]))
+    w[order] = ((rank < cap) & (gs >= 0)).astype(float)
+    return w
+
+
+def stage_density(east_m, north_m, cell_m: float) -> float:
+    """Mean samples per occupied ``cell_m`` square (the survey's own density)."""
+    g = spatial_blocks(east_m, north_m, cell_m)
+    g = g[g >= 0]
+    return float(g.size / np.unique(g).size) if g.size else 1.0
 
 
 def out_of_fold(estimator, X, y, splits) -> np.ndarray:

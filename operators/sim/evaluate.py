@@ -7,7 +7,9 @@ water samples and fish-positive ones (a sample within the habitat label
 tolerance of a FishEvent), the habitat map's error against the truth at the
 mission's own samples, over the whole lake grid and inside the true hotspots
 (p > 0.5), and the regions of interest found, visited and dropped. Used by
-``bench/mission.py`` and ``oboat sweep``.
+``bench/mission.py`` and ``oboat sweep``. :func:`model_rmse` judges any one
+habitat model message the same way (the stage-1 model beside the refined
+one: ``bench/refined_map.py``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Union
 import msgspec
 import numpy as np
 
-from operators.habitat.features import features_matrix
+from operators.habitat.features import SQUARED, features_matrix, sample_columns
 from operators.habitat.labels import label_samples
 from operators.habitat.model import HabitatClassifier
 from operators.recorder.store import MissionStore
@@ -87,8 +89,10 @@ def evaluate_mission(db: Union[str, Path], world: World) -> MissionResult:
     note = "no model"
     if model_msg is not None and len(samples) and len(truth) >= 2:
         model = HabitatClassifier.from_message(model_msg)
-        cols = {name: np.array([np.nan if getattr(s, name) is None else getattr(s, name)
-                                for s in samples], float) for name in model_msg.feature_names}
+        # A feature from WaterSample.extra that no sample has is missing (NaN) everywhere.
+        cols = sample_columns(samples)
+        for name in model_msg.feature_names:
+            cols.setdefault(name.removesuffix(SQUARED), np.full(len(samples), np.nan))
         X = features_matrix(cols, model_msg.feature_names)
         # Where the boat truly was at each sample (true pose, interpolated).
         se, sn = frame.to_local(np.interp(ts, tt, lat), np.interp(ts, tt, lon))
@@ -114,11 +118,19 @@ def truth_p(world: World, east_m, north_m) -> np.ndarray:
 
 def lake_rmse(world: World, model: HabitatClassifier, feature_names) -> tuple[float, float]:
     """RMSE of the model over the truth's lake grid and over its hotspot cells
-    (truth p > HOTSPOT_P), fed the noise-free t = 0 water there."""
+    (truth p > HOTSPOT_P), fed the noise-free t = 0 water there; NaN for a model
+    with a feature the simulator does not make (a variable of WaterSample.extra)."""
     g = world.truth_grid
     w = g["water"]
     vals = world.fields.sample(g["east_m"][w], g["north_m"][w], 0.0)
+    if any(n.removesuffix(SQUARED) not in vals for n in feature_names):
+        return float("nan"), float("nan")
     err = model.p_fish(features_matrix(vals, list(feature_names))) - g["p"][w]
     hot = g["p"][w] > HOTSPOT_P
     return (float(np.sqrt(np.mean(err ** 2))),
             float(np.sqrt(np.mean(err[hot] ** 2))) if hot.any() else float("nan"))
+
+
+def model_rmse(world: World, model_msg) -> tuple[float, float]:
+    """:func:`lake_rmse` of a ``HabitatModel`` message (over the lake, in the hotspots)."""
+    return lake_rmse(world, HabitatClassifier.from_message(model_msg), model_msg.feature_names)

@@ -7,8 +7,10 @@ from scipy.special import expit
 from oboat.messages import WaterSample
 from operators.habitat.features import features_matrix, sample_columns
 from operators.habitat.model import HabitatClassifier
-from operators.habitat.validate import (block_size_m, calibration_line, cross_validate,
-                                        density_weights, reliability, spatial_blocks)
+from operators.habitat.validate import (block_size_m, calibration_line,
+                                        capped_density_weights, cross_validate,
+                                        decluster_weights, density_weights, reliability,
+                                        spatial_blocks, stage_density)
 
 NAMES = ["temp_c", "salinity_psu", "chlorophyll_ugl"]
 
@@ -121,6 +123,34 @@ def test_density_weights_give_each_cell_the_same_weight():
     w = density_weights(e, n, 20.0)
     assert w.mean() == pytest.approx(1.0)
     assert w[:90].sum() == pytest.approx(w[90])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_capped_and_declustered_weights_cap_each_cell_at_the_survey_density(seed):
+    rng = np.random.default_rng(seed)
+    # A sparse survey (lanes) and a few cells sampled densely on top of it.
+    e1, n1 = rng.uniform(0, 300, 300), rng.uniform(0, 200, 300)
+    centres = rng.uniform(20, 180, (3, 2))
+    e2 = np.concatenate([c[0] + rng.normal(0, 6, 200) for c in centres])
+    n2 = np.concatenate([c[1] + rng.normal(0, 6, 200) for c in centres])
+    e, n = np.concatenate([e1, e2]), np.concatenate([n1, n2])
+    t = rng.permutation(e.size).astype(float)
+    cap = stage_density(e1, n1, 20.0)
+    assert 1.0 <= cap < 5.0
+    g = spatial_blocks(e, n, 20.0)
+    w = capped_density_weights(e, n, 20.0, cap)
+    assert w.mean() == pytest.approx(1.0)
+    cells, counts = np.unique(g, return_counts=True)
+    totals = np.array([w[g == c].sum() for c in cells])
+    # Each cell weighs min(k, cap) samples' worth (the same scale for all cells).
+    np.testing.assert_allclose(totals / np.minimum(counts, cap),
+                               (totals / np.minimum(counts, cap))[0])
+    d = decluster_weights(e, n, t, 20.0, int(round(cap)))
+    assert set(np.unique(d)) <= {0.0, 1.0}
+    for c, k in zip(cells, counts):
+        kept = (g == c) & (d == 1)
+        assert kept.sum() == min(k, int(round(cap)))
+        assert t[kept].max() < t[(g == c) & (d == 0)].min() if (k > kept.sum()) else True
 
 
 def test_sample_columns_carry_fields_and_extras():

@@ -124,7 +124,7 @@ def test_full_mission_outputs(mission):
     h.stop()
 
 
-@pytest.mark.parametrize("weights", ["density", "sqrt_density"])
+@pytest.mark.parametrize("weights", ["density", "sqrt_density", "capped_density", "decluster"])
 def test_refit_weights_down_weight_the_dense_rois(mission, weights):
     def refined(params):
         h = Harness(OPERATOR, params).start()
@@ -139,7 +139,7 @@ def test_refit_weights_down_weight_the_dense_rois(mission, weights):
         h.stop()
         return model
 
-    plain = refined({**PARAMS, "calibration": "prior"})
+    plain = refined({**PARAMS, "calibration": "prior", "refit_weights": "none"})
     weighted = refined({**PARAMS, "calibration": "prior", "refit_weights": weights})
     assert plain.version == weighted.version == 2 and plain.n_train == weighted.n_train
     assert plain.coef != weighted.coef  # the weights changed the fit
@@ -319,3 +319,63 @@ def test_what_a_fit_publishes_is_stamped_when_it_is_sent(mission):
     h.feed("mission", status(1, "survey_done", 4548.0))
     sent = [m for name in ("model", "sites", "metrics") for m in h.published[name]]
     assert sent and all(m.t == 4548.0 + 3300.0 for m in sent), sorted({m.t for m in sent})
+
+
+def with_salinity(msgs, every=10):
+    """The stream with turbidity moved into WaterSample.extra as salinity_psu (a stand-in
+    water variable that drives the fish as turbidity does); every ``every``-th sample
+    lacks it. Returns the stream and how many samples lack it."""
+    out, lacking, k = [], 0, 0
+    for name, msg in msgs:
+        if name == "water":
+            extra = {} if k % every == 0 else {"salinity_psu": msg.turbidity_ntu}
+            lacking += k % every == 0
+            k += 1
+            msg = msgspec.structs.replace(msg, turbidity_ntu=None, extra=extra)
+        out.append((name, msg))
+    return out, lacking
+
+
+def test_a_feature_from_extra_is_fitted_and_samples_lacking_it_are_counted(mission):
+    s1, lacking = with_salinity(mission["s1"])
+    params = {**PARAMS, "features": ["ph", "temp_c", "do_mgl", "salinity_psu"]}
+    h = Harness(OPERATOR, params).start()
+    h.feed("mission", status(1, "survey", 0.0))
+    run(h, s1)
+    h.feed("mission", status(1, "survey_done", 1.0))
+    [model] = h.published["model"]
+    assert model.feature_names == ["ph", "temp_c", "do_mgl", "salinity_psu"]
+    # Left out, not zero-filled: the fit saw only the samples that have salinity.
+    assert lacking > 10 and model.n_train == len(mission["y1"]) - lacking
+    assert len(h.published["sites"][0].p_fish) == model.n_train
+    assert h.op.mission.dropped["missing_salinity_psu"] == lacking
+    assert np.array_equal(np.sign(model.coef), [1, -1, 1, -1])
+    # A standby restored from the snapshot has the extra column too.
+    other = Harness(OPERATOR, params)
+    other.op.restore(h.op.snapshot())
+    np.testing.assert_array_equal(other.op.mission.dataset()["X"], h.op.mission.dataset()["X"])
+    h.stop()
+
+
+def test_a_snapshot_without_the_extra_column_restores_it_as_missing(mission):
+    old = Harness(OPERATOR, PARAMS)
+    for name, msg in with_salinity(mission["s1"][:200])[0]:
+        if name == "water":
+            old.op.mission.add_water(msg)
+    state = msgspec.structs.replace(old.op.snapshot(), water_columns=[])  # an older snapshot
+    new = Harness(OPERATOR, {**PARAMS, "features": ["ph", "salinity_psu"]})
+    new.op.restore(state)
+    rows = np.array(new.op.mission.water)
+    assert rows.shape[1] == 2 + 6 + 1 and np.isnan(rows[:, -1]).all()
+    np.testing.assert_array_equal(rows[:, :8], np.array(old.op.mission.water))
+
+
+@pytest.mark.parametrize("features", [["ph", "nitrate_xyz"], ["salinity"]])
+def test_check_names_an_unknown_feature(features):
+    from oboat.operator import ParamError
+
+    params = OPERATOR.decode_params({"features": features})
+    with pytest.raises(ParamError) as err:
+        OPERATOR.check(params)
+    assert err.value.field == "features" and features[-1] in str(err.value)
+    OPERATOR.check(OPERATOR.decode_params({"features": ["ph", "chlorophyll_ugl"]}))

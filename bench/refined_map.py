@@ -1,0 +1,166 @@
+"""The refined habitat map against the simulator's truth, on simulated missions.
+
+Runs the default mission (``dataflow.yaml``) in lockstep for each seed
+(repeatable; other ports, stores under ``--dir``; a seed whose store is
+there already is not run again), then feeds each mission's recorded
+habitat inputs to the habitat logic once per refined-fit correction
+(``operators.habitat.replay``: the samples are the mission's own, the
+route does not depend on the refined model), and judges the stage-1 model
+and each refined model against the truth with ``operators.sim.evaluate``:
+RMSE of p_fish over the lake grid and inside the true hotspots (p > 0.5).
+
+Printed: per seed and method, the ROIs visited, the samples, and the
+stage-1 and refined RMSEs; then per method the means over the seeds whose
+stage 2 visited ROIs (only there is the sampling preferential), and
+whether the target is met: refined no worse than stage 1 over the lake and
+better in the hotspots (on the means, and per seed).
+
+    python3 bench/refined_map.py [--seeds 7,3,4,5,6] [--dir /tmp/oboat-refined-map]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from oboat import dataflow  # noqa: E402
+from operators.habitat.mission import HabitatParams  # noqa: E402
+from operators.habitat.replay import replay_store  # noqa: E402
+from operators.recorder.store import MissionStore  # noqa: E402
+from operators.sim.evaluate import lake_rmse, model_rmse  # noqa: E402
+from operators.sim.world import World, WorldParams  # noqa: E402
+from operators.sim.world_op import DEFAULT_PORTS  # noqa: E402
+
+METHODS = ("none", "density", "sqrt_density", "capped_density", "decluster")
+
+
+def make_flow(seed: int, out: Path) -> tuple[dict, Path]:
+    """The default mission with ``seed``, its own ports and stores under ``out``; (flow, yaml)."""
+    src = ROOT / "dataflow.yaml"
+    flow = dataflow.read_yaml(src.read_text(), str(src))
+    flow["mission"].update(seed=seed, name=f"refined-map-{seed}")
+    flow["mission"].pop("report", None)
+    ops = flow["operators"]
+    ops.pop("viz", None)
+    shift = 600 + 20 * seed  # ports apart from the default mission's and each other's
+    ops["world"]["with"]["devices"] = {k: v + shift for k, v in DEFAULT_PORTS.items()}
+    ops["water"].setdefault("with", {}).update(
+        {f"{k}_url": f"socket://127.0.0.1:{DEFAULT_PORTS[k] + shift}"
+         for k in ("ph", "do", "ec", "rtd", "turbidity")})
+    for name, dev in (("gps", "gps"), ("heading", "heading"), ("sonar", "sonar"),
+                      ("motors", "motor")):
+        ops[name]["with"]["port"] = f"socket://127.0.0.1:{DEFAULT_PORTS[dev] + shift}"
+    zport = 7900 + seed
+    for host in flow["hosts"].values():
+        for k in ("listen", "connect"):
+            if k in host:
+                host[k] = [f"tcp/127.0.0.1:{zport}"]
+    ops["store-shore"]["with"]["path"] = str(out / "shore.db")
+    ops["store-boat"]["with"]["path"] = str(out / "boat.db")
+    import yaml
+
+    path = out / "flow.yaml"
+    path.write_text(yaml.safe_dump(flow, sort_keys=False))
+    return flow, path
+
+
+def run_mission(seed: int, root: Path) -> tuple[dict, Path, float]:
+    """Run (or reuse) one seed's mission; (flow, shore store, wall s or NaN when reused)."""
+    out = root / f"seed{seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    flow, path = make_flow(seed, out)
+    db = out / "shore.db"
+    if db.exists() and (out / "done").exists():
+        return flow, db, float("nan")
+    for p in out.glob("*.db*"):
+        p.unlink()
+    t0 = time.monotonic()
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    with open(out / "run.log", "w") as log:
+        code = subprocess.call([sys.executable, "-m", "oboat.cli", "run", str(path),
+                                "--lockstep", "--no-viz"], cwd=ROOT, env=env, stdout=log,
+                               stderr=subprocess.STDOUT)
+    if code != 0:
+        raise SystemExit(f"seed {seed}: the mission exited {code} (see {out / 'run.log'})")
+    (out / "done").write_text("")
+    return flow, db, time.monotonic() - t0
+
+
+def judge(seed: int, flow: dict, db: Path) -> dict:
+    ops = flow["operators"]
+    w = ops["world"]["with"]
+    world = World(msgspec.convert(dict(w.get("world") or {}, lake=w["lake"]), WorldParams),
+                  seed=seed)
+    params = msgspec.convert(ops["habitat"].get("with") or {}, HabitatParams)
+    mission = replay_store(db, params, seed=seed, until_final=True)
+    store = MissionStore(db, readonly=True)
+    try:
+        live = {m.version: m for m in store.messages("HabitatModel")}
+    finally:
+        store.close()
+    ds = mission.dataset()
+    rows = {"_": dict(rois=len(mission.rois.rois) if mission.rois is not None else 0,
+                      n1=int((ds["stage"] == 1).sum()), n2=int((ds["stage"] == 2).sum()),
+                      live1=model_rmse(world, live[1]) if 1 in live else (np.nan,) * 2,
+                      live2=model_rmse(world, live[2]) if 2 in live else (np.nan,) * 2)}
+    s1 = model_rmse(world, mission.model1)
+    names = list(mission.model1.feature_names)
+    for method in METHODS:
+        fin = mission.fit_refined(method)
+        rows[method] = dict(s1=s1, fin=lake_rmse(world, fin, names))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", default="7,3,4,5,6")
+    ap.add_argument("--dir", default="/tmp/oboat-refined-map")
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    root = Path(args.dir)
+    results = {}
+    for seed in seeds:
+        flow, db, wall = run_mission(seed, root)
+        results[seed] = judge(seed, flow, db)
+        r = results[seed]["_"]
+        print(f"seed {seed}: mission {'reused' if wall != wall else f'{wall:.0f} s wall'}, "
+              f"{r['rois']} ROIs, {r['n1']} stage-1 and {r['n2']} stage-2 samples; the live "
+              f"models' RMSE lake | hotspots: v1 {r['live1'][0]:.3f} | {r['live1'][1]:.3f}, "
+              f"v2 {r['live2'][0]:.3f} | {r['live2'][1]:.3f}", flush=True)
+    print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5)")
+    print(f"{'seed':>4} {'method':<15} {'stage 1 lake':>12} {'hot':>6} {'refined lake':>13} "
+          f"{'hot':>6} {'met':>4}")
+    for seed in seeds:
+        for method in METHODS:
+            r = results[seed][method]
+            met = r["fin"][0] <= r["s1"][0] and r["fin"][1] < r["s1"][1]
+            print(f"{seed:4d} {method:<15} {r['s1'][0]:12.3f} {r['s1'][1]:6.3f} "
+                  f"{r['fin'][0]:13.3f} {r['fin'][1]:6.3f} {'yes' if met else 'no':>4}")
+    with_rois = [s for s in seeds if results[s]["_"]["rois"] > 0]
+    print(f"\nmeans over the {len(with_rois)} seeds with ROIs visited {with_rois}:")
+    print(f"{'method':<15} {'stage 1 lake':>12} {'hot':>6} {'refined lake':>13} {'hot':>6} "
+          f"{'lake ratio':>10} {'hot ratio':>9} {'seeds met':>9}  target")
+    for method in METHODS:
+        s1 = np.mean([results[s][method]["s1"] for s in with_rois], axis=0)
+        fin = np.mean([results[s][method]["fin"] for s in with_rois], axis=0)
+        n_met = sum(results[s][method]["fin"][0] <= results[s][method]["s1"][0]
+                    and results[s][method]["fin"][1] < results[s][method]["s1"][1]
+                    for s in with_rois)
+        met = fin[0] <= s1[0] and fin[1] < s1[1]
+        print(f"{method:<15} {s1[0]:12.3f} {s1[1]:6.3f} {fin[0]:13.3f} {fin[1]:6.3f} "
+              f"{fin[0] / s1[0]:10.2f} {fin[1] / s1[1]:9.2f} {n_met:5d}/{len(with_rois)}  "
+              + ("met" if met else "NOT met"))
+
+
+if __name__ == "__main__":
+    main()

@@ -3,15 +3,16 @@
 Stage 1 is a zig-zag over a 300 x 200 m lake; stage 2 samples four ROIs
 (30 m circles around the stage-1 model's hot sites) densely. Fish are drawn
 from a known logistic truth of four water fields (tests/habitat/synth.py).
-The refined model is fitted on all samples: unweighted (as the mission
-does), with inverse sampling-density weights (each 20 m cell weighs the
+The refined model is fitted on all samples: unweighted, with inverse
+sampling-density weights (each 20 m cell weighs the
 same, ``operators.habitat.validate.density_weights``) and with their square
 root (half-way); each prior-calibrated, and the stage-1 and refined models
 also uncalibrated (the balanced fit, the live operator's default). Printed
 per scenario, means over seeds: the mean absolute error of p_fish against
 the truth over the whole lake grid and inside the ROIs, and whether each
 refined model meets the target (no worse than stage 1 over the lake,
-better inside the ROIs).
+better inside the ROIs). The same judged on simulated missions, with every
+correction the habitat operator offers: bench/refined_map.py.
 
 Scenarios: "specified" (the model sees the four fields the truth uses) and
 "one missing" (it sees three: the fourth leaves a spatial residual, as real

@@ -10,12 +10,15 @@ and each refined model against the truth with ``operators.sim.evaluate``:
 RMSE of p_fish over the lake grid and inside the true hotspots (p > 0.5).
 
 Printed: per seed and method, the ROIs visited, the samples, and the
-stage-1 and refined RMSEs; then per method the means over the seeds whose
-stage 2 visited ROIs (only there is the sampling preferential), and
-whether the target is met: refined no worse than stage 1 over the lake and
-better in the hotspots (on the means, and per seed).
+stage-1 and refined RMSEs (``--calibration prior``: both models refitted
+with the prior correction instead of the mission's calibration; the live
+models' figures stay those of the run); then per method the means over the
+seeds whose stage 2 visited ROIs (only there is the sampling preferential),
+and whether the target is met: refined no worse than stage 1 over the lake
+and better in the hotspots (on the means, and per seed).
 
     python3 bench/refined_map.py [--seeds 7,3,4,5,6] [--dir /tmp/oboat-refined-map]
+        [--calibration prior]   # both models refitted prior-calibrated
 """
 
 from __future__ import annotations
@@ -96,12 +99,14 @@ def run_mission(seed: int, root: Path) -> tuple[dict, Path, float]:
     return flow, db, time.monotonic() - t0
 
 
-def judge(seed: int, flow: dict, db: Path) -> dict:
+def judge(seed: int, flow: dict, db: Path, calibration: str) -> dict:
     ops = flow["operators"]
     w = ops["world"]["with"]
     world = World(msgspec.convert(dict(w.get("world") or {}, lake=w["lake"]), WorldParams),
                   seed=seed)
     params = msgspec.convert(ops["habitat"].get("with") or {}, HabitatParams)
+    if calibration:
+        params = msgspec.structs.replace(params, calibration=calibration)
     mission = replay_store(db, params, seed=seed, until_final=True)
     store = MissionStore(db, readonly=True)
     try:
@@ -125,19 +130,22 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", default="7,3,4,5,6")
     ap.add_argument("--dir", default="/tmp/oboat-refined-map")
+    ap.add_argument("--calibration", choices=("", "none", "prior"), default="",
+                    help="refit both models with this calibration (default: the mission's)")
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     root = Path(args.dir)
     results = {}
     for seed in seeds:
         flow, db, wall = run_mission(seed, root)
-        results[seed] = judge(seed, flow, db)
+        results[seed] = judge(seed, flow, db, args.calibration)
         r = results[seed]["_"]
         print(f"seed {seed}: mission {'reused' if wall != wall else f'{wall:.0f} s wall'}, "
               f"{r['rois']} ROIs, {r['n1']} stage-1 and {r['n2']} stage-2 samples; the live "
               f"models' RMSE lake | hotspots: v1 {r['live1'][0]:.3f} | {r['live1'][1]:.3f}, "
               f"v2 {r['live2'][0]:.3f} | {r['live2'][1]:.3f}", flush=True)
-    print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5)")
+    print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5), calibration "
+          f"{args.calibration or 'of the mission'}")
     print(f"{'seed':>4} {'method':<15} {'stage 1 lake':>12} {'hot':>6} {'refined lake':>13} "
           f"{'hot':>6} {'met':>4}")
     for seed in seeds:

@@ -107,12 +107,13 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: operators/habitat/model.py); "none" keeps the balanced fit's scale,
     #: on which the default mission's planner threshold (0.5) was tuned.
     calibration: Literal["prior", "none"] = "none"
-    #: Weights of the refined (all-stages) fit against stage 2's preferential
-    #: sampling: "density" (each density_cell_m square weighs the same),
-    #: "sqrt_density" (their square root) or "none" (bench/preferential.py:
-    #: on its synthetic lakes the calibration, not the weights, is what
-    #: brings the refined map to the truth; docs/habitat.md).
-    refit_weights: RefitWeights = "none"
+    #: Correction of the refined (all-stages) fit for stage 2's preferential
+    #: sampling: "decluster" (the default: each density_cell_m square keeps its
+    #: first samples up to the stage-1 survey's density, the rest weigh 0),
+    #: "capped_density" (down-weighted to that density instead), "density" (each
+    #: square weighs the same), "sqrt_density" (their square root) or "none".
+    #: bench/refined_map.py measured them on simulated missions (docs/habitat.md).
+    refit_weights: RefitWeights = "decluster"
     density_cell_m: float = 20.0
 
     def __post_init__(self):

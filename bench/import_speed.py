@@ -6,7 +6,9 @@ for a 10k-row file beside it (the per-row cost should not grow with size).
 Beside each, in the same run, a baseline that no import can beat by much:
 one ``csv.reader`` pass over the same file (read, decode, split into cells,
 ``float()`` of every number cell), and the import's times as multiples of
-it, so that a loaded machine shows in both (this machine is shared).
+it, so that a loaded machine shows in both (this machine is shared); and
+the CPU seconds of the process beside the wall seconds (what a loaded
+machine inflates least).
 
     python3 bench/import_speed.py [--rows 100000]
 """
@@ -63,14 +65,15 @@ def run(rows: int, tmp: str) -> dict[str, float]:
     write_csv(csv_path, rows)
     store = os.path.join(tmp, f"survey{rows}.db")
     base = baseline_s(csv_path)
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     res = importer.read_survey_file(csv_path, tz="UTC")
-    t1 = time.perf_counter()
+    c1, t1 = time.process_time(), time.perf_counter()
     counts = importer.write_store([res], store, name="bench", boat="b1")
-    t2 = time.perf_counter()
+    c2, t2 = time.process_time(), time.perf_counter()
     assert res.counts["water_samples"] == rows and not res.issues, res.counts
     return {"rows": rows, "messages": counts["new"], "read_s": t1 - t0, "write_s": t2 - t1,
-            "total_s": t2 - t0, "base_s": base}
+            "total_s": t2 - t0, "base_s": base,
+            "read_cpu_s": c1 - c0, "write_cpu_s": c2 - c1}
 
 
 def main() -> None:
@@ -81,12 +84,14 @@ def main() -> None:
         small = run(args.rows // 10, tmp)
         big = run(args.rows, tmp)
     print(f"{'rows':>8} {'messages':>9} {'read+messages s':>16} {'store s':>8} {'total s':>8} "
-          f"{'us/row':>7} {'csv pass s':>11} {'read/csv':>9} {'store/csv':>10} {'total/csv':>10}")
+          f"{'us/row':>7} {'csv pass s':>11} {'read/csv':>9} {'store/csv':>10} {'total/csv':>10} "
+          f"{'read cpu s':>10} {'store cpu s':>11}")
     for r in (small, big):
         b = r["base_s"]
         print(f"{r['rows']:8d} {r['messages']:9d} {r['read_s']:16.2f} {r['write_s']:8.2f} "
               f"{r['total_s']:8.2f} {1e6 * r['total_s'] / r['rows']:7.1f} {b:11.2f} "
-              f"{r['read_s'] / b:8.1f}x {r['write_s'] / b:9.1f}x {r['total_s'] / b:9.1f}x")
+              f"{r['read_s'] / b:8.1f}x {r['write_s'] / b:9.1f}x {r['total_s'] / b:9.1f}x "
+              f"{r['read_cpu_s']:10.2f} {r['write_cpu_s']:11.2f}")
     ratio = (big["total_s"] / big["rows"]) / (small["total_s"] / small["rows"])
     print(f"per-row cost {args.rows} vs {args.rows // 10} rows: {ratio:.2f}x")
     print(f"target: {args.rows} rows in <= 5 s: "

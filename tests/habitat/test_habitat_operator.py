@@ -379,3 +379,38 @@ def test_check_names_an_unknown_feature(features):
         OPERATOR.check(params)
     assert err.value.field == "features" and features[-1] in str(err.value)
     OPERATOR.check(OPERATOR.decode_params({"features": ["ph", "chlorophyll_ugl"]}))
+
+
+def test_replaying_a_recorded_mission_refits_what_the_operator_fitted(mission, tmp_path):
+    """replay_store (bench/refined_map.py's refits) gives the live operator's models."""
+    from oboat import keys
+    from operators.habitat.replay import replay_store
+    from operators.recorder.store import MissionStore
+
+    params = {**PARAMS, "refit_weights": "none"}
+    stream = [("mission", status(1, "survey", 0.0))] + mission["s1"] \
+        + [("mission", status(1, "survey_done", mission["s1"][-1][1].t + 0.5)),
+           ("rois", mission["rois"]),
+           ("mission", status(2, "running", mission["s1"][-1][1].t + 1.0))] + mission["s2"] \
+        + [("mission", status(3, "returning", mission["t_end"]))]
+    h = Harness(OPERATOR, params).start()
+    run(h, stream)
+    live = h.published["model"]
+    h.stop()
+    key = {"gps": keys.sensor("b1", "gps"), "water": keys.sensor("b1", "water"),
+           "sonar": keys.sensor("b1", "sonar"), "mission": keys.boat_key("b1", "state/mission"),
+           "rois": keys.boat_key("b1", "plan/rois")}
+    store = MissionStore(tmp_path / "m.db")
+    for name, msg in stream:  # the synthetic streams carry numpy floats: as plain floats
+        plain = msgspec.msgpack.decode(msgspec.msgpack.encode(msg, enc_hook=float), type=type(msg))
+        store.insert(plain, key[name])
+    store.close()
+    replayed = replay_store(tmp_path / "m.db", msgspec.convert(params, HabitatParams),
+                            until_final=True)
+    assert [m.version for m in live] == [1, 2]
+    for a, b in ((live[0], replayed.model1), (live[1], replayed.model)):
+        np.testing.assert_allclose(a.coef, b.coef)
+        assert a.n_train == b.n_train
+    refit = replayed.fit_refined("none")
+    np.testing.assert_allclose(refit.coef_, HabitatClassifier.from_message(live[1]).coef_)
+    assert not np.allclose(replayed.fit_refined("decluster").coef_, refit.coef_)

@@ -17,6 +17,7 @@ import msgspec
 import yaml
 
 from . import keys
+from .operator import MissionContext
 
 
 class DataflowError(ValueError):
@@ -139,6 +140,11 @@ class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: "lockstep": every operator in one process on one scheduler (docs/simulator.md).
     #: Default: "sim" when an operator runs a module of operators.sim.
     clock: Optional[Literal["sim", "utc", "lockstep"]] = None
+    #: The survey area, declared once for every operator that needs it: a
+    #: simulator lake name (demo, small, big) or a GeoJSON path.
+    area: Optional[str] = None
+    #: The boat description (hull, thrusters, battery) file; unset: the shipped default.
+    boat: Optional[str] = None
     #: The cost of long jobs in simulated time (lockstep).
     compute: ComputeSpec = msgspec.field(default_factory=ComputeSpec)
     #: End `oboat run` when every boat's mission reports done.
@@ -150,6 +156,10 @@ class MissionSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     final_wait_s: float = 120.0
     #: Write a report at the end of `oboat run`.
     report: Optional[ReportSpec] = None
+
+    def context(self) -> MissionContext:
+        """The declarations every operator is handed (``Operator.mission``)."""
+        return MissionContext(name=self.name, seed=self.seed, area=self.area, boat=self.boat)
 
     def __post_init__(self):
         for name in ("timeout_s", "final_wait_s"):
@@ -474,9 +484,12 @@ def operator_params(flow: Dataflow, name: str, cls=None) -> Any:
     except (ValueError, TypeError) as exc:
         raise DataflowError(f"{where(flow, *base)}: {exc}") from None
     try:
-        cls.check(params, flow.mission.seed)
+        cls.check(params, flow.mission.context())
     except ParamError as exc:
         path = tuple(int(p) if p.isdigit() else p for p in exc.field.split(".")) if exc.field else ()
+        if path[:1] == ("mission",):
+            # A mission declaration (the area, the boat) this operator cannot use.
+            raise DataflowError(f"{where(flow, *path)}: {exc.reason} (operators.{name})") from None
         raise DataflowError(f"{where(flow, *base, *path)}: {exc.reason}") from None
     except ValueError as exc:
         raise DataflowError(f"{where(flow, *base)}: {exc}") from None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 from typing import Any, Callable, Optional, Sequence
 
-from .operator import Binding, Operator
+from .operator import Binding, MissionContext, Operator
 
 
 class Harness(Binding):
@@ -20,11 +20,14 @@ class Harness(Binding):
     seed : int
     t0_s : float
         Mission time at start.
+    mission : MissionContext, optional
+        The mission's declarations (area, boat); default: the seed alone.
     """
 
     def __init__(self, cls: type[Operator], params: Optional[dict] = None, *,
                  boat: str = "b1", host: str = "test", name: str = "",
-                 seed: int = 0, t0_s: float = 0.0, placement: Sequence[str] = ()):
+                 seed: int = 0, t0_s: float = 0.0, placement: Sequence[str] = (),
+                 mission: Optional[MissionContext] = None):
         cls.check_declarations()
         self.cls = cls
         self._t = float(t0_s)
@@ -35,7 +38,7 @@ class Harness(Binding):
         self.states: list[Any] = []
         self.op = cls(name=name or cls.__name__.lower(), boat=boat, host=host,
                       params=cls.decode_params(params), seed=seed, binding=self,
-                      placement=placement)
+                      placement=placement, mission=mission)
         self._next_fire = {m: self._t + p for m, p in cls.timers().items()}
 
     # Binding -------------------------------------------------------------

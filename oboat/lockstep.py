@@ -42,7 +42,7 @@ import msgspec
 
 from . import codec, keys, memports
 from .dataflow import ComputeCost
-from .operator import Binding, Job, Operator
+from .operator import Binding, Job, MissionContext, Operator
 
 log = logging.getLogger("oboat.lockstep")
 
@@ -247,7 +247,7 @@ class LockstepNode(Binding):
     hands_over = False
 
     def __init__(self, run: "LockstepRun", cls: type[Operator], *, name: str, boat: str,
-                 host: str, params: Any, seed: int, placement: list[str]):
+                 host: str, params: Any, mission: MissionContext, placement: list[str]):
         cls.check_declarations()
         self.run, self.sched, self.bus = run, run.sched, run.bus
         self.cls, self.name, self.boat, self.host = cls, name, boat, host
@@ -259,8 +259,8 @@ class LockstepNode(Binding):
         self.dropped: Counter = Counter()
         self.errors: Counter = Counter()
         self.sent: Counter = Counter()
-        self.op = cls(name=name, boat=boat, host=host, params=params, seed=seed, binding=self,
-                      placement=placement)
+        self.op = cls(name=name, boat=boat, host=host, params=params, seed=mission.seed,
+                      binding=self, placement=placement, mission=mission)
         self._outputs: dict[str, tuple[str, tuple]] = {}
         for oname, out in cls.outputs.items():
             key = "" if out.per_boat else keys.resolve(boat, out.key)
@@ -403,16 +403,20 @@ class LockstepRun:
         One per operator: ``cls``, ``name``, ``boat``, ``host``, ``params``
         (decoded), ``placement``.
     seed : int
+        The mission's seed (``mission.seed`` when ``mission`` is given).
     charge : {"model", "free", "measured"}
         How declared jobs cost mission time: the cost model ``costs`` (the
         default: repeatable), nothing, or the wall time they took (which
         breaks repeatability).
     costs : dict of str to ComputeCost
         Per job kind; kind ``default`` covers the others.
+    mission : MissionContext, optional
+        The mission's declarations handed to every operator.
     """
 
     def __init__(self, specs: list[dict], seed: int, charge: str = "model",
-                 costs: Optional[dict[str, ComputeCost]] = None):
+                 costs: Optional[dict[str, ComputeCost]] = None,
+                 mission: Optional[MissionContext] = None):
         if charge not in ("model", "free", "measured"):
             raise LockstepError(f"compute charge must be model, free or measured, got {charge!r}")
         self.charge = charge
@@ -425,7 +429,7 @@ class LockstepRun:
         self.nodes: list[LockstepNode] = []
         self.published = 0
         self._specs = specs
-        self._seed = seed
+        self._mission = mission if mission is not None else MissionContext(seed=seed)
         self._started = False
 
     def cost_of(self, job: Job, wall_s: float) -> float:
@@ -474,7 +478,8 @@ class LockstepRun:
             for s in self._specs:
                 self.nodes.append(LockstepNode(self, s["cls"], name=s["name"], boat=s["boat"],
                                                host=s["host"], params=s["params"],
-                                               seed=self._seed, placement=s["placement"]))
+                                               mission=self._mission,
+                                               placement=s["placement"]))
             # Every input is wired before any operator starts: what a start()
             # publishes (the simulator's t = 0 epoch) reaches everyone.
             for node in self.nodes:
@@ -598,7 +603,8 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
     check_runnable(flow, skip)
     compute = flow.mission.compute
     run = LockstepRun(specs_of(flow, skip), flow.mission.seed,
-                      charge=charge or compute.charge, costs=compute.costs)
+                      charge=charge or compute.charge, costs=compute.costs,
+                      mission=flow.mission.context())
     watch = MissionWatch(flow, clock=run.sched.now)
     watch.attach(run.bus.observe)
 

@@ -67,7 +67,8 @@ class Output:
 class ParamError(ValueError):
     """Parameters that decode but cannot work (a lake that does not exist, a
     threshold out of range). ``field`` is the path of the parameter in the
-    operator's ``with:`` mapping (``lake``, ``world.lake``); ``oboat check``
+    operator's ``with:`` mapping (``lake``, ``world.lake``), or of a mission
+    declaration (``mission.area``) the operator cannot use; ``oboat check``
     turns it into the file's line."""
 
     def __init__(self, field: str, reason: str):
@@ -78,6 +79,32 @@ class ParamError(ValueError):
 
 class NoParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of an operator that takes none."""
+
+
+class MissionContext(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What a dataflow's ``mission:`` declares once for every operator (docs/dataflow.md).
+
+    The runtime hands it to each operator as ``self.mission`` and to
+    :meth:`Operator.check`, so no operator has an area or a boat of its own.
+
+    Attributes
+    ----------
+    name : str
+        The mission's name.
+    seed : int
+        The mission's random seed.
+    area : str or None
+        The survey area as declared: a simulator lake name or a GeoJSON path
+        (relative to the working directory). None when the dataflow declares
+        none; an operator that needs one says so in its ``check``.
+    boat : str or None
+        The boat description file as declared; None: the shipped default.
+    """
+
+    name: str = ""
+    seed: int = 0
+    area: Optional[str] = None
+    boat: Optional[str] = None
 
 
 @dataclass(frozen=True)
@@ -179,7 +206,8 @@ class Operator:
     own_thread: ClassVar[bool] = False
 
     def __init__(self, *, name: str, boat: str, host: str, params: Any, seed: int,
-                 binding: Binding, placement: Sequence[str] = ()):
+                 binding: Binding, placement: Sequence[str] = (),
+                 mission: Optional[MissionContext] = None):
         self.name = name
         self.boat = boat
         self.host = host
@@ -187,6 +215,8 @@ class Operator:
         self.placement = list(placement) or [host]
         self.params = params
         self.seed = seed
+        #: The mission's declarations (area, boat, seed): :class:`MissionContext`.
+        self.mission = mission if mission is not None else MissionContext(seed=seed)
         self.lock = threading.RLock()
         self.dropped: dict[str, int] = {}
         self.log = logging.getLogger(f"oboat.{name}")
@@ -241,15 +271,16 @@ class Operator:
         return msgspec.convert(raw or {}, cls.Params)
 
     @classmethod
-    def check(cls, params: Any, seed: int = 0) -> None:
+    def check(cls, params: Any, mission: MissionContext) -> None:
         """Check what decoded parameters mean; raise :class:`ParamError` when they cannot work.
 
         Called by ``oboat check`` and by the worker before the operator
         starts, so a configuration that would fail in ``start()`` (a lake
         name that resolves to nothing, a GeoJSON that does not parse, a port
         URL of an unknown scheme) is reported before any mission runs. It
-        reads files but opens no port and starts nothing. ``seed`` is the
-        mission's. The default accepts everything the ``Params`` type does.
+        reads files but opens no port and starts nothing. ``mission`` holds
+        the mission's declarations (seed, area, boat). The default accepts
+        everything the ``Params`` type does.
         """
 
     @classmethod

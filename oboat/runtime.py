@@ -21,7 +21,7 @@ import zenoh
 from . import codec, keys
 from .clock import SimClock, UtcClock
 from .messages import ClockHold, ClockTick, MissionCommand, Snapshot
-from .operator import Binding, Job, Operator
+from .operator import Binding, Job, MissionContext, Operator
 
 log = logging.getLogger("oboat.runtime")
 
@@ -58,7 +58,8 @@ class Node(Binding):
 
     def __init__(self, session: zenoh.Session, cls: type[Operator], *, name: str, boat: str,
                  host: str, params: Any = None, seed: int = 0,
-                 clock: Optional[Any] = None, placement: Optional[list[str]] = None):
+                 clock: Optional[Any] = None, placement: Optional[list[str]] = None,
+                 mission: Optional[MissionContext] = None):
         cls.check_declarations()
         keys.check_id(name, "operator id")
         keys.check_boat(boat)
@@ -68,6 +69,7 @@ class Node(Binding):
         self.name, self.boat, self.host = name, boat, host
         self.params = params if isinstance(params, cls.Params) else cls.decode_params(params)
         self.seed = seed
+        self.mission = mission if mission is not None else MissionContext(seed=seed)
         self.clock = clock or UtcClock()
         self.placement = list(placement or [host])
         if host not in self.placement:
@@ -441,7 +443,8 @@ class Node(Binding):
         instance = _Instance(self)
         try:
             op = self.cls(name=self.name, boat=self.boat, host=self.host, params=self.params,
-                          seed=self.seed, binding=instance, placement=self.placement)
+                          seed=self.seed, binding=instance, placement=self.placement,
+                          mission=self.mission)
         except Exception as exc:  # a constructor that fails is a start that fails
             self._failed(exc)
             return

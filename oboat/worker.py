@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     clock = SimClock() if flow.clock == "sim" else UtcClock()
     node = Node(session, cls, name=args.operator, boat=flow.boat_of(args.operator),
                 host=args.host, params=params, seed=flow.mission.seed, clock=clock,
-                placement=spec.hosts)
+                placement=spec.hosts, mission=flow.mission.context())
     try:
         node.start()
         # A standby's start() runs when it takes over, so a failure is watched for throughout.

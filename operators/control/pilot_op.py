@@ -31,7 +31,7 @@ import numpy as np
 
 from oboat.messages import (Battery, Event, GpsFix, Heading, MissionCommand, NavState, Route,
                             ThrusterCommand, ThrusterStatus)
-from oboat.operator import Input, Operator, Output, ParamError, timer
+from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
 from operators.geodesy import LocalFrame
 from operators.sim.dynamics import Thruster, default_thrusters, thrust_matrix
 
@@ -139,10 +139,10 @@ class PilotOperator(Operator):
     }
 
     @classmethod
-    def check(cls, params: PilotOpParams, seed: int = 0) -> None:
+    def check(cls, params: PilotOpParams, mission: MissionContext) -> None:
         field = "geofence" if params.geofence else "lake_geojson" if params.lake_geojson else "lake"
         try:
-            _resolve_water(params, seed)
+            _resolve_water(params, mission.seed)
         except ValueError as exc:
             raise ParamError(field, str(exc)) from None
 

@@ -26,7 +26,7 @@ import msgspec
 
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, RoiSet, Route,
                             SitePredictions, StagePlan)
-from oboat.operator import Input, Operator, Output, ParamError, timer
+from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
 
 from .mission import Mission, PlannerParams, PlannerState
 
@@ -139,11 +139,11 @@ class Planner(MissionOperator):
     }
 
     @classmethod
-    def check(cls, params: PlannerParams, seed: int = 0) -> None:
+    def check(cls, params: PlannerParams, mission: MissionContext) -> None:
         # The survey area as the mission will load it: the lake or GeoJSON, the area inside it.
         field = "geojson" if params.geojson else "lake" if params.lake else "area"
         try:
-            Mission(params, "b1", seed)
+            Mission(params, "b1", mission.seed)
         except ValueError as exc:
             raise ParamError(field, str(exc)) from None
 

@@ -12,7 +12,7 @@ from typing import Iterator, Optional
 
 import msgspec
 
-from oboat.operator import Operator
+from oboat.operator import MissionContext, Operator
 
 from .nmea import NmeaDecoder, NmeaError, NmeaFramer, Sentence, parse_tod
 from .proprietary import decode_proprietary
@@ -128,7 +128,7 @@ class NmeaPortOperator(PortOwner, Operator):
     Params = NmeaPortParams
 
     @classmethod
-    def check(cls, params: NmeaPortParams, seed: int = 0) -> None:
+    def check(cls, params: NmeaPortParams, mission: MissionContext) -> None:
         check_sources(params, ("port",))
 
     def start(self) -> None:

@@ -27,7 +27,7 @@ from typing import Optional
 import msgspec
 
 from oboat.messages import WaterSample
-from oboat.operator import Operator, Output
+from oboat.operator import MissionContext, Operator, Output
 
 from .ezo import EzoProbe
 from .modbus import TurbidityProbe
@@ -106,7 +106,7 @@ class WaterOp(Operator):
     outputs = {"water": Output("sensor/water", WaterSample)}
 
     @classmethod
-    def check(cls, params: WaterParams, seed: int = 0) -> None:
+    def check(cls, params: WaterParams, mission: MissionContext) -> None:
         check_sources(params, ("ph_url", "do_url", "ec_url", "rtd_url", "turbidity_url"))
 
     def start(self) -> None:

@@ -48,7 +48,7 @@ from typing import Callable, Optional
 import msgspec
 
 from oboat import messages as m
-from oboat.operator import Input, Operator, Output
+from oboat.operator import Input, MissionContext, Operator, Output
 
 from . import devices
 from .serial_server import SerialServer
@@ -158,14 +158,14 @@ class WorldOp(Operator):
         return {k: v for k, v in cls.inputs.items() if k != "thrusters"}
 
     @classmethod
-    def check(cls, params: WorldOpParams, seed: int = 0) -> None:
+    def check(cls, params: WorldOpParams, mission: MissionContext) -> None:
         from oboat.operator import ParamError
 
         from .lake import load_lake
 
         field, name = ("lake", params.lake) if params.lake else ("world.lake", params.world.lake)
         try:
-            load_lake(name, seed, (params.world.origin_lat_deg, params.world.origin_lon_deg))
+            load_lake(name, mission.seed, (params.world.origin_lat_deg, params.world.origin_lon_deg))
         except ValueError as exc:
             raise ParamError(field, str(exc)) from None
 

@@ -39,7 +39,7 @@ import numpy as np
 import rerun as rr
 
 from oboat import messages as m
-from oboat.operator import Input, Operator, ParamError
+from oboat.operator import Input, MissionContext, Operator, ParamError
 from operators.geodesy import LocalFrame
 
 from . import scene
@@ -135,12 +135,12 @@ class Viz(Operator):
     outputs = {}
 
     @classmethod
-    def check(cls, params: VizParams, seed: int = 0) -> None:
+    def check(cls, params: VizParams, mission: MissionContext) -> None:
         if params.lake:
             from operators.sim.lake import load_lake
 
             try:
-                load_lake(params.lake, seed if params.lake_seed < 0 else params.lake_seed)
+                load_lake(params.lake, mission.seed if params.lake_seed < 0 else params.lake_seed)
             except ValueError as exc:
                 raise ParamError("lake", str(exc)) from None
 

@@ -121,6 +121,8 @@ class FailingParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     fail_with: str = "value"
     #: Rejected by ``check`` (the meaning check before start) when True.
     reject: bool = False
+    #: ``check`` asks for a declared ``mission.area`` when True.
+    need_area: bool = False
 
 
 class Failing(Operator):
@@ -130,11 +132,13 @@ class Failing(Operator):
     outputs = {"tick": Output("test/tick", Ping)}
 
     @classmethod
-    def check(cls, params: FailingParams, seed: int = 0) -> None:
+    def check(cls, params: FailingParams, mission) -> None:
         from oboat.operator import ParamError
 
         if params.reject:
             raise ParamError("reject", "this operator refuses to run")
+        if params.need_area and mission.area is None:
+            raise ParamError("mission.area", "no survey area declared")
 
     def start(self):
         if self.params.fail_with == "value":

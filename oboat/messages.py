@@ -232,9 +232,13 @@ class StagePlan(Message, frozen=True):
 
 
 class RoiSet(Message, frozen=True):
+    """The ROIs of a boat; ``t`` is when they were published."""
+
     rois: list[Roi]
     threshold: float
     k: int
+    #: Mission time of the site predictions they were extracted from (-1: none).
+    sites_t: float = -1.0
 
 
 class BoatShare(msgspec.Struct, frozen=True):

@@ -46,7 +46,7 @@ from oboat.messages import (Battery, BoatShare, FleetPlan, MissionCommand, Missi
                             NavState, Roi, RoiSet, SitePredictions, Waypoint)
 
 from .fleet import BoatTask, assign_rois, assign_strips, share_lanes
-from .mission import Mission, PlannerParams, PlannerState
+from .mission import HELD_MESSAGES, Mission, PlannerParams, PlannerState, stamp_published
 from .roi import RegionOfInterest, extract_rois
 
 
@@ -397,6 +397,14 @@ class FleetMission:
                          unassigned_rois=list(self.s.unassigned), detail=detail)
         self.s.plan = plan
         return ("plan", plan)
+
+    def published_at(self, out: list[tuple[str, Any]], t_s: float) -> list[tuple[str, Any]]:
+        """``out`` stamped with its publication time, as :meth:`Mission.published_at`."""
+        if self.s.rois is not None and any(name == "rois" and msg.t < t_s for name, msg in out):
+            # Each boat is sent its copy of the fleet's set: in_force derives it anew.
+            self.s.rois = msgspec.structs.replace(self.s.rois, t=t_s)
+        holders = [(m.s, HELD_MESSAGES) for m in self.missions.values()] + [(self.s, ("plan",))]
+        return stamp_published(out, t_s, holders)
 
     def in_force(self) -> list[tuple[str, Any]]:
         """Every boat's plans, route and status, and the fleet plan, as last published."""

@@ -343,7 +343,7 @@ class Mission:
             msgs.append(Roi(roi_id=r.roi_id, lat_deg=float(lat), lon_deg=float(lon),
                             radius_m=r.radius_m, value=r.value, n_sites=r.n_sites))
         self.s.roi_set = RoiSet(boat=self.boat, t=sp.t, rois=msgs, threshold=self.p.threshold,
-                                k=len(rois))
+                                k=len(rois), sites_t=sp.t)
         return [("rois", self.s.roi_set), *self._plan_stage2(sp.t, f"{len(rois)} ROIs")]
 
     # -------------------------------------------------- a fleet's orders
@@ -518,12 +518,44 @@ class Mission:
         return rid
 
     # ------------------------------------------------------- publication
+    def published_at(self, out: list[tuple[str, Any]], t_s: float) -> list[tuple[str, Any]]:
+        """``out`` stamped with its publication time ``t_s`` (mission s).
+
+        A handler stamps what it makes with its input's time; the plan can be
+        published later (a plan charged to mission time, a fit's predictions
+        that came late), and a message's ``t`` is when it was sent. The
+        state's copies are stamped too, so that :meth:`in_force` re-sends
+        exactly what was published.
+        """
+        return stamp_published(out, t_s, [(self.s, HELD_MESSAGES)])
+
     def in_force(self) -> list[tuple[str, Any]]:
         """The plans, route and status last published, as they were (for a new instance to re-send)."""
         s = self.s
         out = [("stage1", s.stage1), ("stage2", s.stage2), ("rois", s.roi_set),
                ("route", s.route), ("status", s.status)]
         return [(name, msg) for name, msg in out if msg is not None]
+
+
+#: The PlannerState fields that hold a published message (:meth:`Mission.in_force`).
+HELD_MESSAGES = ("stage1", "stage2", "roi_set", "route", "status")
+
+
+def stamp_published(out: list[tuple[str, Any]], t_s: float,
+                    holders: list[tuple[Any, tuple[str, ...]]]) -> list[tuple[str, Any]]:
+    """Messages of ``out`` older than ``t_s`` (mission s) re-stamped ``t_s``; each
+    holder's fields (``(state, field names)``) that held one now hold its new copy."""
+    stamped = []
+    for name, msg in out:
+        if msg.t < t_s:
+            new = msgspec.structs.replace(msg, t=t_s)
+            for state, fields in holders:
+                for field in fields:
+                    if getattr(state, field) is msg:
+                        setattr(state, field, new)
+            msg = new
+        stamped.append((name, msg))
+    return stamped
 
 
 def _roi_end_legs(wps_m: np.ndarray, visited: list[int], rois: list[RegionOfInterest]):

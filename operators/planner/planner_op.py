@@ -111,7 +111,8 @@ class MissionOperator(Operator):
             if any(isinstance(msg, StagePlan) for _, msg in out or ()):
                 job.charge()
         if out:
-            self._emit(out)
+            # Stamped when sent, after the job's charge: not with the input's time.
+            self._emit(self.mission.published_at(out, self.now()))
 
     def _emit(self, out) -> None:
         # Save first: the state then holds any new route, so a standby that

@@ -1,3 +1,4 @@
+import msgspec
 import numpy as np
 import pytest
 from shapely.geometry import LineString
@@ -232,3 +233,27 @@ def test_two_instances_planning_at_once_never_share_a_route_id():
     ids_boat = [r.route_id for r in boat.published["route"]]
     assert ids_shore == [1, 3] and ids_boat == [1, 2]  # the boat re-sent route 1 on taking over
     assert shore.published["route"][-1] != boat.published["route"][-1]
+
+
+def test_what_the_planner_sends_is_stamped_when_sent_and_resent_unchanged():
+    # Predictions fitted at t = 100 s reach the planner at t = 500 s (a fit that
+    # came late): the ROIs, the stage-2 plan and route say 500, the ROIs keep 100.
+    a = Harness(Planner, PARAMS, seed=3).start()
+    r1 = a.published["route"][0]
+    a.jump(20.0)
+    a.feed("nav", _nav(a, 20.0, r1.route_id, done=True, mode="hold"))
+    a.feed("battery", Battery(boat="b1", t=20.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
+    sp, _ = _sites(a.op.mission, np.random.default_rng(0))
+    a.jump(500.0)
+    a.feed("sites", msgspec.structs.replace(sp, t=100.0))
+    rois, plan2, r2 = a.published["rois"][-1], a.published["stage2"][-1], a.published["route"][-1]
+    assert (rois.t, rois.sites_t) == (500.0, 100.0)
+    assert plan2.t == 500.0 and r2.t == 500.0 and a.published["status"][-1].t == 500.0
+    # A new instance re-sends exactly what was published (same payloads: stores drop the repeats).
+    b = Harness(Planner, PARAMS, seed=3)
+    b.op.restore(a.states[-1])
+    b.start()
+    assert b.published["rois"] == [rois] and b.published["stage2"] == [plan2]
+    assert b.published["route"] == [r2] and b.published["status"] == a.published["status"][-1:]
+    for h in (a, b):
+        h.stop()

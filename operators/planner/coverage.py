@@ -268,6 +268,45 @@ def plan_coverage(region: BaseGeometry, water: WaterMap, spacing_m: float = 20.0
                         polyline_length_m(wps), skipped)
 
 
+def plan_coverage_within(region: BaseGeometry, water: WaterMap, spacing_m: float,
+                         energy_wh_of, budget_wh: float, direction_deg: float | None = None,
+                         start_m=None, max_tries: int = 8) -> tuple[CoveragePlan, float, float]:
+    """A coverage route whose energy fits a budget, widening the lanes if it must.
+
+    The zig-zag at ``spacing_m`` when its energy is within ``budget_wh``;
+    otherwise the spacing grows by the energy's excess (lane length goes
+    about as 1 / spacing) until the route fits, a single lane is left, or
+    ``max_tries`` plans were tried.
+
+    Parameters
+    ----------
+    region, water, direction_deg, start_m
+        As :func:`plan_coverage`.
+    spacing_m : float
+        The spacing asked for, metres; the narrowest one tried.
+    energy_wh_of : callable
+        Waypoints (n, 2) in metres -> energy of the route, Wh.
+    budget_wh : float
+        Energy the route may use, Wh.
+
+    Returns
+    -------
+    (CoveragePlan, float, float)
+        The plan, its energy (Wh; above ``budget_wh`` only when even the
+        last try did not fit) and the spacing it was planned at (metres).
+    """
+    spacing = float(spacing_m)
+    tries = 0
+    while True:
+        plan = plan_coverage(region, water, spacing, direction_deg, start_m=start_m)
+        energy_wh = float(energy_wh_of(plan.waypoints_m))
+        tries += 1
+        if energy_wh <= budget_wh or plan.n_lanes <= 1 or tries >= max_tries:
+            return plan, energy_wh, spacing
+        # 5 % beyond the estimate, and at least 10 %, so it converges in a few tries.
+        spacing *= min(4.0, max(1.1, 1.05 * energy_wh / max(budget_wh, 1e-9)))
+
+
 def _drop_repeats(wps: np.ndarray, flags: np.ndarray, tol_m: float = 1e-6):
     """Remove zero-length legs (a lane end that is also the next link's start)."""
     if len(wps) < 2:

@@ -37,7 +37,7 @@ from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, Ro
 from operators.geodesy import LocalFrame
 
 from .baseline import plan_lawnmower
-from .coverage import plan_coverage, plan_turning_points
+from .coverage import plan_coverage_within, plan_turning_points
 from .energy import EnergyModel, budget_wh, cumulative_energy_wh
 from .fine import plan_fine_survey
 from .roi import RegionOfInterest, extract_rois
@@ -84,6 +84,11 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     replan_drop_fraction: float = 0.1
     mode: str = "coarse_to_fine"  # or "lawnmower": the baseline (see the module docstring)
     lawnmower_spacing_m: float = 10.0  # about the stage-2 strip spacing (2 r / strips)
+    #: Stage 1 may use this fraction of the energy budget; wider lanes if it would not fit.
+    stage1_budget_fraction: float = 0.5
+    #: At autostart, wait this long (mission s) for a first Battery reading, so
+    #: stage 1 is fitted to the real battery rather than ``assumed_energy_wh``.
+    battery_wait_s: float = 10.0
 
     def __post_init__(self):
         if not self.spacing_m > 0:
@@ -108,6 +113,11 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"mode must be 'coarse_to_fine' or 'lawnmower', got {self.mode!r}")
         if not self.lawnmower_spacing_m > 0:
             raise ValueError(f"lawnmower_spacing_m must be > 0, got {self.lawnmower_spacing_m}")
+        if not 0.0 < self.stage1_budget_fraction <= 1.0:
+            raise ValueError(f"stage1_budget_fraction must be in (0, 1], got "
+                             f"{self.stage1_budget_fraction}")
+        if not self.battery_wait_s >= 0:
+            raise ValueError(f"battery_wait_s must be >= 0 s, got {self.battery_wait_s}")
         if not 0.0 < self.replan_drop_fraction < 1.0:
             raise ValueError("replan_drop_fraction must be in (0, 1)")
         if self.turning_points and len(self.turning_points) < 2:
@@ -165,7 +175,11 @@ class Mission:
     # ------------------------------------------------------------- state
     @property
     def autostart_s(self) -> Optional[float]:
-        return self.p.autostart_s
+        """When to start on its own (None: on "start"); later while no battery reading is known."""
+        at = self.p.autostart_s
+        if at is None or self.s.battery is not None or self.p.mode == "lawnmower":
+            return at  # the lawnmower waits for the battery however long it takes
+        return at + self.p.battery_wait_s
 
     def restore(self, state: PlannerState) -> None:
         self.s = state
@@ -256,25 +270,39 @@ class Mission:
         if self.p.mode == "lawnmower":
             return self._start_lawnmower(t)
         here = self._position_m()
-        if self.p.turning_points:
+        model = self._model()
+
+        def energy_of(wps_m):
+            return cumulative_energy_wh(wps_m, model)[-1]
+
+        reason = ""
+        if self.p.turning_points:  # the user's own route, flown as given
             plan = plan_turning_points(self._local(self.p.turning_points), self.water)
+            energy = float(energy_of(plan.waypoints_m))
         else:
-            plan = plan_coverage(self.region if region is None else region, self.water,
-                                 self.p.spacing_m,
-                                 self.p.direction_deg if direction_deg is None else direction_deg,
-                                 start_m=self.water.nearest_safe(here))
+            allowed = self.p.stage1_budget_fraction * self._budget_wh()
+            plan, energy, spacing = plan_coverage_within(
+                self.region if region is None else region, self.water, self.p.spacing_m,
+                energy_of, allowed,
+                self.p.direction_deg if direction_deg is None else direction_deg,
+                start_m=self.water.nearest_safe(here))
+            if spacing != self.p.spacing_m:
+                reason = (f"lanes {spacing:.0f} m apart, not {self.p.spacing_m:g} m, to fit "
+                          f"{allowed:.1f} Wh ({self.p.stage1_budget_fraction:g} of the budget)")
+                if energy > allowed:
+                    reason += "; still over it"
         wps = self._waypoints(plan.waypoints_m)
         rid = self._new_route_id()
         route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
                       speed_mps=self.p.speed_mps, end="hold")
-        energy = float(cumulative_energy_wh(plan.waypoints_m, self._model())[-1])
         self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
-                                  length_m=plan.length_m, energy_wh=energy)
+                                  length_m=plan.length_m, energy_wh=energy, reason=reason)
         self.s.stage1_route_id = rid
         self.s.route = route
         self.s.stage, self.s.state = 1, "survey"
+        detail = f"{plan.n_lanes} lanes, {plan.length_m:.0f} m, {energy:.1f} Wh"
         return [("stage1", self.s.stage1), ("route", route),
-                self._status(t, f"{plan.n_lanes} lanes, {plan.length_m:.0f} m, {energy:.1f} Wh")]
+                self._status(t, f"{detail}; {reason}" if reason else detail)]
 
     def on_command(self, cmd: MissionCommand) -> list[tuple[str, Any]]:
         if cmd.action == "start":

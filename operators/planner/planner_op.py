@@ -94,6 +94,7 @@ class MissionOperator(Operator):
 
     def on_battery(self, msg: Battery) -> None:
         self._run("battery", self.mission.on_battery, msg)
+        self._maybe_autostart()  # the first reading ends the wait for it (battery_wait_s)
 
     def on_command(self, msg: MissionCommand) -> None:
         self._run("command", self.mission.on_command, msg)

@@ -141,7 +141,16 @@ def test_default_mode_is_coarse_to_fine_and_mode_is_validated():
         PlannerParams(mode="spiral")
     with pytest.raises(ValueError):
         PlannerParams(lawnmower_spacing_m=0.0)
-    # Default behaviour: stage 1 starts without waiting for a battery reading.
+    # Default behaviour: stage 1 waits battery_wait_s for a battery reading, then
+    # starts on the assumed energy; a reading ends the wait at once.
     h = Harness(Planner, {"lake": "demo", "spacing_m": 25.0}).start()
+    h.advance(9.0)
+    assert h.published["route"] == []
+    h.advance(2.0)
     assert h.published["route"][0].end == "hold"
+    h.stop()
+    h = Harness(Planner, {"lake": "demo", "spacing_m": 25.0}).start()
+    h.jump(2.0)
+    h.feed("battery", Battery(boat="b1", t=2.0, voltage_v=25.0, energy_wh=250.0, capacity_wh=250.0))
+    assert [r.end for r in h.published["route"]] == ["hold"]
     h.stop()

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString, Polygon
 
-from operators.planner.coverage import plan_coverage, plan_turning_points
+from operators.planner.coverage import plan_coverage, plan_coverage_within, plan_turning_points
 from operators.planner.water import WaterMap
 
 from .lakes import convex_lake, island_lake, star_lake
@@ -93,3 +93,29 @@ def test_bad_spacing_and_margin():
         plan_coverage(lake, WaterMap(lake, 1.0), 0.0)
     with pytest.raises(ValueError, match="margin"):
         WaterMap(lake, 20.0)
+
+
+@pytest.mark.parametrize("shape", ["convex", "star", "islands"])
+@pytest.mark.parametrize("seed", range(3))
+def test_coverage_within_a_budget_widens_the_lanes_only_as_much_as_it_must(shape, seed):
+    rng = np.random.default_rng(100 + seed)
+    lake = {"convex": convex_lake, "star": star_lake, "islands": island_lake}[shape](rng)
+    water = WaterMap(lake, MARGIN)
+    start = water.nearest_safe(np.asarray(lake.exterior.coords[0]))
+
+    def length_of(wps):  # 1 "Wh" per metre, so the budget is a length
+        return LineString(wps).length
+
+    full = plan_coverage(lake, water, SPACING, start_m=start)
+    # Enough energy: the plan asked for, unchanged.
+    plan, used, spacing = plan_coverage_within(lake, water, SPACING, length_of, full.length_m + 1,
+                                               start_m=start)
+    assert spacing == SPACING and np.array_equal(plan.waypoints_m, full.waypoints_m)
+    # A third of it: wider lanes, within the budget, still in the water, still covering the lake.
+    budget = full.length_m / 3
+    plan, used, spacing = plan_coverage_within(lake, water, SPACING, length_of, budget,
+                                               start_m=start)
+    assert used <= budget and used == pytest.approx(plan.length_m)
+    assert spacing > SPACING
+    assert used > budget / 3  # not widened far beyond what the budget asked
+    assert _check_route(lake, water, plan, spacing) > 0.9

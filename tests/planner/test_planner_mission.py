@@ -8,7 +8,8 @@ from oboat.messages import Battery, MissionCommand, NavState, SitePredictions
 from operators.planner.mission import Mission, PlannerParams
 from operators.planner.planner_op import Planner
 
-PARAMS = {"lake": "demo", "spacing_m": 25.0, "k": 3, "threshold": 0.5}
+# battery_wait_s 0: these missions start at once, on the assumed battery.
+PARAMS = {"lake": "demo", "spacing_m": 25.0, "k": 3, "threshold": 0.5, "battery_wait_s": 0.0}
 
 
 def _nav(h, t, route_id, *, done=False, mode="follow", leg=0, pos=None):
@@ -257,3 +258,20 @@ def test_what_the_planner_sends_is_stamped_when_sent_and_resent_unchanged():
     assert b.published["route"] == [r2] and b.published["status"] == a.published["status"][-1:]
     for h in (a, b):
         h.stop()
+
+
+def test_stage1_is_fitted_to_its_share_of_the_battery():
+    # The big lake at 30 m lanes needs about 1100 Wh; the battery has 250 Wh.
+    params = msgspec.convert({"lake": "big", "spacing_m": 30.0, "energy": {"wh_per_m": 0.03}},
+                             PlannerParams)
+    m = Mission(params, "b1", seed=7)
+    m.on_battery(Battery(boat="b1", t=0.0, voltage_v=25.0, energy_wh=250.0, capacity_wh=250.0))
+    out = dict(m.start(0.0))
+    allowed = 0.5 * (250.0 - 0.2 * 250.0)
+    assert allowed * 0.5 < out["stage1"].energy_wh <= allowed
+    assert "lanes" in out["stage1"].reason and "not 30 m" in out["stage1"].reason
+    assert out["status"].detail.endswith(out["stage1"].reason)
+    # The demo lake fits as asked: no reason, the spacing asked for.
+    m = Mission(msgspec.structs.replace(params, lake="demo"), "b1", seed=7)
+    m.on_battery(Battery(boat="b1", t=0.0, voltage_v=25.0, energy_wh=250.0, capacity_wh=250.0))
+    assert dict(m.start(0.0))["stage1"].reason == ""

@@ -19,6 +19,11 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 EXIT_USAGE = 2
 #: Wall seconds a command waits for a router before it gives up.
 CONNECT_TIMEOUT_S = 3.0
+#: Entry-point group of the commands the concerns add (pyproject.toml): each
+#: ``NAME = "module:function"`` adds the sub-parser of command NAME.
+COMMANDS_GROUP = "oboat.commands"
+#: Entry-point group of the concerns' checks of a dataflow (:func:`check_flow`).
+CHECKS_GROUP = "oboat.checks"
 
 
 class CliError(Exception):
@@ -39,19 +44,28 @@ def _flow(path: str):
 
     try:
         flow = df.load(path)
-        rep = flow.mission.report
-        if rep is not None and rep.lake:
-            # The report runs after the mission: its lake is checked before it.
-            from operators.sim.lake import load_lake
-
-            try:
-                load_lake(rep.lake, flow.mission.seed)
-            except ValueError as exc:
-                raise df.DataflowError(f"{df.where(flow, 'mission', 'report', 'lake')}: {exc}") from None
+        check_flow(flow)
         return flow
     except df.DataflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
+
+
+def check_flow(flow) -> None:
+    """The concerns' own checks of a loaded dataflow (entry points ``oboat.checks``).
+
+    Each is ``check(flow)`` raising :class:`~oboat.dataflow.DataflowError`
+    (e.g. the report's lake, checked before the mission it ends). A check
+    whose module does not load is said on stderr and skipped.
+    """
+    for ep in _plugins(CHECKS_GROUP):
+        try:
+            check = ep.load()
+        except Exception as exc:
+            print(f"warning: dataflow check {ep.name!r} not made: {ep.value} does not load "
+                  f"({type(exc).__name__}: {exc})", file=sys.stderr)
+            continue
+        check(flow)
 
 
 def cmd_check(args) -> int:
@@ -76,7 +90,7 @@ def cmd_check(args) -> int:
     return 0
 
 
-def _sqlite_files(path: Path) -> list[Path]:
+def sqlite_files(path: Path) -> list[Path]:
     """A database file and the ``-wal`` and ``-shm`` files SQLite keeps beside it."""
     return [Path(f"{path}{side}") for side in ("", "-wal", "-shm")]
 
@@ -106,7 +120,7 @@ def set_aside_mission_files(flow, hosts: Optional[list[str]] = None) -> list[tup
             while new.exists():
                 new = path.with_name(f"{path.stem}.{stamp}-{k}{path.suffix}")
                 k += 1
-            for old, to in zip(_sqlite_files(path), _sqlite_files(new)):
+            for old, to in zip(sqlite_files(path), sqlite_files(new)):
                 if old.exists():
                     old.rename(to)
             moved.append((path, new))
@@ -188,9 +202,8 @@ def _report(flow) -> None:
         argv = [rep.store, "--out", rep.out]
         if rep.lake:
             argv += ["--lake", rep.lake, "--lake-seed", str(flow.mission.seed)]
-        from operators.viz.cli import report_main
-
-        report_main(argv)
+        # The report is a concern's command (operators.viz): run by name, not imported.
+        dispatch(["report", *argv])
 
 
 def _session(args):
@@ -371,144 +384,50 @@ def cmd_certs(args) -> int:
     return 0
 
 
-def cmd_export(args) -> int:
-    from operators.recorder.cli import export_main
+def add_passthrough(sub, name: str, main, help: str) -> None:
+    """Add command ``name`` that parses its own options: ``main(argv)`` gets what follows it.
 
-    return export_main(args.rest)
-
-
-def cmd_sweep(args) -> int:
-    from operators.sim.sweep import main as sweep_main
-
-    return sweep_main(args.rest)
-
-
-def cmd_report(args) -> int:
-    from operators.viz.cli import report_main
-
-    return report_main(args.rest)
+    For a concern's command with its own parser (``oboat export``,
+    ``oboat report``, ``oboat sweep``); returns main's exit code.
+    """
+    p = sub.add_parser(name, help=help, add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(fn=lambda args: main(args.rest), passthrough=main)
 
 
-def cmd_replay(args) -> int:
-    """Re-run the planner and habitat model on a recorded mission's sensor streams."""
-    import os
-    import tempfile
+def _plugins(group: str) -> list:
+    from importlib.metadata import entry_points
 
-    from . import dataflow as df, launcher
-    from .mission_watch import MissionWatch
-    from .worker import setup_logging
-    from operators.recorder.store import MissionStore
+    return sorted(entry_points(group=group), key=lambda ep: ep.name)
 
-    setup_logging()
-    src = Path(args.store).resolve()
-    import sqlite3
 
+def _add_plugin(sub, ep) -> None:
+    """Add the command of entry point ``ep``; one that does not load only says so when run."""
     try:
-        st = MissionStore(src, readonly=True)
-        try:
-            info = st.mission() or {}
-            span = st.time_range()
-            simulated = st.count("TruePose") > 0
-        finally:
-            st.close()
-    except FileNotFoundError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except sqlite3.DatabaseError as exc:
-        print(f"error: {src}: not a mission store ({exc})", file=sys.stderr)
-        return 1
-    if span is None:
-        print(f"error: {src} holds no messages", file=sys.stderr)
-        return 1
-    boat = info.get("boat") or "b1"
-    if boat in ("*", "fleet"):
-        print(f"error: {src} is a fleet-wide store; replay needs one boat's", file=sys.stderr)
-        return 1
-    out = Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    db = out / "replay.db"
-    for old in _sqlite_files(db):
-        if old.exists():  # a second replay must not mix with the first one's rows
-            print(f"replacing {old}")
-            old.unlink()
-    try:
-        planner = json.loads(args.planner_with)
-    except json.JSONDecodeError as exc:
-        print(f"error: --planner-with is not JSON: {exc}", file=sys.stderr)
-        return 1
-    if not isinstance(planner, dict):
-        print("error: --planner-with must be a JSON object", file=sys.stderr)
-        return 1
-    if args.lake:
-        planner["lake"] = args.lake
-    if not simulated and not any(planner.get(k) for k in ("lake", "geojson", "area",
-                                                          "turning_points")):
-        # The planner's default lake is the simulator's demo lake: never plan a field
-        # survey there without being told.
-        print(f"error: {src} is not a simulated mission: give the water with --planner-with "
-              "'{\"geojson\": \"lake.geojson\"}' (or an \"area\" of [lat, lon]), or use "
-              "oboat analyze", file=sys.stderr)
-        return 1
-    replay_with = {"store": str(src), "speedup": args.speedup, "boat": boat,
-                   "wait_for_status": True, "lead_wall_s": 3.0}
-    ops = {
-        "replay": {"run": "operators.recorder.replay_op", "on": "shore", "with": replay_with},
-        "planner": {"run": "operators.planner.planner_op", "on": "shore", "with": planner},
-        "habitat": {"run": "operators.habitat.habitat_op", "on": "shore"},
-        "store": {"run": "operators.recorder.recorder_op", "on": "shore",
-                  "with": {"path": str(db), "mission": f"{info.get('name') or src.stem}-replay"}},
-    }
-    timeout = args.timeout if args.timeout is not None else \
-        (span[1] - span[0]) / args.speedup * 1.5 + 300.0
-    flow_doc = {
-        "mission": {"name": f"{info.get('name') or src.stem}-replay", "seed": int(info.get("seed") or 0),
-                    "clock": "sim", "end_when_done": True, "timeout_s": timeout},
-        # The shore host plays the boat, so the mission watch knows whose mission ends.
-        "hosts": {"shore": {"boat": boat, "listen": ["tcp/127.0.0.1:0"]}},
-        "operators": ops,
-    }
-    with tempfile.TemporaryDirectory(prefix="oboat-replay-") as tmp:
-        path = os.path.join(tmp, "replay.yaml")
-        Path(path).write_text(json.dumps(flow_doc, indent=1))  # JSON is YAML
-        try:
-            flow = df.load(path)
-        except df.DataflowError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 1
-        print(f"replaying {src} (mission {info.get('name')!r}, seed {info.get('seed')}, boat {boat}, "
-              f"t {span[0]:.0f}..{span[1]:.0f} s) at {args.speedup:g}x")
-        watch = MissionWatch(flow)
+        ep.load()(sub)
+        if ep.name in sub.choices:
+            return
+        raise LookupError(f"it adds no command {ep.name!r}")
+    except Exception as exc:  # a concern that cannot load loses its command, not the CLI
+        reason = f"{ep.value} does not load ({type(exc).__name__}: {exc})"
 
-        def until(la):
-            done = watch.done(la)
-            watch.progress(la)
-            return done
+    def unavailable(_argv=None):
+        raise CliError(1, f"command {ep.name!r} is unavailable: {reason}")
 
-        try:
-            code = launcher.run(flow, until=until, timeout_s=timeout)
-        finally:
-            watch.close()
-    watch.print_summary()
-    if not db.exists():
-        print(f"error: no store written at {db}", file=sys.stderr)
-        return code or 1
-    st = MissionStore(db, readonly=True)
-    try:
-        latest = {m.name: m for m in st.messages("Metrics")}
-        print(f"new store: {db} ({st.count()} messages)")
-    finally:
-        st.close()
-    if not latest:
-        print("habitat metrics: none recorded")
-    for name, m in sorted(latest.items()):
-        print(f"habitat metrics {name}: " + ", ".join(
-            f"{k} {v:.3f}" for k, v in sorted(m.values.items()) if isinstance(v, float)))
-    return code
+    p = sub.choices.get(ep.name) or sub.add_parser(ep.name, help="(unavailable)", add_help=False)
+    p.set_defaults(fn=unavailable, passthrough=unavailable)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The ``oboat`` parser: the runtime's commands and the concerns' (entry points).
+
+    With ``command`` one of the concerns', only its entry point is loaded;
+    with a runtime command none; otherwise (help, a typo) all of them.
+    ``.commands`` of the result maps each command to its parser.
+    """
     ap = argparse.ArgumentParser(prog="oboat", description="Oboat: survey boat dataflow")
     sub = ap.add_subparsers(dest="cmd", required=True)
+    ap.commands = sub.choices
 
     p = sub.add_parser("run", help="run a dataflow (all hosts, or --host NAME)")
     p.add_argument("dataflow", nargs="?", default="dataflow.yaml")
@@ -559,37 +478,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boat")
     p.add_argument("--connect", action="append")
     p.set_defaults(fn=cmd_migrate)
-    for name, fn, hlp in (("export", cmd_export, "export a mission store to CSV/Parquet"),
-                          ("report", cmd_report, "HTML report of a mission store"),
-                          ("sweep", cmd_sweep, "a grid of lockstep missions: seeds x lakes x "
-                                               "planners x parameters, sweep.csv and sweep.html")):
-        p = sub.add_parser(name, help=hlp, add_help=False)
-        p.add_argument("rest", nargs=argparse.REMAINDER)
-        p.set_defaults(fn=fn)
-
-    p = sub.add_parser("replay", help="re-run planner and habitat model on a recorded mission")
-    p.add_argument("store", help="the recorded mission store (SQLite)")
-    p.add_argument("--speedup", type=float, default=30.0, help="mission s per wall s")
-    p.add_argument("--out", default="out/replay", help="directory of the new store (replay.db)")
-    p.add_argument("--lake", default="", help="simulator lake of the planner (its default: demo)")
-    p.add_argument("--planner-with", default="{}",
-                   help="planner parameters as JSON (the recorded mission's, e.g. its energy model)")
-    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, s")
-    p.set_defaults(fn=cmd_replay)
-
-    from operators.sensors.decode import add_parser as add_decode_parser
-    add_decode_parser(sub)
-
     p = sub.add_parser("certs", help="make a CA and a TLS certificate per host")
     p.add_argument("hosts", nargs="*")
     p.add_argument("--dataflow", help="make one for every host of this dataflow")
     p.add_argument("--out", default="certs")
     p.add_argument("--ip", action="append", help="IP address the certificates name (repeatable)")
     p.set_defaults(fn=cmd_certs)
-    from operators.survey.cli import add_survey_commands  # import, analyze: docs/surveys.md
-
-    add_survey_commands(sub)
+    if command not in sub.choices:
+        plugins = _plugins(COMMANDS_GROUP)
+        for ep in plugins:
+            if command is None or ep.name == command or command not in {e.name for e in plugins}:
+                _add_plugin(sub, ep)
     return ap
+
+
+def dispatch(argv: list[str]) -> int:
+    """Parse ``argv`` (without the program name) and run its command."""
+    ap = build_parser(argv[0] if argv else None)
+    cmd = ap.commands.get(argv[0]) if argv else None
+    own = cmd.get_default("passthrough") if cmd is not None else None
+    if own is not None:
+        return own(argv[1:]) or 0
+    if argv and not argv[0].startswith("-") and cmd is None and not _plugins(COMMANDS_GROUP):
+        raise CliError(EXIT_USAGE, f"no command {argv[0]!r}, and no concern's command is "
+                                   f"installed (no {COMMANDS_GROUP!r} entry points): "
+                                   "reinstall with `pip install -e .`")
+    args = ap.parse_args(argv)
+    return args.fn(args) or 0
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -608,13 +523,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         # Not for the launchers, which must stop their operators first.
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     try:
-        # export/report/sweep take their own options (operators.recorder.cli,
-        # operators.viz.cli, operators.sim.sweep).
-        own = {"export": cmd_export, "report": cmd_report, "sweep": cmd_sweep}
-        if argv and argv[0] in own:
-            return own[argv[0]](argparse.Namespace(rest=argv[1:])) or 0
-        args = build_parser().parse_args(argv)
-        return args.fn(args) or 0
+        return dispatch(argv)
     except CliError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.code

@@ -46,5 +46,12 @@ def export_main(argv: Optional[Sequence[str]] = None) -> int:
     return 0
 
 
+def add_export_command(sub) -> None:
+    """Register ``oboat export`` on the CLI's subparsers (entry point ``oboat.commands``)."""
+    from oboat.cli import add_passthrough
+
+    add_passthrough(sub, "export", export_main, "export a mission store to CSV/Parquet")
+
+
 if __name__ == "__main__":
     sys.exit(export_main())

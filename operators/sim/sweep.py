@@ -330,6 +330,14 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def add_sweep_command(sub) -> None:
+    """Register ``oboat sweep`` on the CLI's subparsers (entry point ``oboat.commands``)."""
+    from oboat.cli import add_passthrough
+
+    add_passthrough(sub, "sweep", main, "a grid of lockstep missions: seeds x lakes x planners "
+                                        "x parameters, sweep.csv and sweep.html")
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     import sys
 

@@ -86,6 +86,12 @@ def cmd_analyze(args) -> int:
 
 def add_survey_commands(sub) -> None:
     """Add ``import`` and ``analyze`` to the ``oboat`` subparsers ``sub``."""
+    add_import_command(sub)
+    add_analyze_command(sub)
+
+
+def add_import_command(sub) -> None:
+    """Register ``oboat import`` on the CLI's subparsers (entry point ``oboat.commands``)."""
     p = sub.add_parser("import", help="survey files (sonde CSV, GPX, NMEA, marks, stations) "
                                       "-> a mission store")
     p.add_argument("files", nargs="+", help="the survey files (kind read from the content)")
@@ -104,6 +110,9 @@ def add_survey_commands(sub) -> None:
     p.add_argument("--append", action="store_true", help="add to an existing store")
     p.set_defaults(fn=cmd_import)
 
+
+def add_analyze_command(sub) -> None:
+    """Register ``oboat analyze`` on the CLI's subparsers (entry point ``oboat.commands``)."""
     p = sub.add_parser("analyze", help="habitat model, validation, maps, ROIs and a stage-2 "
                                        "plan from a mission store")
     p.add_argument("store", help="a mission store (from oboat import or a mission)")

@@ -44,5 +44,29 @@ def report_main(argv: Optional[Sequence[str]] = None) -> int:
     return 0
 
 
+def check_report_lake(flow) -> None:
+    """The report's lake, checked before the mission it ends (entry point ``oboat.checks``).
+
+    Raises :class:`oboat.dataflow.DataflowError` naming where in the dataflow.
+    """
+    rep = flow.mission.report
+    if rep is None or not rep.lake:
+        return
+    from oboat import dataflow as df
+    from operators.sim.lake import load_lake
+
+    try:
+        load_lake(rep.lake, flow.mission.seed)
+    except ValueError as exc:
+        raise df.DataflowError(f"{df.where(flow, 'mission', 'report', 'lake')}: {exc}") from None
+
+
+def add_report_command(sub) -> None:
+    """Register ``oboat report`` on the CLI's subparsers (entry point ``oboat.commands``)."""
+    from oboat.cli import add_passthrough
+
+    add_passthrough(sub, "report", report_main, "HTML report of a mission store")
+
+
 if __name__ == "__main__":
     sys.exit(report_main())

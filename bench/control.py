@@ -36,7 +36,7 @@ from operators.control.los import LosParams  # noqa: E402
 from operators.control.pilot import PilotParams  # noqa: E402
 from operators.control.redundancy import MotionParams  # noqa: E402
 from operators.sim.dynamics import HullParams  # noqa: E402
-from tests.control.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,  # noqa: E402
+from operators.sim.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,  # noqa: E402
                                        min_pass_distance, zigzag_en)
 
 START = (-5.0, -5.0)

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from tests.e2e.missions import netns_available, run_link_cut  # noqa: E402
+from operators.sim.missions import netns_available, run_link_cut  # noqa: E402
 
 
 def _fmt(x, unit="", scale=1.0):

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from tests.e2e.missions import (boat_messages, closest_approach_m,  # noqa: E402
+from operators.sim.missions import (boat_messages, closest_approach_m,  # noqa: E402
                                 run_fleet_with_a_boat_stopped)
 
 

@@ -25,7 +25,7 @@ from operators.habitat.model import HabitatClassifier  # noqa: E402
 from operators.habitat.surface import fit_probability_map  # noqa: E402
 from operators.habitat.detect import detect_fish  # noqa: E402
 from operators.habitat.validate import compare_cv, spatial_blocks  # noqa: E402
-from tests.habitat.synth import (FEATURES, FRAME, Lake, make_echogram, match_detections,  # noqa: E402
+from operators.sim.synthetic_habitat import (FEATURES, FRAME, Lake, make_echogram, match_detections,  # noqa: E402
                                  sample_route, zigzag)
 
 

@@ -2,7 +2,7 @@
 
 Stage 1 is a zig-zag over a 300 x 200 m lake; stage 2 samples four ROIs
 (30 m circles around the stage-1 model's hot sites) densely. Fish are drawn
-from a known logistic truth of four water fields (tests/habitat/synth.py).
+from a known logistic truth of four water fields (operators/sim/synthetic_habitat.py).
 The refined model is fitted on all samples: unweighted (as the mission
 does), with inverse sampling-density weights (each 20 m cell weighs the
 same, ``operators.habitat.validate.density_weights``) and with their square
@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from operators.habitat.model import HabitatClassifier  # noqa: E402
 from operators.habitat.validate import density_weights  # noqa: E402
-from tests.habitat.synth import Lake, sample_route, zigzag  # noqa: E402
+from operators.sim.synthetic_habitat import Lake, sample_route, zigzag  # noqa: E402
 
 NAMES = ["ph", "temp_c", "do_mgl", "turbidity_ntu"]
 

@@ -10,7 +10,7 @@ from oboat.messages import Battery, MissionCommand
 from operators.control.failsafe import Geofence
 from operators.control.pilot import PilotParams
 from operators.control.redundancy import MotionParams
-from tests.control.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,
+from operators.sim.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,
                                        min_pass_distance, zigzag_en)
 
 START = (-5.0, -5.0)

@@ -26,9 +26,8 @@ from oboat.testing import Collector, running, wait_until
 from operators.recorder import catchup
 from operators.recorder.recorder_op import Recorder
 from operators.recorder.store import MissionStore
+from operators.sim.missions import accepted_route_ids, free_ports, routes, write_mission
 from tests.recorder.synth_messages import random_message
-
-from .missions import accepted_route_ids, free_ports, routes, write_mission
 
 #: (operator, host) killed in turn, one every KILL_EVERY_S of mission time:
 #: every operator of the mission. The planner and habitat model are killed

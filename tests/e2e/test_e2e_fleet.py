@@ -16,7 +16,7 @@ from shapely.geometry import Point, Polygon
 from shapely.ops import unary_union
 
 from operators.geodesy import LocalFrame
-from tests.e2e.missions import (boat_messages, closest_approach_m, fleet_plans,
+from operators.sim.missions import (boat_messages, closest_approach_m, fleet_plans,
                                 run_fleet_with_a_boat_stopped)
 
 BOATS = ("b1", "b2", "b3")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from .missions import write_mission
+from operators.sim.missions import write_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 #: What a mission is made of (the issue's list): every stored message on these keys.

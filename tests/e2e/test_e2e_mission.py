@@ -23,7 +23,7 @@ from oboat.testing import Collector, wait_until
 from operators.recorder.store import MissionStore
 from operators.sim.sonar import schools_in_beam
 from operators.sim.world import World, WorldParams
-from tests.e2e.missions import write_mission
+from operators.sim.missions import write_mission
 
 
 pytestmark = pytest.mark.timeout(600)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from .missions import netns_available, run_link_cut
+from operators.sim.missions import netns_available, run_link_cut
 
 #: The standbys take over once the shore's liveliness tokens vanish: one
 #: lease (HostSpec.lease_ms, 2 s) after the link goes silent, plus the time

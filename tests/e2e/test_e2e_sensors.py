@@ -17,7 +17,7 @@ from oboat.messages import Depth, GpsFix, Heading, TruePose, WaterSample
 from oboat.session import open_client
 from oboat.testing import Collector, wait_until
 from operators.sim.world import World, WorldParams
-from tests.e2e.missions import write_mission
+from operators.sim.missions import write_mission
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.e2e.missions import _DEVICES, free_ports
+from operators.sim.missions import _DEVICES, free_ports
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from operators.habitat.detect import DetectParams, FishDetector, detect_fish
-
-from .synth import make_echogram, match_detections
+from operators.sim.synthetic_habitat import make_echogram, match_detections
 
 BIN_M = 0.05
 

@@ -9,8 +9,7 @@ from oboat.messages import GpsFix
 from operators.habitat.labels import (Track, count_events_near, estimate_offset_events,
                                       estimate_offset_signals, label_samples, parse_time_s,
                                       read_marks_csv)
-
-from .synth import FRAME
+from operators.sim.synthetic_habitat import FRAME
 
 
 def brute_labels(ts, te, tol, offset):

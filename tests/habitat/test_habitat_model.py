@@ -15,8 +15,7 @@ from operators.habitat.surface import (fit_probability_map, grid_around, grid_of
                                        interpolate_fields, map_to_arrays)
 from operators.habitat.validate import (classification_metrics, compare_cv, evaluate_heldout,
                                         spatial_blocks, train_one_predict_rest)
-
-from .synth import FEATURES, FRAME, Lake, sample_route, zigzag
+from operators.sim.synthetic_habitat import FEATURES, FRAME, Lake, sample_route, zigzag
 
 TRUE_W = (3.0, -2.0, 4.0, -1.6)
 

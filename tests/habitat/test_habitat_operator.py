@@ -11,8 +11,7 @@ from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, MissionStatus, R
 from operators.habitat.habitat_op import OPERATOR
 from operators.habitat.mission import HabitatParams, State
 from operators.habitat.model import HabitatClassifier
-
-from .synth import FEATURES, FRAME, Lake, sample_route, zigzag
+from operators.sim.synthetic_habitat import FEATURES, FRAME, Lake, sample_route, zigzag
 
 OFFSET_S = 6.3  # sonar clock minus GPS clock
 

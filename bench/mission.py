@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from oboat import dataflow  # noqa: E402
+from oboat.worker import worker_of  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
 from operators.sim.evaluate import MissionResult as Result  # noqa: E402
 from operators.sim.evaluate import evaluate_mission as analyse  # noqa: E402
@@ -105,11 +106,8 @@ def make_flow(src: Path, tag: str, lake: str, seed: int, speedup: float) -> tupl
 
 def _worker_name(cmdline: list[str]):
     """(operator, host) of ``python -m oboat.worker FILE OPERATOR HOST``, else None."""
-    if "oboat.worker" in cmdline:
-        i = cmdline.index("oboat.worker")
-        if len(cmdline) >= i + 4:
-            return cmdline[i + 2], cmdline[i + 3]
-    return None
+    w = worker_of(cmdline)
+    return None if w is None else (w.operator, w.host)
 
 
 def _cpu_s(p: psutil.Process) -> float:

@@ -36,6 +36,8 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from oboat.worker import worker_of  # noqa: E402
+
 ROUTER = "tcp/127.0.0.1:7447"  # the default dataflow's shore router
 
 
@@ -80,11 +82,8 @@ def cpu_by_process(root: psutil.Process) -> collections.Counter:
             argv = p.cmdline()
         except psutil.Error:
             continue
-        if "oboat.worker" in argv:
-            i = argv.index("oboat.worker")
-            name = f"{argv[i + 2]}@{argv[i + 3]}"
-        else:
-            name = "launcher"
+        w = worker_of(argv)
+        name = "launcher" if w is None else f"{w.operator}@{w.host}"
         out[name] += cpu.user + cpu.system
     return out
 

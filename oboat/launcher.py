@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from . import dataflow as df
+from . import worker
 from .worker import CANNOT_START, EXIT_CONFIG
 
 log = logging.getLogger("oboat.launcher")
@@ -134,9 +135,7 @@ class Launcher:
                                      for ep in bound.get(loopback_endpoint(e), [e])]
         src = str(Path(self.flow.source).resolve())
         for op, h in self.pairs:
-            argv = [sys.executable, "-m", "oboat.worker", src, op, h]
-            for ep in connect_override.get(h) or []:
-                argv += ["--connect", ep]
+            argv = worker.command_line(src, op, h, connect_override.get(h) or ())
             sink = not df.operator_class(self.flow, op).outputs
             self.children.append(Child(op, h, argv, self.flow.operators[op].max_restarts, sink=sink))
         for c in self.children:

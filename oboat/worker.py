@@ -14,6 +14,7 @@ import os
 import signal
 import sys
 import threading
+from typing import Optional, Sequence
 
 #: Exit code of a worker that could not start (bad configuration): not restarted,
 #: and the launcher ends the mission (sysexits' EX_CONFIG).
@@ -24,6 +25,8 @@ EXIT_START_CRASHED = 70
 #: What the one line of a worker that cannot start begins with after its label
 #: (the launcher quotes that line as the reason the mission ended).
 CANNOT_START = "cannot start:"
+#: The module a worker process runs (``python -m``), which marks its command line.
+MODULE = "oboat.worker"
 
 
 def _die_with_parent() -> None:
@@ -45,14 +48,40 @@ def setup_logging(prefix: str = "") -> None:
     # Zenoh's own Rust logs are off unless RUST_LOG asks for them.
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="oboat.worker")
+def command_line(dataflow: str, operator: str, host: str,
+                 connect: Sequence[str] = ()) -> list[str]:
+    """The command line the launcher starts the worker of ``operator`` on ``host`` with.
+
+    ``connect``: router endpoints to use instead of the host's own.
+    """
+    argv = [sys.executable, "-m", MODULE, dataflow, operator, host]
+    for ep in connect:
+        argv += ["--connect", ep]
+    return argv
+
+
+def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
+    """The worker's arguments (``dataflow``, ``operator``, ``host``, ``connect``)."""
+    ap = argparse.ArgumentParser(prog=MODULE)
     ap.add_argument("dataflow")
     ap.add_argument("operator")
     ap.add_argument("host")
     ap.add_argument("--connect", action="append", default=None,
                     help="router endpoint(s) to use instead of the host's (set by the launcher)")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def worker_of(cmdline: Sequence[str]) -> Optional[argparse.Namespace]:
+    """The worker's arguments in a process's command line; None if it is not a worker."""
+    cmdline = list(cmdline)
+    if MODULE not in cmdline:
+        return None
+    rest = cmdline[cmdline.index(MODULE) + 1:]
+    return parse_args(rest) if len(rest) >= 3 else None
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
     _die_with_parent()
     setup_logging()
     log = logging.getLogger("oboat.worker")

@@ -23,6 +23,7 @@ from oboat.mission_watch import MissionWatch
 from oboat.messages import GpsFix, Ping, WaterSample
 from oboat.session import router_config
 from oboat.testing import Collector, running, wait_until
+from oboat.worker import worker_of
 from operators.recorder import catchup
 from operators.recorder.recorder_op import Recorder
 from operators.recorder.store import MissionStore
@@ -49,10 +50,10 @@ def worker_pid(operator: str, host: str):
             argv = p.cmdline()
         except psutil.Error:
             continue
-        if "oboat.worker" in argv:
-            i = argv.index("oboat.worker")
-            if argv[i + 2:i + 4] == [operator, host] and p.status() != psutil.STATUS_ZOMBIE:
-                return p.pid
+        w = worker_of(argv)
+        if w is not None and (w.operator, w.host) == (operator, host) \
+                and p.status() != psutil.STATUS_ZOMBIE:
+            return p.pid
     return None
 
 

@@ -92,7 +92,7 @@ def role_main(args) -> None:
     out = Path(args.out)
     if args.role == "recv-runtime":
         node = Node(session, BenchSink, name="sink", boat="b1", host="bench").start()
-        op = node._op
+        op = node.operator
         out.with_suffix(".ready").write_text("1")
         _wait_count(lambda: len(op.seqs), args.n, args.timeout)
         with op.lock:
@@ -118,7 +118,7 @@ def role_main(args) -> None:
         sub.undeclare()
     elif args.role == "send-runtime":
         node = Node(session, BenchSource, name="source", boat="b1", host="bench").start()
-        op = node._op
+        op = node.operator
         time.sleep(0.5)  # let the route to the receiver settle
         _send_loop(lambda seq, f: op.publish("ping", Ping(boat="b1", t=0.0, seq=seq,
                                                           sent_ns=time.monotonic_ns(), data=f)),

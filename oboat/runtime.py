@@ -580,6 +580,11 @@ class Node(Binding):
     def stopping(self) -> bool:
         return self._stop.is_set()
 
+    @property
+    def operator(self) -> Optional[Operator]:
+        """The active operator instance; None on a standby, failed or closed node."""
+        return self._op
+
     def job(self, kind: str):
         return _HoldJob(self, kind)
 

@@ -390,9 +390,8 @@ def add_passthrough(sub, name: str, main, help: str) -> None:
     For a concern's command with its own parser (``oboat export``,
     ``oboat report``, ``oboat sweep``); returns main's exit code.
     """
-    p = sub.add_parser(name, help=help, add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER)
-    p.set_defaults(fn=lambda args: main(args.rest), passthrough=main)
+    # In the parser for --help only: dispatch() hands it the rest before argparse sees it.
+    sub.add_parser(name, help=help, add_help=False).set_defaults(passthrough=main)
 
 
 def _plugins(group: str) -> list:
@@ -411,11 +410,11 @@ def _add_plugin(sub, ep) -> None:
     except Exception as exc:  # a concern that cannot load loses its command, not the CLI
         reason = f"{ep.value} does not load ({type(exc).__name__}: {exc})"
 
-    def unavailable(_argv=None):
+    def unavailable(_argv):
         raise CliError(1, f"command {ep.name!r} is unavailable: {reason}")
 
     p = sub.choices.get(ep.name) or sub.add_parser(ep.name, help="(unavailable)", add_help=False)
-    p.set_defaults(fn=unavailable, passthrough=unavailable)
+    p.set_defaults(passthrough=unavailable)
 
 
 def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
@@ -478,17 +477,17 @@ def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
     p.add_argument("--boat")
     p.add_argument("--connect", action="append")
     p.set_defaults(fn=cmd_migrate)
+
     p = sub.add_parser("certs", help="make a CA and a TLS certificate per host")
     p.add_argument("hosts", nargs="*")
     p.add_argument("--dataflow", help="make one for every host of this dataflow")
     p.add_argument("--out", default="certs")
     p.add_argument("--ip", action="append", help="IP address the certificates name (repeatable)")
     p.set_defaults(fn=cmd_certs)
-    if command not in sub.choices:
+    if command not in sub.choices:  # a runtime command needs no plug-in
         plugins = _plugins(COMMANDS_GROUP)
-        for ep in plugins:
-            if command is None or ep.name == command or command not in {e.name for e in plugins}:
-                _add_plugin(sub, ep)
+        for ep in [ep for ep in plugins if ep.name == command] or plugins:
+            _add_plugin(sub, ep)
     return ap
 
 

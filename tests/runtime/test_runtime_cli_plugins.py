@@ -25,7 +25,8 @@ def test_the_installed_commands_are_the_declared_ones():
 @pytest.mark.parametrize("name, value", sorted(declared(cli.COMMANDS_GROUP).items()))
 def test_each_declared_command_loads_and_adds_itself(name, value):
     ap = cli.build_parser(name)
-    assert ap.commands[name].get_default("fn") is not None
+    cmd = ap.commands[name]
+    assert cmd.get_default("fn") or cmd.get_default("passthrough")
     assert "unavailable" not in ap.format_help()
 
 

@@ -3,6 +3,7 @@
 mission:
   name: demo-lake
   seed: 7
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
   clock: sim
   timeout_s: 1200
   report: {store: out/demo-lake.db, out: out/report, lake: demo}
@@ -19,6 +20,8 @@ operators:
   # sensor rates are those of a low-cost boat (2 Hz GPS, 5 Hz compass, 2 Hz sounder), the
   # ground truth is kept once a second, and the hull is integrated in 0.1 s steps: what
   # lets 2 cores run the mission at 50x and more (docs/benchmarks-mission.md).
+  # battery_wh: a 250 Wh pack instead of the boat file's 100 Wh, so that the survey has
+  # the energy for its second stage (docs/boat.md, "Overrides").
   # The sounder is a Blue Robotics Ping2 (Ping1D binary protocol, 200-bin profiles):
   # fish come from its profiles through the habitat operator's detector.
   world:    {run: operators.sim.world_op, on: shore,

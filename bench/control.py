@@ -35,7 +35,7 @@ from operators.control.failsafe import Geofence  # noqa: E402
 from operators.control.los import LosParams  # noqa: E402
 from operators.control.pilot import PilotParams  # noqa: E402
 from operators.control.redundancy import MotionParams  # noqa: E402
-from operators.sim.dynamics import HullParams  # noqa: E402
+from operators.domain.boat import Boat, default_boat  # noqa: E402
 from tests.control.closed_loop import (ClosedLoop, SimConfig, cross_track_stats,  # noqa: E402
                                        min_pass_distance, zigzag_en)
 
@@ -111,10 +111,10 @@ def _detections(cl):
     return [(t, text) for t, k, text in cl.trace.events if k == "thruster_failure"]
 
 
-def _failure_run(cfg_kw, motion, thruster, fail_t, seed, hull=HullParams()):
+def _failure_run(cfg_kw, motion, thruster, fail_t, seed, hull: Boat | None = None):
     """(delay s or None, right thruster named first, route done) of one failure mid-route."""
     cfg = SimConfig(current_ne_mps=(0.2, 0.0), seed=seed, **cfg_kw)
-    cl = ClosedLoop(params=PilotParams(motion=motion), cfg=cfg, start_en=START, hull=hull)
+    cl = ClosedLoop(params=PilotParams(motion=motion), cfg=cfg, start_en=START, sim_boat=hull)
     cl.pilot.on_route(cl.route(zigzag_en()), 0.0)
 
     def hook(c):
@@ -128,12 +128,12 @@ def _failure_run(cfg_kw, motion, thruster, fail_t, seed, hull=HullParams()):
     return ev[0][0] - fail_t, ev[0][1].startswith(f"thruster {thruster} "), cl.pilot.route_done
 
 
-def _healthy_run(cfg_kw, motion, current_mps, seed, speeds=(1.5,), hull=HullParams()):
+def _healthy_run(cfg_kw, motion, current_mps, seed, speeds=(1.5,), hull: Boat | None = None):
     """(false detections, simulated s, strongest evidence at a loss >= threshold) of a healthy run.
 
     One speed: the zig-zag to its end; several: the route re-sent at each for 25 s."""
     cfg = SimConfig(current_ne_mps=(current_mps, 0.0), seed=seed, **cfg_kw)
-    cl = ClosedLoop(params=PilotParams(motion=motion), cfg=cfg, start_en=START, hull=hull)
+    cl = ClosedLoop(params=PilotParams(motion=motion), cfg=cfg, start_en=START, sim_boat=hull)
     worst = [0.0]
 
     def hook(c):
@@ -178,7 +178,7 @@ def _delay_cells(results) -> tuple[str, str]:
     return cell, found
 
 
-def _healthy_set(cfg_kw, motion, hull=HullParams()):
+def _healthy_set(cfg_kw, motion, hull: Boat | None = None):
     runs = [_healthy_run(cfg_kw, motion, cur, seed, hull=hull)
             for cur in HEALTHY_CURRENTS for seed in HEALTHY_SEEDS]
     runs.append(_healthy_run(cfg_kw, motion, 0.4, 3, speeds=SPEED_STEPS, hull=hull))
@@ -215,7 +215,8 @@ def bench_failures(console: Console) -> None:
         table.add_column(col, justify="right")
     no_esc = {"telemetry_hz": 0.0}
     for name, kw in HULL_ERRORS:
-        hull = msgspec.structs.replace(HullParams(), **kw)
+        base = default_boat()
+        hull = msgspec.structs.replace(base, hull=msgspec.structs.replace(base.hull, **kw))
         delays = []
         for k in (0, 1):
             d, right, _ = _failure_run(no_esc, mp, k, 60.0, 2, hull=hull)

@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from oboat import dataflow  # noqa: E402
+from operators.domain.boat import load_boat  # noqa: E402
 from operators.planner.energy import budget_wh  # noqa: E402
 from operators.planner.fine import plan_fine_survey  # noqa: E402
 from operators.planner.mission import Mission, PlannerParams  # noqa: E402
@@ -58,7 +59,8 @@ def main() -> int:
     seed = int(flow["mission"]["seed"])
     ww = flow["operators"]["world"]["with"]
     world = World(msgspec.convert({**(ww.get("world") or {}), "lake": ww.get("lake", "demo")},
-                                  WorldParams), seed=seed)
+                                  WorldParams), seed=seed,
+                  boat=load_boat(ww.get("boat") or flow["mission"].get("boat")))
     params = msgspec.convert(flow["operators"]["planner"].get("with") or {}, PlannerParams)
     store = MissionStore(Path(args.store), readonly=True)
     try:
@@ -79,7 +81,7 @@ def main() -> int:
     pose = min(poses, key=lambda p: abs(p.t - min(stage2)))
     start_m = np.array(frame.to_local(pose.lat_deg, pose.lon_deg), float)
     # The planner's reserve is a fraction of the battery's capacity.
-    capacity = float(world.params.battery_wh)
+    capacity = float(world.battery("b1")[2])
     budget = budget_wh(pose.energy_wh, params.reserve_fraction, capacity)
 
     def true_p(pts: np.ndarray) -> np.ndarray:

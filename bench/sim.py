@@ -27,7 +27,8 @@ from rich.table import Table
 
 from oboat.harness import Harness
 from oboat.messages import ThrusterCommand
-from operators.sim.dynamics import BoatState, HullParams, step_boat
+from operators.domain.boat import default_boat
+from operators.sim.dynamics import BoatState, step_boat
 from operators.sim.world import World, WorldParams
 from operators.sim.world_op import DEFAULT_PORTS, WorldOp
 
@@ -86,7 +87,7 @@ def manoeuvre_error(dt_s: float, ref_dt_s: float = 0.01, sim_s: float = 120.0):
     Full thrust that switches between two yaw-heavy settings every 10 s, in a
     current and a wind: the worst case for the step, not a survey's straight lanes.
     """
-    hull = HullParams()
+    hull = default_boat()
 
     def run(dt):
         s, t = BoatState(), 0.0

@@ -4,6 +4,7 @@
 mission:
   name: demo-lake-baseline
   seed: 7
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
   clock: sim
   timeout_s: 1200
   report: {store: out/baseline.db, out: out/report-baseline, lake: demo}
@@ -20,6 +21,8 @@ operators:
   # sensor rates are those of a low-cost boat (2 Hz GPS, 5 Hz compass, 2 Hz sounder), the
   # ground truth is kept once a second, and the hull is integrated in 0.1 s steps: what
   # lets 2 cores run the mission at 50x and more (docs/benchmarks-mission.md).
+  # battery_wh: a 250 Wh pack instead of the boat file's 100 Wh, so that the survey has
+  # the energy for its second stage (docs/boat.md, "Overrides").
   world:    {run: operators.sim.world_op, on: shore,
              with: {lake: demo, speedup: 60, echogram: false, gps_period_s: 0.5,
                     heading_period_s: 0.2, sonar_period_s: 0.5, truth_period_s: 1.0,

@@ -6,6 +6,7 @@
 mission:
   name: farm-survey
   seed: 1
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
   clock: utc            # field time: UTC from the computers' clocks (keep them on NTP/GPS time)
   end_when_done: true
   report: {store: out/farm-survey.db, out: out/report}
@@ -31,7 +32,7 @@ operators:
   heading:  {run: operators.sensors.heading,   on: boat-1, with: {port: /dev/oboat-compass, baud: 4800}}
   sonar:    {run: operators.sensors.sonar,     on: boat-1, with: {port: /dev/oboat-sonar, baud: 4800}}
   motors:   {run: operators.sensors.thrusters, on: boat-1,
-             with: {port: /dev/oboat-motors, baud: 115200, n_thrusters: 3, max_thrust_n: 20.0}}
+             with: {port: /dev/oboat-motors, baud: 115200}}
   water:    {run: operators.sensors.water,     on: boat-1,
              with: {ph_url: /dev/oboat-ph, do_url: /dev/oboat-do, ec_url: /dev/oboat-ec,
                     rtd_url: /dev/oboat-rtd, turbidity_url: /dev/oboat-turbidity,

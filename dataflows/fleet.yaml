@@ -17,6 +17,7 @@
 mission:
   name: fleet-lake
   seed: 7
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
   clock: sim
   timeout_s: 1800
   report: {store: out/fleet-lake.db, out: out/fleet-report, lake: demo}

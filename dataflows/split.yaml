@@ -16,6 +16,7 @@
 mission:
   name: lake-survey
   seed: 7
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
   clock: utc
   report: {store: out/lake-survey.db, out: out/report}
 

@@ -287,7 +287,7 @@ def mission_timeout_s(flow: df.Dataflow) -> float:
     limits = []
     for name in flow.operators:
         cls = df.operator_class(flow, name)
-        limit = cls.wall_limit_s(df.operator_params(flow, name, cls))
+        limit = cls.wall_limit_s(df.operator_params(flow, name, cls), flow.mission.context())
         if limit is not None:
             limits.append(limit)
     if not limits:

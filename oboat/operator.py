@@ -284,10 +284,11 @@ class Operator:
         """
 
     @classmethod
-    def wall_limit_s(cls, params: Any) -> Optional[float]:
+    def wall_limit_s(cls, params: Any, mission: MissionContext) -> Optional[float]:
         """The longest wall time (s) the mission can need for this operator, or
         None when it sets no limit (the default). ``oboat run`` derives the
-        mission's default ``timeout_s`` from it (``launcher.mission_timeout_s``)."""
+        mission's default ``timeout_s`` from it (``launcher.mission_timeout_s``);
+        ``mission`` holds the mission's declarations (the boat's battery)."""
         return None
 
     # -------------------------------------------------------------- lifecycle

@@ -27,6 +27,7 @@ import numpy as np
 
 from oboat.messages import (Battery, GpsFix, Heading, MissionCommand, NavState, Route,
                             ThrusterStatus)
+from operators.domain.boat import Boat, thrust_matrix
 from operators.geodesy import LocalFrame
 
 from .allocation import ThrustAllocator, facing_direction
@@ -113,24 +114,23 @@ class Pilot:
     params : PilotParams
     frame : LocalFrame
         Local east/north frame for routes, the geofence and the dock.
-    B : array (3, N)
-        Thrust matrix (``operators.sim.dynamics.thrust_matrix``).
-    t_min_n, t_max_n : float or array (N,)
-        Thrust limits, N.
+    description : Boat
+        The boat description (``operators.domain.boat``): its thrusters give
+        the thrust matrix and limits, its hull the motion test's model.
     boat : str
     fence : Geofence, optional
     dock_en : (east_m, north_m), optional
     """
 
-    def __init__(self, params: PilotParams, frame: LocalFrame, B, t_min_n, t_max_n, *,
+    def __init__(self, params: PilotParams, frame: LocalFrame, description: Boat, *,
                  boat: str = "b1", fence: Optional[Geofence] = None,
                  dock_en: Optional[tuple[float, float]] = None):
         self.params = params
         self.frame = frame
-        self.B = np.asarray(B, dtype=float)
+        self.B = thrust_matrix(description.thrusters)
         n = self.B.shape[1]
-        self.t_min = np.broadcast_to(np.asarray(t_min_n, dtype=float), (n,)).copy()
-        self.t_max = np.broadcast_to(np.asarray(t_max_n, dtype=float), (n,)).copy()
+        self.t_min = np.array([t.min_thrust_n for t in description.thrusters], dtype=float)
+        self.t_max = np.array([t.max_thrust_n for t in description.thrusters], dtype=float)
         self.allocator = ThrustAllocator(self.B, self.t_min, self.t_max)
         if max(params.active_thrusters) >= n:
             raise ValueError(f"active_thrusters {params.active_thrusters} but only {n} thrusters")
@@ -140,7 +140,7 @@ class Pilot:
         self.heading_ctl = HeadingController(params.heading)
         self.speed_ctl = SpeedController(params.speed)
         self.esc = EscFailureDetector(n, params.esc)
-        self.motion = MotionFailureDetector(self.B, params.motion)
+        self.motion = MotionFailureDetector(self.B, params.motion, description.hull)
         self.gps_wd = Watchdog(params.gps_hold_after_s, params.gps_stop_after_s)
         self.heading_wd = Watchdog(params.heading_hold_after_s, params.heading_stop_after_s)
         self.command_wd = Watchdog(params.command_stop_after_s, params.command_stop_after_s)

@@ -14,8 +14,7 @@ Outputs:
                      mode, route, leg, route_done or active thrusters change)
     state/event      Event           (thruster failure, failsafes, refused routes, ...)
 Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
-explicit ``geofence`` [[lat, lon], ...] and ``dock`` [lat, lon]), the thrusters
-(default: the hull's), ``pilot`` (PilotParams: gains, look-ahead, acceptance
+explicit ``geofence`` [[lat, lon], ...] and ``dock`` [lat, lon]), ``pilot`` (PilotParams: gains, look-ahead, acceptance
 radius, watchdogs, low-battery threshold), ``nav_period_s``. The pilot steps at
 every heading message, and on a 10 Hz timer (mission time) when no heading came
 for FALLBACK_STEP_S.
@@ -33,7 +32,7 @@ from oboat.messages import (Battery, Event, GpsFix, Heading, MissionCommand, Nav
                             ThrusterCommand, ThrusterStatus)
 from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
 from operators.geodesy import LocalFrame
-from operators.sim.dynamics import Thruster, default_thrusters, thrust_matrix
+from operators.domain.boat import Boat, BoatError, load_boat
 
 from .failsafe import Geofence
 from .pilot import Pilot, PilotParams
@@ -66,8 +65,6 @@ class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Explicit fence polygon (wins over the lake).
     dock : [lat_deg, lon_deg]
         Dock position (wins over the lake's).
-    thrusters : list of Thruster
-        Hull thrusters; empty = ``operators.sim.dynamics.default_thrusters()``.
     pilot : PilotParams
     nav_period_s : float
         Mission seconds between NavStates. Every operator of the mission
@@ -80,7 +77,6 @@ class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lake_geojson: str = ""
     geofence: list[list[float]] = []
     dock: list[float] = []
-    thrusters: list[Thruster] = []
     pilot: PilotParams = PilotParams()
     nav_period_s: float = 0.5
 
@@ -91,8 +87,6 @@ class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("geofence: at least 3 [lat_deg, lon_deg] points")
         if self.dock and len(self.dock) != 2:
             raise ValueError("dock: [lat_deg, lon_deg]")
-        if self.thrusters and max(self.pilot.active_thrusters) >= len(self.thrusters):
-            raise ValueError("pilot.active_thrusters refers to a thruster that is not listed")
 
 
 def _resolve_water(params: PilotOpParams, seed: int):
@@ -122,6 +116,19 @@ def _resolve_water(params: PilotOpParams, seed: int):
     return frame, fence, dock_en
 
 
+def _load_description(params: PilotOpParams, mission: MissionContext) -> Boat:
+    """The mission's boat (its thrusters and hull), checked against ``pilot.active_thrusters``."""
+    try:
+        boat = load_boat(mission.boat)
+    except BoatError as exc:
+        raise ParamError("mission.boat", str(exc)) from None
+    if max(params.pilot.active_thrusters) >= len(boat.thrusters):
+        raise ParamError("pilot.active_thrusters",
+                         f"{params.pilot.active_thrusters}: boat {boat.name} has "
+                         f"{len(boat.thrusters)} thrusters")
+    return boat
+
+
 class PilotOperator(Operator):
     Params = PilotOpParams
     inputs = {
@@ -145,13 +152,13 @@ class PilotOperator(Operator):
             _resolve_water(params, mission.seed)
         except ValueError as exc:
             raise ParamError(field, str(exc)) from None
+        _load_description(params, mission)
 
     def start(self):
         prm = self.params
-        thrusters = prm.thrusters or default_thrusters()
+        self._description = _load_description(prm, self.mission)
         frame, fence, dock_en = _resolve_water(prm, self.seed)
         self._fence, self._dock_en = fence, dock_en
-        self._thrusters = thrusters
         self.pilot: Optional[Pilot] = None
         if frame is not None:
             self._make_pilot(frame)
@@ -162,10 +169,7 @@ class PilotOperator(Operator):
         self._last_nav_key: Optional[tuple] = None
 
     def _make_pilot(self, frame: LocalFrame) -> None:
-        B = thrust_matrix(self._thrusters)
-        self.pilot = Pilot(self.params.pilot, frame, B,
-                           [t.min_thrust_n for t in self._thrusters],
-                           [t.max_thrust_n for t in self._thrusters],
+        self.pilot = Pilot(self.params.pilot, frame, self._description,
                            boat=self.boat, fence=self._fence, dock_en=self._dock_en)
 
     # ------------------------------------------------------------------ inputs
@@ -252,8 +256,9 @@ class PilotOperator(Operator):
     def stop(self):
         if self.pilot is not None:
             # Leave the thrusters off when the pilot goes away.
+            n = len(self._description.thrusters)
             self.publish("thrust", ThrusterCommand(boat=self.boat, t=self.now(),
-                                                   thrust_n=[0.0] * len(self._thrusters)))
+                                                   thrust_n=[0.0] * n))
 
 
 OPERATOR = PilotOperator

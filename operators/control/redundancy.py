@@ -8,9 +8,9 @@ Two detectors, both with persistence so noise does not trip them:
   timer per thruster rises with faulty samples and falls with healthy ones;
   the thruster is declared failed when it reaches ``persist_s``.
 - :class:`MotionFailureDetector` works without telemetry, from the motion
-  response: a model of the hull (the pilot's: thrust matrix, mass, inertia
-  and damping) turns the measured yaw rate and velocity over ground into
-  the generalised force that acted; the residual against the commanded one
+  response: a model of the hull (the boat description's thrust matrix,
+  mass, inertia and damping, ``operators.domain.boat``) turns the measured
+  yaw rate and velocity over ground into the generalised force that acted; the residual against the commanded one
   is fitted, over a sliding window, by a loss of one thruster's thrust
   from some onset time (and an unknown current). The thruster whose loss
   explains the window best, by a clear margin, and is large enough, is
@@ -29,6 +29,8 @@ from typing import Optional, Sequence
 
 import msgspec
 import numpy as np
+
+from operators.domain.boat import Hull
 
 from .allocation import facing_direction, yaw_range
 
@@ -120,20 +122,10 @@ class EscFailureDetector:
 
 
 class MotionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Motion-response failure test: the pilot's hull model and the decision rule.
+    """Motion-response failure test: the decision rule (the hull model is the boat's).
 
     window_s : float
         Span of the sliding window the fit uses, s.
-    mass_kg : float
-        Mass plus added mass, kg, the same in surge and sway (round hull).
-    yaw_inertia_kgm2 : float
-        Yaw inertia plus added inertia, kg·m².
-    damp_lin_nspm, damp_quad_ns2pm2 : float
-        Damping force ``(lin + quad |v|) v`` on the velocity through the water
-        ``v``, N/(m/s) and N/(m/s)²: the speed feed-forward's surge model,
-        taken as isotropic (round hull).
-    yaw_damp_lin_nms, yaw_damp_quad_nms2 : float
-        Yaw damping moment ``(lin + quad |r|) r``, N·m/(rad/s) and N·m/(rad/s)².
     rate_noise_radps, velocity_noise_mps : float
         Noise of one yaw-rate sample and of one velocity-over-ground
         component, rad/s and m/s: they weight the yaw and force rows.
@@ -158,12 +150,6 @@ class MotionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """
 
     window_s: float = 2.0
-    mass_kg: float = 20.0
-    yaw_inertia_kgm2: float = 1.3
-    damp_lin_nspm: float = 2.0
-    damp_quad_ns2pm2: float = 5.0
-    yaw_damp_lin_nms: float = 2.0
-    yaw_damp_quad_nms2: float = 3.0
     rate_noise_radps: float = 0.01
     velocity_noise_mps: float = 0.05
     loss_threshold: float = 0.7
@@ -175,13 +161,12 @@ class MotionParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     heading_baseline_s: float = 0.2
 
     def __post_init__(self):
-        for name in ("window_s", "mass_kg", "yaw_inertia_kgm2", "rate_noise_radps",
+        for name in ("window_s", "rate_noise_radps",
                      "velocity_noise_mps", "persist_s", "max_gap_s", "max_current_mps",
                      "heading_baseline_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"motion detector: {name} must be > 0, got {getattr(self, name)}")
-        for name in ("damp_lin_nspm", "damp_quad_ns2pm2", "yaw_damp_lin_nms",
-                     "yaw_damp_quad_nms2", "min_evidence", "actuator_lag_s"):
+        for name in ("min_evidence", "actuator_lag_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"motion detector: {name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.loss_threshold <= 1:
@@ -228,13 +213,26 @@ class MotionFailureDetector:
     B : array (3, N)
         Thrust matrix (rows X N, Y N, Nz N·m per newton of thrust).
     params : MotionParams
+    hull : Hull
+        The boat's hull: the model takes its surge mass and damping for both
+        horizontal axes (a round hull: surge and sway alike), and its yaw
+        inertia and damping; added mass and inertia included.
     """
 
-    def __init__(self, B, params: MotionParams):
+    def __init__(self, B, params: MotionParams, hull: Hull):
         self.B = np.asarray(B, dtype=float)
         if self.B.ndim != 2 or self.B.shape[0] != 3 or self.B.shape[1] < 1:
             raise ValueError(f"thrust matrix must be 3 x N, got shape {self.B.shape}")
         self.params = params
+        #: Mass plus added mass, kg; yaw inertia plus added inertia, kg·m².
+        self.mass_kg = hull.mass_kg + hull.added_mass_surge_kg
+        self.yaw_inertia_kgm2 = hull.inertia_kgm2 + hull.added_mass_yaw_kgm2
+        #: Damping ``(lin + quad |v|) v`` on the velocity through the water, and
+        #: ``(lin + quad |r|) r`` in yaw.
+        self.damp_lin_nspm = hull.damp_lin_surge_nspm
+        self.damp_quad_ns2pm2 = hull.damp_quad_surge_ns2pm2
+        self.yaw_damp_lin_nms = hull.damp_lin_yaw_nms
+        self.yaw_damp_quad_nms2 = hull.damp_quad_yaw_nms2
         n = self.B.shape[1]
         self.score_s = np.zeros(n)
         #: Current estimate (east, north) m/s: the point the damping is linearised around.
@@ -331,12 +329,11 @@ class MotionFailureDetector:
     # ------------------------------------------------------------------- fit
     def _damping(self, v):
         """Damping force (m, 2) and its Jacobian (m, 2, 2) at water velocities ``v`` (m, 2)."""
-        p = self.params
         sp = np.hypot(v[:, 0], v[:, 1])
-        k = p.damp_lin_nspm + p.damp_quad_ns2pm2 * sp
+        k = self.damp_lin_nspm + self.damp_quad_ns2pm2 * sp
         f = k[:, None] * v
         outer = v[:, :, None] * v[:, None, :] / np.maximum(sp, 1e-9)[:, None, None]
-        jac = k[:, None, None] * np.eye(2)[None] + p.damp_quad_ns2pm2 * outer
+        jac = k[:, None, None] * np.eye(2)[None] + self.damp_quad_ns2pm2 * outer
         return f, jac
 
     def _system(self):
@@ -351,10 +348,10 @@ class MotionFailureDetector:
             ra = np.array([r[2] for r in self._yaw_rows])
             rb = np.array([r[3] for r in self._yaw_rows])
             iz = np.array([r[4] for r in self._yaw_rows])
-            damp = 0.5 * dt * sum((p.yaw_damp_lin_nms + p.yaw_damp_quad_nms2 * np.abs(r)) * r
+            damp = 0.5 * dt * sum((self.yaw_damp_lin_nms + self.yaw_damp_quad_nms2 * np.abs(r)) * r
                                   for r in (ra, rb))
-            w = 1.0 / (math.sqrt(2.0) * p.yaw_inertia_kgm2 * p.rate_noise_radps)
-            ys.append(w * (p.yaw_inertia_kgm2 * (rb - ra) + damp - iz.sum(axis=1)))
+            w = 1.0 / (math.sqrt(2.0) * self.yaw_inertia_kgm2 * p.rate_noise_radps)
+            ys.append(w * (self.yaw_inertia_kgm2 * (rb - ra) + damp - iz.sum(axis=1)))
             phis.append(-w * iz)
             psis.append(np.zeros((dt.size, 2)))
             ends.append(t_end)
@@ -366,8 +363,8 @@ class MotionFailureDetector:
             iw = np.array([r[4] for r in self._force_rows])  # (m, N, 2)
             fa, ja = self._damping(va - self.current_en)
             fb, jb = self._damping(vb - self.current_en)
-            w = 1.0 / (math.sqrt(2.0) * p.mass_kg * p.velocity_noise_mps)
-            y = p.mass_kg * (vb - va) + 0.5 * dt[:, None] * (fa + fb) - iw.sum(axis=1)
+            w = 1.0 / (math.sqrt(2.0) * self.mass_kg * p.velocity_noise_mps)
+            y = self.mass_kg * (vb - va) + 0.5 * dt[:, None] * (fa + fb) - iw.sum(axis=1)
             ys.append(w * y.reshape(-1))
             phis.append(-w * iw.transpose(0, 2, 1).reshape(-1, n))
             psis.append(w * (0.5 * dt[:, None, None] * (ja + jb)).reshape(-1, 2))

@@ -6,7 +6,10 @@ Outputs: sensor/thrusters (ThrusterStatus) from ``$POESC`` lines, at most every
          sensor/battery (Battery) from ``$POBAT`` lines, at most every battery_period_s
 Parameters: ThrustersParams (port URL or replay file, baud, n_thrusters,
             max_thrust_n: commands are clamped to +-max, status_period_s,
-            battery_period_s: mission seconds)
+            battery_period_s: mission seconds). ``n_thrusters`` and
+            ``max_thrust_n`` default to the mission's boat (``mission.boat``:
+            its thruster count and strongest limit); set them only for a rig
+            that is not the boat (a bench with one motor).
 
 The controller answers every command with one ``$POESC`` per thruster and
 one ``$POBAT`` naming the command; a status is published for the newest batch
@@ -18,9 +21,11 @@ counted (``rejected``); commands while the port is down are counted (``unsent``)
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 from oboat.messages import Battery, ThrusterCommand, ThrusterStatus
-from oboat.operator import Input, Output
+from oboat.operator import Input, MissionContext, Output, ParamError
+from operators.domain.boat import BoatError, load_boat
 
 from .proprietary import BatteryTelemetry, EscTelemetry, build_pothr
 from .stream import NmeaPortOperator, NmeaPortParams
@@ -29,9 +34,9 @@ from .stream import NmeaPortOperator, NmeaPortParams
 class ThrustersParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
     port: str = "socket://127.0.0.1:5604"
     baud: int = 115200
-    # The default round hull: three 20 N thrusters (operators.sim.dynamics).
-    n_thrusters: int = 3
-    max_thrust_n: float = 20.0
+    # None: the mission's boat (operators.domain.boat).
+    n_thrusters: Optional[int] = None
+    max_thrust_n: Optional[float] = None
     battery_period_s: float = 1.0  # mission time between Battery messages
     #: Mission time between ThrusterStatus messages; 0 publishes the answer to every command.
     status_period_s: float = 0.0
@@ -42,10 +47,25 @@ class ThrustersParams(NmeaPortParams, frozen=True, forbid_unknown_fields=True):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be a time >= 0 s, got {v}")
-        if not 1 <= self.n_thrusters <= 16:
+        if self.n_thrusters is not None and not 1 <= self.n_thrusters <= 16:
             raise ValueError(f"n_thrusters must be 1..16, got {self.n_thrusters}")
-        if not (math.isfinite(self.max_thrust_n) and self.max_thrust_n > 0):
+        if self.max_thrust_n is not None and not (math.isfinite(self.max_thrust_n)
+                                                  and self.max_thrust_n > 0):
             raise ValueError(f"max_thrust_n must be > 0, got {self.max_thrust_n}")
+
+
+def _thrusters_of(params: ThrustersParams, mission: MissionContext) -> tuple[int, float]:
+    """(thruster count, clamp N): the parameters, else the mission's boat."""
+    if params.n_thrusters is not None and params.max_thrust_n is not None:
+        return params.n_thrusters, params.max_thrust_n
+    try:
+        boat = load_boat(mission.boat)
+    except BoatError as exc:
+        raise ParamError("mission.boat", str(exc)) from None
+    n = params.n_thrusters if params.n_thrusters is not None else len(boat.thrusters)
+    limit = params.max_thrust_n if params.max_thrust_n is not None else max(
+        max(t.max_thrust_n, -t.min_thrust_n) for t in boat.thrusters)
+    return n, limit
 
 
 class Thrusters(NmeaPortOperator):
@@ -54,8 +74,14 @@ class Thrusters(NmeaPortOperator):
     outputs = {"status": Output("sensor/thrusters", ThrusterStatus),
                "battery": Output("sensor/battery", Battery)}
 
+    @classmethod
+    def check(cls, params: ThrustersParams, mission: MissionContext) -> None:
+        super().check(params, mission)
+        _thrusters_of(params, mission)
+
     def start(self) -> None:
-        n = self.params.n_thrusters
+        self.n_thrusters, self.max_thrust_n = _thrusters_of(self.params, self.mission)
+        n = self.n_thrusters
         self.rpm = [math.nan] * n
         self.current_a = [math.nan] * n
         self.voltage_v = [math.nan] * n
@@ -72,13 +98,13 @@ class Thrusters(NmeaPortOperator):
         super().start()
 
     def on_cmd(self, msg: ThrusterCommand) -> None:
-        p = self.params
-        if len(msg.thrust_n) != p.n_thrusters or not all(math.isfinite(t) for t in msg.thrust_n):
+        n, limit = self.n_thrusters, self.max_thrust_n
+        if len(msg.thrust_n) != n or not all(math.isfinite(t) for t in msg.thrust_n):
             self.rejected += 1
             self.log.warning("dropped thruster command %s (expected %d finite values)",
-                             msg.thrust_n, p.n_thrusters)
+                             msg.thrust_n, n)
             return
-        thrust = [max(-p.max_thrust_n, min(p.max_thrust_n, t)) for t in msg.thrust_n]
+        thrust = [max(-limit, min(limit, t)) for t in msg.thrust_n]
         if self.port is None:
             self.unsent += 1
             return
@@ -93,7 +119,7 @@ class Thrusters(NmeaPortOperator):
 
     def handle(self, rec) -> None:
         if isinstance(rec, EscTelemetry):
-            if rec.index < self.params.n_thrusters:
+            if rec.index < self.n_thrusters:
                 self.rpm[rec.index] = rec.rpm
                 self.current_a[rec.index] = rec.current_a
                 self.voltage_v[rec.index] = rec.voltage_v

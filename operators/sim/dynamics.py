@@ -1,5 +1,9 @@
 """3-DOF dynamics of the round hull with three rim thrusters.
 
+The hull, the thrusters and the power figures come from the boat
+description (``operators.domain.boat``, docs/boat.md); this module is the
+physics only.
+
 Frames and signs
 ----------------
 - World: north/east metres (``LocalFrame``); heading ``psi`` in radians,
@@ -46,129 +50,10 @@ from typing import Iterable, Sequence
 import msgspec
 import numpy as np
 
+from operators.domain.boat import Boat, Thruster, thrust_matrix
+
 #: Air density, kg/m^3 (for wind drag on the freeboard).
 RHO_AIR_KGM3 = 1.225
-
-
-class Thruster(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One thruster: position in the body frame and thrust direction.
-
-    Parameters
-    ----------
-    x_m, y_m : float
-        Position, body frame (x forward, y starboard), metres.
-    angle_deg : float
-        Direction of positive thrust, degrees clockwise from the bow.
-    max_thrust_n, min_thrust_n : float
-        Thrust limits, newtons (reverse is negative and weaker).
-    """
-
-    x_m: float
-    y_m: float
-    angle_deg: float
-    max_thrust_n: float = 20.0
-    min_thrust_n: float = -10.0
-
-    def __post_init__(self):
-        if not (self.min_thrust_n <= 0.0 <= self.max_thrust_n):
-            raise ValueError(
-                f"thrust limits must bracket 0 N, got [{self.min_thrust_n}, {self.max_thrust_n}]"
-            )
-
-
-#: Rim radius of the thruster mounts, metres (hull diameter 0.8 m).
-THRUSTER_RADIUS_M = 0.35
-
-
-def default_thrusters(radius_m: float = THRUSTER_RADIUS_M) -> list[Thruster]:
-    """The three tangential rim thrusters (120 deg symmetry).
-
-    Thruster ``i`` pushes at ``30 + 120 i`` deg body and sits at
-    ``-60 + 120 i`` deg on the rim (90 deg behind its thrust direction), so
-    each gives a moment ``+radius * T``. Pair (0, 1) drives along the bow.
-
-    Parameters
-    ----------
-    radius_m : float
-        Mount radius, metres.
-    """
-    out = []
-    for i in range(3):
-        thrust_deg = 30.0 + 120.0 * i
-        pos = math.radians(thrust_deg - 90.0)
-        out.append(Thruster(x_m=radius_m * math.cos(pos), y_m=radius_m * math.sin(pos),
-                            angle_deg=thrust_deg))
-    return out
-
-
-class HullParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Rigid-body, hydrodynamic and power parameters of the hull.
-
-    Damping is ``lin * u + quad * u * |V|`` in surge (``|V|`` the speed
-    through the water), the same in sway, and ``lin * r + quad * r * |r|`` in
-    yaw. The defaults give about 1.65 m/s with the working pair at ``+/-10 N``
-    (the reverse limit bounds the differential mode); surge and sway are equal
-    because the hull is round, so every pair drives the same.
-
-    Parameters
-    ----------
-    mass_kg, diameter_m, inertia_kgm2 : float
-        Mass, hull diameter, yaw inertia (``0.5 m r^2`` of a disc = 1.2).
-    added_mass_surge_kg, added_mass_sway_kg, added_mass_yaw_kgm2 : float
-        Hydrodynamic added mass/inertia.
-    damp_lin_surge_nspm, damp_quad_surge_ns2pm2 : float
-        Surge damping, N/(m/s) and N/(m/s)^2.
-    damp_lin_sway_nspm, damp_quad_sway_ns2pm2 : float
-        Sway damping.
-    damp_lin_yaw_nms, damp_quad_yaw_nms2 : float
-        Yaw damping, N m/(rad/s) and N m/(rad/s)^2.
-    windage_area_m2, wind_drag_coeff : float
-        Frontal area above water and drag coefficient (same from every side).
-    power_coeff_w_per_n15 : float
-        Electrical power per thruster = ``coeff * |T|^1.5`` W.
-    reverse_power_factor : float
-        Reverse thrust costs this much more power (propellers are less efficient backwards).
-    hotel_load_w : float
-        Electronics, sensors and radio, W.
-    thrusters : list of Thruster
-    """
-
-    mass_kg: float = 15.0
-    diameter_m: float = 0.8
-    inertia_kgm2: float = 1.2
-    added_mass_surge_kg: float = 5.0
-    added_mass_sway_kg: float = 5.0
-    added_mass_yaw_kgm2: float = 0.1
-    damp_lin_surge_nspm: float = 2.0
-    damp_quad_surge_ns2pm2: float = 5.0
-    damp_lin_sway_nspm: float = 2.0
-    damp_quad_sway_ns2pm2: float = 5.0
-    damp_lin_yaw_nms: float = 2.0
-    damp_quad_yaw_nms2: float = 3.0
-    windage_area_m2: float = 0.2
-    wind_drag_coeff: float = 1.0
-    power_coeff_w_per_n15: float = 1.1
-    reverse_power_factor: float = 1.3
-    hotel_load_w: float = 6.0
-    thrusters: list[Thruster] = msgspec.field(default_factory=default_thrusters)
-
-    def __post_init__(self):
-        positive = ("mass_kg", "diameter_m", "inertia_kgm2")
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"HullParams.{name} must be > 0, got {getattr(self, name)}")
-        nonneg = ("added_mass_surge_kg", "added_mass_sway_kg", "added_mass_yaw_kgm2",
-                  "damp_lin_surge_nspm", "damp_quad_surge_ns2pm2", "damp_lin_sway_nspm",
-                  "damp_quad_sway_ns2pm2", "damp_lin_yaw_nms", "damp_quad_yaw_nms2",
-                  "windage_area_m2", "wind_drag_coeff", "power_coeff_w_per_n15",
-                  "hotel_load_w")
-        for name in nonneg:
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"HullParams.{name} must be >= 0, got {getattr(self, name)}")
-        if not self.reverse_power_factor >= 1.0:
-            raise ValueError("HullParams.reverse_power_factor must be >= 1")
-        if not self.thrusters:
-            raise ValueError("HullParams.thrusters must not be empty")
 
 
 class BoatState(msgspec.Struct):
@@ -180,25 +65,6 @@ class BoatState(msgspec.Struct):
     u_mps: float = 0.0
     v_mps: float = 0.0
     r_radps: float = 0.0
-
-
-def thrust_matrix(thrusters: Sequence[Thruster]) -> np.ndarray:
-    """Map thrust per thruster (N) to the body wrench.
-
-    Returns
-    -------
-    ndarray, shape (3, N)
-        Rows: X surge force (N), Y sway force (N, + starboard), Nz yaw moment
-        (N m, + clockwise seen from above).
-    """
-    b = np.empty((3, len(thrusters)))
-    for j, th in enumerate(thrusters):
-        a = math.radians(th.angle_deg)
-        fx, fy = math.cos(a), math.sin(a)
-        b[0, j] = fx
-        b[1, j] = fy
-        b[2, j] = th.x_m * fy - th.y_m * fx
-    return b
 
 
 def pair_direction_deg(thrusters: Sequence[Thruster], pair: tuple[int, int]) -> float:
@@ -226,7 +92,7 @@ def pair_direction_deg(thrusters: Sequence[Thruster], pair: tuple[int, int]) -> 
     return math.degrees(math.atan2(fy, fx)) % 360.0
 
 
-def effective_thrust_n(thrust_n, hull: HullParams,
+def effective_thrust_n(thrust_n, boat: Boat,
                        failed: Iterable[int] = frozenset()) -> np.ndarray:
     """Thrust actually produced: commanded thrust clipped to limits, 0 for failed thrusters.
 
@@ -236,7 +102,7 @@ def effective_thrust_n(thrust_n, hull: HullParams,
     raw = np.asarray(thrust_n, dtype=float).ravel().tolist()
     # Plain floats: a few thrusters, every physics step (numpy's per-call overhead dominated).
     out = []
-    for k, th in enumerate(hull.thrusters):
+    for k, th in enumerate(boat.thrusters):
         x = raw[k] if k < len(raw) else 0.0
         if k in failed or not math.isfinite(x):
             x = 0.0
@@ -244,23 +110,23 @@ def effective_thrust_n(thrust_n, hull: HullParams,
     return np.array(out)
 
 
-def thrust_power_w(thrust_n, hull: HullParams) -> float:
+def thrust_power_w(thrust_n, boat: Boat) -> float:
     """Electrical power drawn for the given (effective) thrust, W, hotel load included.
 
-    ``P = hotel + sum(k * |T|^1.5)``, reverse thrust times ``reverse_power_factor``.
+    ``P = hotel + sum(k * |T|^1.5)``, reverse thrust times ``power.reverse_factor``.
     """
-    k_fwd = hull.power_coeff_w_per_n15
-    k_rev = k_fwd * hull.reverse_power_factor
-    return float(hull.hotel_load_w + sum(
+    k_fwd = boat.power.coeff_w_per_n15
+    k_rev = k_fwd * boat.power.reverse_factor
+    return float(boat.power.hotel_load_w + sum(
         (k_rev if x < 0 else k_fwd) * abs(x) ** 1.5
         for x in np.asarray(thrust_n, dtype=float).ravel().tolist()))
 
 
-def thruster_power_w(thrust_n, hull: HullParams) -> np.ndarray:
+def thruster_power_w(thrust_n, boat: Boat) -> np.ndarray:
     """Electrical power per thruster (no hotel load), W."""
     t = np.asarray(thrust_n, dtype=float).ravel()
-    k = np.where(t < 0, hull.power_coeff_w_per_n15 * hull.reverse_power_factor,
-                 hull.power_coeff_w_per_n15)
+    k = np.where(t < 0, boat.power.coeff_w_per_n15 * boat.power.reverse_factor,
+                 boat.power.coeff_w_per_n15)
     return k * np.abs(t) ** 1.5
 
 
@@ -268,7 +134,7 @@ def _wrap_2pi(a: float) -> float:
     return float(a % (2.0 * math.pi))
 
 
-def step_boat(state: BoatState, thrust_n, hull: HullParams, dt_s: float,
+def step_boat(state: BoatState, thrust_n, boat: Boat, dt_s: float,
               current_ne_mps=(0.0, 0.0), wind_ne_mps=(0.0, 0.0),
               failed: set[int] | frozenset = frozenset()) -> BoatState:
     """Advance one boat by ``dt_s`` seconds (RK4), returning a new state.
@@ -278,7 +144,8 @@ def step_boat(state: BoatState, thrust_n, hull: HullParams, dt_s: float,
     state : BoatState
     thrust_n : array-like
         Commanded thrust per thruster, N (clipped to limits; failed ones give 0).
-    hull : HullParams
+    boat : Boat
+        The hull, thrusters and limits (``operators.domain.boat``).
     dt_s : float
         Time step, s (> 0; accurate and stable up to at least 0.05 s).
     current_ne_mps : (float, float)
@@ -290,8 +157,9 @@ def step_boat(state: BoatState, thrust_n, hull: HullParams, dt_s: float,
     """
     if not (dt_s > 0 and math.isfinite(dt_s)):
         raise ValueError(f"dt_s must be a finite time > 0 s, got {dt_s}")
-    t_eff = effective_thrust_n(thrust_n, hull, failed)
-    tau = [float(x) for x in thrust_matrix(hull.thrusters) @ t_eff]
+    t_eff = effective_thrust_n(thrust_n, boat, failed)
+    tau = [float(x) for x in thrust_matrix(boat.thrusters) @ t_eff]
+    hull = boat.hull
     cn, ce = float(current_ne_mps[0]), float(current_ne_mps[1])
     wn, we = float(wind_ne_mps[0]), float(wind_ne_mps[1])
 

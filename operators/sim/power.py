@@ -12,7 +12,9 @@ from __future__ import annotations
 import msgspec
 import numpy as np
 
-from .dynamics import HullParams, effective_thrust_n, thruster_power_w
+from operators.domain.boat import BatteryPack, Boat
+
+from .dynamics import effective_thrust_n, thruster_power_w
 
 #: Cell open-circuit voltage (V) at these states of charge (LiPo, typical curve).
 _SOC = np.array([0.0, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 1.0])
@@ -20,25 +22,33 @@ _CELL_V = np.array([3.3, 3.5, 3.6, 3.7, 3.78, 3.85, 3.97, 4.06, 4.2])
 
 
 class Battery(msgspec.Struct):
-    """State of the boat's battery pack.
+    """State of the boat's battery pack (its figures: ``BatteryPack`` of the boat description).
 
     Parameters
     ----------
     capacity_wh : float
         Usable energy when full, Wh.
-    energy_wh : float
-        Energy left, Wh (starts full when negative/omitted).
     cells : int
         Cells in series.
     resistance_ohm : float
         Pack internal resistance, ohm.
+    energy_wh : float
+        Energy left, Wh (starts full when negative/omitted).
+    drawn_wh : float
+        Energy drawn so far, Wh.
     """
 
-    capacity_wh: float = 100.0
+    capacity_wh: float
+    cells: int
+    resistance_ohm: float
     energy_wh: float = -1.0
-    cells: int = 4
-    resistance_ohm: float = 0.05
     drawn_wh: float = 0.0
+
+    @classmethod
+    def full(cls, pack: BatteryPack, capacity_wh: float | None = None) -> "Battery":
+        """A full battery of ``pack``; ``capacity_wh`` overrides the pack's capacity."""
+        return cls(capacity_wh=pack.capacity_wh if capacity_wh is None else capacity_wh,
+                   cells=pack.cells, resistance_ohm=pack.resistance_ohm)
 
     def __post_init__(self):
         if not self.capacity_wh > 0:
@@ -100,7 +110,7 @@ class EscModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     idle_current_a: float = 0.05
 
 
-def esc_telemetry(thrust_cmd_n, hull: HullParams, failed, voltage_v: float,
+def esc_telemetry(thrust_cmd_n, boat: Boat, failed, voltage_v: float,
                   esc: EscModel = EscModel()) -> tuple[np.ndarray, np.ndarray]:
     """rpm and current per thruster for a command.
 
@@ -108,7 +118,8 @@ def esc_telemetry(thrust_cmd_n, hull: HullParams, failed, voltage_v: float,
     ----------
     thrust_cmd_n : array-like
         Commanded thrust per thruster, N.
-    hull : HullParams
+    boat : Boat
+        Thrusters, their limits and power figures.
     failed : iterable of int
         Failed thrusters (0 rpm, idle current, whatever the command).
     voltage_v : float
@@ -118,8 +129,8 @@ def esc_telemetry(thrust_cmd_n, hull: HullParams, failed, voltage_v: float,
     -------
     rpm, current_a : ndarray
     """
-    t = effective_thrust_n(thrust_cmd_n, hull, failed)
+    t = effective_thrust_n(thrust_cmd_n, boat, failed)
     rpm = esc.rpm_per_sqrt_n * np.sign(t) * np.sqrt(np.abs(t))
-    p = thruster_power_w(t, hull)
+    p = thruster_power_w(t, boat)
     amps = np.array([current_a(pw, voltage_v) for pw in p]) + esc.idle_current_a
     return rpm, amps

@@ -24,8 +24,9 @@ import numpy as np
 
 from .bathymetry import Bathymetry, BathymetryParams
 from .disturbances import Current, CurrentParams, Wind, WindParams
-from .dynamics import (BoatState, HullParams, effective_thrust_n, ground_velocity_ne,
-                       step_boat, thrust_power_w)
+from operators.domain.boat import Boat, default_boat
+
+from .dynamics import BoatState, effective_thrust_n, ground_velocity_ne, step_boat, thrust_power_w
 from .fields import FieldParams, WaterFields
 from .fish import FishParams, FishSchools, make_truth
 from .gnss import GpsNoise, GpsNoiseParams
@@ -62,12 +63,13 @@ class WorldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Origin (centre) of a named lake, degrees.
     physics_dt_s : float
         Physics step, s (<= 0.05 keeps RK4 accurate).
-    battery_wh : float
-        Battery capacity of each boat, Wh.
+    battery_wh : float or None
+        Battery capacity of each boat, Wh; None: the boat description's. A
+        number is a deliberate override (a bigger pack on the same boat).
     start_utc_s : float
         UTC epoch seconds at mission time 0.
     failures : list of FailureSpec
-    current, wind, hull, gps, sonar : sub-parameters
+    current, wind, gps, sonar : sub-parameters
     fish : FishParams or None
         None scales the truth's grid and hotspot size to the lake.
     field_length_m : float
@@ -78,12 +80,11 @@ class WorldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     origin_lat_deg: float = DEFAULT_ORIGIN_DEG[0]
     origin_lon_deg: float = DEFAULT_ORIGIN_DEG[1]
     physics_dt_s: float = 0.05
-    battery_wh: float = 100.0
+    battery_wh: Optional[float] = None
     start_utc_s: float = DEFAULT_START_UTC_S
     failures: list[FailureSpec] = []
     current: CurrentParams = CurrentParams()
     wind: WindParams = WindParams()
-    hull: HullParams = HullParams()
     gps: GpsNoiseParams = GpsNoiseParams()
     sonar: SonarParams = SonarParams()
     fish: Optional[FishParams] = None
@@ -92,17 +93,13 @@ class WorldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self):
         if not (0 < self.physics_dt_s <= 0.1):
             raise ValueError(f"physics_dt_s must be in (0, 0.1] s, got {self.physics_dt_s}")
-        if not self.battery_wh > 0:
+        if self.battery_wh is not None and not self.battery_wh > 0:
             raise ValueError(f"battery_wh must be > 0, got {self.battery_wh}")
         if self.field_length_m < 0:
             raise ValueError("field_length_m must be >= 0 (0 = automatic)")
         if self.lake not in LAKE_NAMES and not self.lake.endswith((".geojson", ".json")):
             raise ValueError(f"lake must be one of {', '.join(LAKE_NAMES)} or a .geojson path, "
                              f"got {self.lake!r}")
-        n = len(self.hull.thrusters)
-        for f in self.failures:
-            if f.thruster >= n:
-                raise ValueError(f"failure: thruster {f.thruster} does not exist (hull has {n})")
 
 
 class Pose(msgspec.Struct, frozen=True):
@@ -176,12 +173,21 @@ class World:
     seed : int
     boats : iterable of str
         Boat ids; boats start at the dock, side by side, facing the lake.
+    boat : Boat, optional
+        The description of every boat here (hull, thrusters, power, battery);
+        default the shipped boat (``operators.domain.boat.default_boat``).
     """
 
     def __init__(self, params: WorldParams = WorldParams(), seed: int = 0,
-                 boats: Iterable[str] = ("b1",)):
+                 boats: Iterable[str] = ("b1",), boat: Optional[Boat] = None):
         self.params = params
         self.seed = int(seed)
+        self.description = boat if boat is not None else default_boat()
+        n = len(self.description.thrusters)
+        for f in params.failures:
+            if f.thruster >= n:
+                raise ValueError(f"failure: thruster {f.thruster} does not exist "
+                                 f"(boat {self.description.name} has {n})")
         if params.lake in LAKE_NAMES:
             self.lake = make_lake(params.lake, self.seed,
                                   (params.origin_lat_deg, params.origin_lon_deg))
@@ -222,7 +228,8 @@ class World:
         state = BoatState(north_m=float(pos[1]), east_m=float(pos[0]), heading_rad=heading)
         idx = len(self.boats)
         self.boats[boat] = _Boat(
-            state, Battery(capacity_wh=self.params.battery_wh), len(self.params.hull.thrusters),
+            state, Battery.full(self.description.battery, self.params.battery_wh),
+            len(self.description.thrusters),
             GpsNoise(self.params.gps, np.random.default_rng([self.seed, idx, 0x6E55])),
             np.random.default_rng([self.seed, idx, 0x5E45]))
 
@@ -236,12 +243,12 @@ class World:
     def command(self, boat: str, thrust_n) -> None:
         """Set a boat's thrust command (held until the next one, as an ESC holds its PWM)."""
         b = self._boat(boat)
-        b.cmd = effective_thrust_n(thrust_n, self.params.hull)
+        b.cmd = effective_thrust_n(thrust_n, self.description)
 
     def fail_thruster(self, boat: str, thruster: int) -> None:
         """Make a thruster fail now (it gives no thrust, 0 rpm, idle current)."""
         b = self._boat(boat)
-        if not 0 <= thruster < len(self.params.hull.thrusters):
+        if not 0 <= thruster < len(self.description.thrusters):
             raise ValueError(f"no thruster {thruster}")
         b.failed.add(int(thruster))
 
@@ -264,7 +271,7 @@ class World:
             return
         n = max(1, math.ceil(dt_s / self.params.physics_dt_s - 1e-9))
         h = dt_s / n
-        hull = self.params.hull
+        hull = self.description
         for _ in range(n):
             self._apply_failures()
             wind = self.wind.at(self.t_s)
@@ -416,7 +423,7 @@ class World:
         b = self._boat(boat)
         volts = b.battery.voltage_v(b.power_w)
         cmd = b.cmd if not b.battery.empty else np.zeros_like(b.cmd)
-        return esc_telemetry(cmd, self.params.hull, b.failed, volts, self.esc_model)
+        return esc_telemetry(cmd, self.description, b.failed, volts, self.esc_model)
 
     def command_held(self, boat: str) -> np.ndarray:
         return self._boat(boat).cmd.copy()

@@ -18,7 +18,14 @@ Outputs:
     ``sim/clock`` (ClockTick, ~20 Hz wall): the mission clock every operator follows.
     ``sim/truth`` (TruePose, every ``truth_period_s`` of mission time, one per boat;
     ``msg.boat`` says which): ground truth for tests and viz, never for the pilot.
-Parameters: WorldOpParams (world, speedup, boats, device ports, rates).
+Parameters: WorldOpParams (world, speedup, boats, device ports, rates, and
+``boat``: a boat description for the simulator only, unlike the mission's).
+
+The simulated hull, thrusters and battery are the mission's boat
+(``mission.boat``, docs/boat.md), the pilot's too. ``boat:`` gives the
+simulator a different one, deliberately (a heavier hull, weaker thrusters:
+how robust is the pilot to a boat unlike its model?); the mismatch is
+logged at start.
 
 Emulated devices (``operators.sim.devices`` behind ``serial_server``), one
 set per boat on 127.0.0.1 (port 0 = ephemeral, -1 = off; boat ``k`` of a
@@ -49,6 +56,7 @@ import msgspec
 
 from oboat import messages as m
 from oboat.operator import Input, MissionContext, Operator, Output
+from operators.domain.boat import Boat, BoatError, load_boat
 
 from . import devices
 from .serial_server import SerialServer
@@ -102,6 +110,10 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Send a $POECH echogram with every sonar ping.
     tick_period_wall_s : float
         Wall period of ClockTick messages.
+    boat : str
+        "" (the default): the simulated boat is the mission's (``mission.boat``).
+        A boat file (looked up like ``mission.boat``): the simulator runs it
+        instead, while the pilot keeps the mission's: a deliberate mismatch.
     """
 
     world: WorldParams = WorldParams()
@@ -118,6 +130,7 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     echogram: bool = True
     tick_period_wall_s: float = 0.05
     sonar_device: str = "nmea"  # "nmea" (DBT/DPT/MTW/$POFSH/$POECH) or "ping2" (Ping1D binary)
+    boat: str = ""
 
     def __post_init__(self):
         if not (0 < self.speedup <= 1000 and math.isfinite(self.speedup)):
@@ -168,18 +181,47 @@ class WorldOp(Operator):
             load_lake(name, mission.seed, (params.world.origin_lat_deg, params.world.origin_lon_deg))
         except ValueError as exc:
             raise ParamError(field, str(exc)) from None
+        cls._simulated_boat(params, mission)
+
+    @staticmethod
+    def _simulated_boat(params: WorldOpParams, mission: MissionContext) -> Boat:
+        """The boat the simulator runs: ``boat`` if given, else the mission's."""
+        from oboat.operator import ParamError
+
+        field, path = ("boat", params.boat) if params.boat else ("mission.boat", mission.boat)
+        try:
+            boat = load_boat(path)
+        except BoatError as exc:
+            raise ParamError(field, str(exc)) from None
+        n = len(boat.thrusters)
+        for k, f in enumerate(params.world.failures):
+            if f.thruster >= n:
+                raise ParamError(f"world.failures.{k}.thruster",
+                                 f"thruster {f.thruster} does not exist (boat {boat.name} has {n})")
+        return boat
 
     @classmethod
-    def wall_limit_s(cls, params: WorldOpParams) -> float:
+    def wall_limit_s(cls, params: WorldOpParams, mission: MissionContext) -> float:
         # No mission outlasts the battery: drained by the hotel load alone, at the speedup.
-        wp = params.world
-        return wp.battery_wh * 3600.0 / max(wp.hull.hotel_load_w, 1.0) / params.speedup
+        boat = cls._simulated_boat(params, mission)
+        capacity_wh = params.world.battery_wh
+        if capacity_wh is None:
+            capacity_wh = boat.battery.capacity_wh
+        return capacity_wh * 3600.0 / max(boat.power.hotel_load_w, 1.0) / params.speedup
 
     def start(self) -> None:
         p = self.params
         wp = msgspec.structs.replace(p.world, lake=p.lake) if p.lake else p.world
         self.boats = list(p.boats) or [self.boat]
-        self.world = World(wp, self.seed, self.boats)
+        sim_boat = self._simulated_boat(p, self.mission)
+        if p.boat:
+            self.log.warning("world: simulating boat %s from %s, not the mission's %s: a "
+                             "deliberate mismatch (the pilot keeps the mission's boat)",
+                             sim_boat.name, p.boat, load_boat(self.mission.boat).name)
+        if wp.battery_wh is not None:
+            self.log.info("world: battery %.0f Wh (world.battery_wh), the boat file says %.0f Wh",
+                          wp.battery_wh, sim_boat.battery.capacity_wh)
+        self.world = World(wp, self.seed, self.boats, boat=sim_boat)
         self.lag_events = 0
         self._holds: dict[str, float] = {}  # holder -> wall deadline (monotonic)
         self._wake = threading.Event()
@@ -249,7 +291,7 @@ class WorldOp(Operator):
             return [(float(r), float(a), volts) for r, a in zip(rpm, amps)]
 
         motor = devices.MotorControllerEmulator(
-            len(world.params.hull.thrusters), lambda thrust: world.command(boat, thrust),
+            len(world.description.thrusters), lambda thrust: world.command(boat, thrust),
             read_esc, lambda: world.battery(boat))
         serve("motor", locked(motor.handle))
         self.device_urls[boat] = urls
@@ -381,7 +423,7 @@ class WorldOp(Operator):
     def on_thrusters(self, msg: m.ThrusterCommand) -> None:
         if msg.boat not in self.world.boats:
             return
-        n = len(self.world.params.hull.thrusters)
+        n = len(self.world.description.thrusters)
         if len(msg.thrust_n) != n:
             self._reject("cmd/thrusters", f"{len(msg.thrust_n)} thrusts for {n} thrusters")
             return

@@ -23,8 +23,8 @@ from oboat.messages import GpsFix, Heading, Route, ThrusterStatus, Waypoint
 from operators.control.failsafe import Geofence
 from operators.control.pilot import Pilot, PilotParams
 from operators.geodesy import LocalFrame
-from operators.sim.dynamics import (BoatState, HullParams, ground_velocity_ne, step_boat,
-                                    thrust_matrix)
+from operators.domain.boat import Boat, default_boat
+from operators.sim.dynamics import BoatState, ground_velocity_ne, step_boat
 from operators.sim.power import esc_telemetry
 
 ORIGIN = (59.91, 10.75)
@@ -62,25 +62,28 @@ class Trace:
 
 
 class ClosedLoop:
-    """A pilot driving the simulated hull."""
+    """A pilot driving the simulated hull.
+
+    ``boat`` is the boat description the pilot is given (default the
+    shipped boat); ``sim_boat`` the one simulated (default the same): a
+    different one tests the pilot on a boat unlike its model.
+    """
 
     def __init__(self, params: PilotParams = PilotParams(), cfg: SimConfig = SimConfig(),
                  start_en=(0.0, 0.0), start_heading_rad: float = 0.0,
-                 fence: Optional[Geofence] = None, dock_en=None, hull: HullParams = HullParams()):
+                 fence: Optional[Geofence] = None, dock_en=None,
+                 boat: Optional[Boat] = None, sim_boat: Optional[Boat] = None):
         self.cfg = cfg
-        self.hull = hull
+        boat = boat if boat is not None else default_boat()
+        self.hull = sim_boat if sim_boat is not None else boat
         self.frame = LocalFrame(*ORIGIN)
-        B = thrust_matrix(hull.thrusters)
-        self.pilot = Pilot(params, self.frame, B,
-                           [t.min_thrust_n for t in hull.thrusters],
-                           [t.max_thrust_n for t in hull.thrusters],
-                           fence=fence, dock_en=dock_en)
+        self.pilot = Pilot(params, self.frame, boat, fence=fence, dock_en=dock_en)
         self.state = BoatState(east_m=start_en[0], north_m=start_en[1],
                                heading_rad=start_heading_rad)
         self.rng = np.random.default_rng(cfg.seed)
         self.t = 0.0
         self.failed: set[int] = set()
-        self.thrust = np.zeros(len(hull.thrusters))
+        self.thrust = np.zeros(len(self.hull.thrusters))
         self._sent: deque = deque()  # (t, command) not yet at the thrusters
         self._applied = self.thrust
         self.trace = Trace()

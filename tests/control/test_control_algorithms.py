@@ -12,10 +12,11 @@ from operators.control.los import LosGuidance, LosParams
 from operators.control.pid import HeadingController, HeadingGains, SpeedController, SpeedGains, wrap_pi
 from operators.control.redundancy import (EscFailureDetector, EscParams, MotionFailureDetector,
                                           MotionParams, choose_active_set)
-from operators.sim.dynamics import (BoatState, HullParams, default_thrusters, ground_velocity_ne,
-                                    pair_direction_deg, step_boat, thrust_matrix)
+from operators.domain.boat import default_boat, thrust_matrix
+from operators.sim.dynamics import BoatState, ground_velocity_ne, pair_direction_deg, step_boat
 
-B3 = thrust_matrix(default_thrusters())
+BOAT = default_boat()
+B3 = thrust_matrix(BOAT.thrusters)
 
 
 def random_config(rng, n):
@@ -142,7 +143,7 @@ def test_allocation_failed_columns_get_zero_and_bad_input_raises():
 @pytest.mark.parametrize("pair", [(0, 1), (1, 2), (0, 2)])
 def test_facing_direction_matches_dynamics_pair_direction(pair):
     ang, force = facing_direction(B3, -10, 20, pair, prefer_rad=0.0)
-    ref = pair_direction_deg(default_thrusters(), pair)
+    ref = pair_direction_deg(BOAT.thrusters, pair)
     d = math.degrees(ang) % 360
     # The pair pushes equally both ways (reverse-limited): either sense is valid.
     assert abs(math.remainder(d - ref, 180.0)) < 1e-6
@@ -276,8 +277,8 @@ def motion_open_loop(fail=None, fail_t=10.0, current_ne=(0.3, 0.2), duration_s=2
     Returns the detector, (t, thruster) of the first failure declared (or None)
     and the current estimates (t, east, north) after each update."""
     rng = np.random.default_rng(seed)
-    hull = HullParams()
-    det = MotionFailureDetector(B3, params)
+    hull = BOAT
+    det = MotionFailureDetector(B3, params, BOAT.hull)
     state = BoatState()
     dt = 0.05
     currents = []

@@ -2,15 +2,17 @@
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
-from operators.sim.dynamics import (BoatState, HullParams, Thruster, default_thrusters,
-                                    effective_thrust_n, ground_velocity_ne, pair_direction_deg,
-                                    step_boat, thrust_matrix, thrust_power_w)
+from operators.domain.boat import Hull, Thruster, default_boat, thrust_matrix
+from operators.sim.dynamics import (BoatState, effective_thrust_n, ground_velocity_ne,
+                                    pair_direction_deg, step_boat, thrust_power_w)
 from operators.sim.power import Battery, esc_telemetry
 
-HULL = HullParams()
+HULL = default_boat()
+PACK = HULL.battery
 
 
 def run(thrust, t_s, dt=0.05, state=None, **kw):
@@ -21,20 +23,20 @@ def run(thrust, t_s, dt=0.05, state=None, **kw):
 
 
 def test_thrusters_have_120_degree_symmetry_and_pair_directions():
-    th = default_thrusters()
+    th = HULL.thrusters
     assert len(th) == 3
     for a, b in zip(th, th[1:] + th[:1]):
         assert math.isclose((b.angle_deg - a.angle_deg) % 360.0, 120.0)
         ang = math.atan2(b.y_m, b.x_m) - math.atan2(a.y_m, a.x_m)
         assert math.isclose(ang % (2 * math.pi), math.radians(120.0), abs_tol=1e-12)
-        assert math.isclose(math.hypot(a.x_m, a.y_m), HULL.diameter_m / 2 - 0.05)
+        assert math.isclose(math.hypot(a.x_m, a.y_m), HULL.hull.diameter_m / 2 - 0.05)
     assert math.isclose(pair_direction_deg(th, (0, 1)), 0.0, abs_tol=1e-9)
     assert math.isclose(pair_direction_deg(th, (1, 2)), 120.0, abs_tol=1e-9)
     assert math.isclose(pair_direction_deg(th, (2, 0)), 240.0, abs_tol=1e-9)
 
 
 def test_thrust_matrix_rows_and_signs():
-    b = thrust_matrix(default_thrusters())
+    b = thrust_matrix(HULL.thrusters)
     assert b.shape == (3, 3)
     # Opposite thrusts on the working pair: pure surge along the bow.
     x, y, nz = b @ np.array([10.0, -10.0, 0.0])
@@ -43,7 +45,8 @@ def test_thrust_matrix_rows_and_signs():
     x, y, nz = b @ np.array([5.0, 5.0, 0.0])
     assert abs(x) < 1e-9 and nz > 0
     # A thruster at +y (starboard) pushing forward turns the boat to port.
-    single = thrust_matrix([Thruster(x_m=0.0, y_m=0.3, angle_deg=0.0)])
+    single = thrust_matrix([Thruster(x_m=0.0, y_m=0.3, angle_deg=0.0, max_thrust_n=20.0,
+                                     min_thrust_n=-10.0)])
     assert np.allclose(single[:, 0], [1.0, 0.0, -0.3])
 
 
@@ -128,14 +131,14 @@ def test_wind_pushes_the_boat_downwind():
 
 
 def test_power_grows_with_thrust_and_hotel_load_at_rest():
-    assert thrust_power_w([0, 0, 0], HULL) == HULL.hotel_load_w
+    assert thrust_power_w([0, 0, 0], HULL) == HULL.power.hotel_load_w
     p = [thrust_power_w([t, -t, 0], HULL) for t in (2.0, 5.0, 10.0)]
     assert p[0] < p[1] < p[2]
     assert thrust_power_w([10, 0, 0], HULL) < thrust_power_w([-10, 0, 0], HULL)
 
 
 def test_battery_energy_decreases_with_thrust_and_voltage_with_charge():
-    hard, soft = Battery(), Battery()
+    hard, soft = Battery.full(PACK), Battery.full(PACK)
     for _ in range(600):
         hard.drain(thrust_power_w([10, -10, 0], HULL), 1.0)
         soft.drain(thrust_power_w([2, -2, 0], HULL), 1.0)
@@ -143,10 +146,10 @@ def test_battery_energy_decreases_with_thrust_and_voltage_with_charge():
     assert math.isclose(hard.energy_wh + hard.drawn_wh, 100.0)
     assert hard.open_circuit_v() < soft.open_circuit_v() <= 16.8
     assert hard.voltage_v(200.0) < hard.voltage_v(0.0)
-    empty = Battery(capacity_wh=1.0)
+    empty = Battery.full(PACK, capacity_wh=1.0)
     assert empty.drain(1e6, 1.0) == 1.0 and empty.empty and empty.drain(10.0, 1.0) == 0.0
     with pytest.raises(ValueError, match="capacity_wh"):
-        Battery(capacity_wh=0.0)
+        Battery.full(PACK, capacity_wh=0.0)
 
 
 def test_esc_telemetry_of_failed_thruster_is_zero_rpm_idle_current():
@@ -159,10 +162,11 @@ def test_esc_telemetry_of_failed_thruster_is_zero_rpm_idle_current():
 
 def test_bad_parameters_rejected():
     with pytest.raises(ValueError, match="mass_kg"):
-        HullParams(mass_kg=0.0)
-    with pytest.raises(ValueError, match="bracket"):
-        Thruster(x_m=0, y_m=0, angle_deg=0, min_thrust_n=1.0)
+        msgspec.convert({**msgspec.to_builtins(HULL.hull), "mass_kg": 0.0}, Hull)
+    with pytest.raises(ValueError, match="min_thrust_n"):
+        Thruster(x_m=0, y_m=0, angle_deg=0, max_thrust_n=20.0, min_thrust_n=1.0)
     with pytest.raises(ValueError, match="dt_s"):
         step_boat(BoatState(), [0, 0, 0], HULL, 0.0)
     with pytest.raises(ValueError, match="no yaw moment"):
-        pair_direction_deg([Thruster(x_m=1, y_m=0, angle_deg=0)] * 2, (0, 1))
+        pair_direction_deg([Thruster(x_m=1, y_m=0, angle_deg=0, max_thrust_n=20.0,
+                                     min_thrust_n=-10.0)] * 2, (0, 1))

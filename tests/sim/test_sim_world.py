@@ -76,7 +76,7 @@ def test_failure_by_command_and_bad_failure_specs():
     with pytest.raises(ValueError, match="no thruster 7"):
         w.fail_thruster("b1", 7)
     with pytest.raises(ValueError, match="does not exist"):
-        WorldParams(failures=[FailureSpec(thruster=5, t_s=1.0)])
+        World(WorldParams(lake="small", failures=[FailureSpec(thruster=5, t_s=1.0)]), seed=4)
     with pytest.raises(ValueError, match="lake must be one of"):
         WorldParams(lake="atlantis")
 
@@ -87,7 +87,8 @@ def test_energy_drains_with_thrust_and_battery_voltage_follows():
     busy.step(60.0, {"b1": [10.0, -10.0, 0.0]})
     e_idle, e_busy = idle.battery("b1")[1], busy.battery("b1")[1]
     assert e_busy < e_idle < 100.0
-    assert math.isclose(100.0 - e_idle, idle.params.hull.hotel_load_w * 60 / 3600, rel_tol=1e-6)
+    hotel_w = idle.description.power.hotel_load_w
+    assert math.isclose(100.0 - e_idle, hotel_w * 60 / 3600, rel_tol=1e-6)
     assert busy.battery("b1")[0] < idle.battery("b1")[0]
 
 

@@ -1,6 +1,6 @@
 """Thrust allocation: generalised force [X, Y, Nz] -> thrust per thruster.
 
-Conventions (shared with ``operators.sim.dynamics.thrust_matrix``): the
+Conventions (shared with ``operators.domain.boat.thrust_matrix``): the
 thrust matrix ``B`` is 3 x N with rows X (surge, body +x, N), Y (sway, body
 +y starboard, N) and Nz (yaw moment, N·m, + clockwise seen from above); a
 thrust vector ``t`` (N,) in newtons makes the generalised force ``B @ t``.

@@ -13,6 +13,8 @@ Outputs:
     state/nav        NavState        (every ``nav_period_s``, and at once when the
                      mode, route, leg, route_done or active thrusters change)
     state/event      Event           (thruster failure, failsafes, refused routes, ...)
+The boat: the mission's description (``mission.boat``, docs/boat.md) gives the
+thrusters (thrust matrix, limits) and the motion test's hull model.
 Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
 explicit ``geofence`` [[lat, lon], ...] and ``dock`` [lat, lon]), ``pilot`` (PilotParams: gains, look-ahead, acceptance
 radius, watchdogs, low-battery threshold), ``nav_period_s``. The pilot steps at

@@ -275,6 +275,21 @@ def parse_latlon(value: str, hemi: str, is_lat: bool) -> Optional[float]:
     return -out if hemi in ("S", "W") else out
 
 
+def format_latlon(value_deg: Optional[float], is_lat: bool) -> tuple[str, str]:
+    """Signed degrees -> (``ddmm.mmmmmmm`` or ``dddmm.mmmmmmm``, hemisphere);
+    None -> ``("", "")``. The inverse of :func:`parse_latlon`."""
+    if value_deg is None:
+        return "", ""
+    a = abs(value_deg)
+    deg = int(a)
+    minutes = round((a - deg) * 60.0, 7)
+    if minutes >= 60.0:  # rounding carried into the next degree
+        deg, minutes = deg + 1, 0.0
+    positive, negative = ("N", "S") if is_lat else ("E", "W")
+    width = 2 if is_lat else 3
+    return f"{deg:0{width}d}{minutes:010.7f}", positive if value_deg >= 0 else negative
+
+
 def _signed(value: Optional[float], hemi: str, neg: str) -> Optional[float]:
     if value is None:
         return None

@@ -29,7 +29,7 @@ from typing import Callable, Optional, Sequence
 from operators.sensors.modbus import (
     READ_FUNCTIONS, check_crc, with_crc,
 )
-from operators.sensors.nmea import NmeaFramer, nmea_checksum
+from operators.sensors.nmea import NmeaFramer, format_latlon, nmea_checksum
 
 KNOT_MPS = 1852.0 / 3600.0
 
@@ -70,39 +70,17 @@ def format_date(utc_s: Optional[float]) -> str:
     return f"{d.day:02d}{d.month:02d}{d.year % 100:02d}"
 
 
-def format_lat(lat_deg: Optional[float]) -> tuple[str, str]:
-    if lat_deg is None:
-        return "", ""
-    a = abs(lat_deg)
-    deg = int(a)
-    minutes = round((a - deg) * 60.0, 7)
-    if minutes >= 60.0:
-        deg, minutes = deg + 1, 0.0
-    return f"{deg:02d}{minutes:010.7f}", "N" if lat_deg >= 0 else "S"
-
-
-def format_lon(lon_deg: Optional[float]) -> tuple[str, str]:
-    if lon_deg is None:
-        return "", ""
-    a = abs(lon_deg)
-    deg = int(a)
-    minutes = round((a - deg) * 60.0, 7)
-    if minutes >= 60.0:
-        deg, minutes = deg + 1, 0.0
-    return f"{deg:03d}{minutes:010.7f}", "E" if lon_deg >= 0 else "W"
-
-
 def gga(utc_s, lat_deg, lon_deg, fix_quality=1, sats=10, hdop=0.9, alt_m=0.0, talker="GP") -> bytes:
-    lat, ns = format_lat(lat_deg if fix_quality else None)
-    lon, ew = format_lon(lon_deg if fix_quality else None)
+    lat, ns = format_latlon(lat_deg if fix_quality else None, True)
+    lon, ew = format_latlon(lon_deg if fix_quality else None, False)
     return nmea_sentence(
         f"{talker}GGA,{format_tod(utc_s)},{lat},{ns},{lon},{ew},{int(fix_quality)},"
         f"{int(sats):02d},{_num(hdop, '.2f')},{_num(alt_m if fix_quality else None, '.2f')},M,,M,,")
 
 
 def rmc(utc_s, lat_deg, lon_deg, speed_mps, course_deg, valid=True, talker="GP") -> bytes:
-    lat, ns = format_lat(lat_deg if valid else None)
-    lon, ew = format_lon(lon_deg if valid else None)
+    lat, ns = format_latlon(lat_deg if valid else None, True)
+    lon, ew = format_latlon(lon_deg if valid else None, False)
     kn = None if speed_mps is None or not valid else speed_mps / KNOT_MPS
     crs = None if course_deg is None or not valid else course_deg % 360.0
     mode = "A" if valid else "N"

@@ -8,7 +8,7 @@ import pytest
 
 from operators.sensors.nmea import (
     Dbt, Dpt, FixMerger, Gga, Gll, Hdg, Hdm, Hdt, Mtw, NmeaDecoder, NmeaFramer, Rmc, Rot,
-    Vtg, epoch_to_fix, nmea_checksum,
+    Vtg, epoch_to_fix, format_latlon, nmea_checksum, parse_latlon,
 )
 from tests.sensors.gpsd_chk import (
     DATA_DIR, read_capture, read_reference, read_reports, require_shared, tod_seconds,
@@ -340,3 +340,16 @@ def test_sounder_depths_are_consistent_in_all_units():
     for r in dbt:
         assert r.depth_m == pytest.approx(r.depth_ft * 0.3048, abs=0.06)
         assert r.depth_m == pytest.approx(r.depth_fathom * 1.8288, abs=0.1)
+
+
+def test_format_latlon_round_trips_through_parse_latlon():
+    rng = random.Random(5)
+    cases = [(rng.uniform(-90.0, 90.0), True) for _ in range(300)]
+    cases += [(rng.uniform(-180.0, 180.0), False) for _ in range(300)]
+    cases += [(47.99999999999, True), (-0.0000000001, False), (0.0, True)]  # rounding carry, signs
+    for value_deg, is_lat in cases:
+        text, hemi = format_latlon(value_deg, is_lat)
+        assert len(text.split(".")[0]) == (4 if is_lat else 5)
+        assert hemi in (("N", "S") if is_lat else ("E", "W"))
+        assert parse_latlon(text, hemi, is_lat) == pytest.approx(value_deg, abs=1e-8)
+    assert format_latlon(None, True) == ("", "")

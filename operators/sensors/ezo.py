@@ -20,7 +20,7 @@ from typing import Callable, Literal, Optional
 
 import msgspec
 
-from .serialport import open_serial, read_available
+from .serialport import PolledPort, read_available
 
 ProbeKind = Literal["ph", "do", "ec", "rtd"]
 PROBE_KINDS = ("ph", "do", "ec", "rtd")
@@ -190,7 +190,7 @@ def reading_from_values(kind: str, values: tuple[float, ...]) -> EzoReading:
 # ------------------------------------------------------------------ driver
 
 
-class EzoProbe:
+class EzoProbe(PolledPort):
     """Poll one EZO circuit on a serial URL.
 
     Parameters
@@ -218,37 +218,17 @@ class EzoProbe:
                  open_port: Optional[Callable] = None):
         if kind not in PROBE_KINDS:
             raise ValueError(f"unknown EZO probe kind {kind!r}; expected one of {PROBE_KINDS}")
-        self.url, self.kind, self.baudrate = url, kind, baudrate
-        self.timeout_s, self.reply_timeout_s = timeout_s, reply_timeout_s
-        self._open_port = open_port or open_serial
-        self._port = None
+        self._init_port(url, baudrate, timeout_s, open_port)
+        self.kind, self.reply_timeout_s = kind, reply_timeout_s
         self._framer = EzoFramer()
         self.counts = {k: 0 for k in ("readings", "errors", "faults", "timeouts", "invalid",
                                       "reconnects")}
-        self.last_fault = ""
 
-    def close(self) -> None:
-        if self._port is not None:
-            try:
-                self._port.close()
-            except Exception:  # noqa: BLE001 - closing a dead port must not fail
-                pass
-            self._port = None
-
-    def _ensure_open(self) -> bool:
-        if self._port is not None:
-            return True
-        try:
-            self._port = self._open_port(self.url, self.baudrate, self.timeout_s)
-        except Exception as exc:  # noqa: BLE001 - serial raises many types
-            self.counts["reconnects"] += 1
-            self.last_fault = f"open {self.url}: {exc}"
-            return False
+    def _on_open(self) -> None:
         self._framer = EzoFramer()
         for cmd in SETUP[self.kind]:
             self._port.write(cmd)
             self._collect(lambda r: r.kind in ("ok", "error"), 0.5)
-        return True
 
     def _collect(self, done: Callable[[EzoReply], bool], budget_s: float) -> list[EzoReply]:
         """Read replies until ``done(reply)`` or the budget (wall time: serial I/O) runs out."""
@@ -275,9 +255,7 @@ class EzoProbe:
             replies = self._collect(lambda r: r.kind in ("ok", "error") or r.kind in _FAULTS,
                                     self.reply_timeout_s)
         except Exception as exc:  # noqa: BLE001 - a dead port: reconnect next time
-            self.last_fault = f"{self.url}: {exc}"
-            self.counts["reconnects"] += 1
-            self.close()
+            self._drop_port(exc)
             return None
         return self._interpret(replies)
 

@@ -15,6 +15,8 @@ from typing import Callable, Optional
 
 import msgspec
 
+from .serialport import PolledPort
+
 READ_HOLDING = 0x03
 READ_INPUT = 0x04
 READ_FUNCTIONS = (READ_HOLDING, READ_INPUT)
@@ -130,14 +132,7 @@ def decode_turbidity(registers: list[int]) -> TurbidityReading:
     return TurbidityReading(registers[0] / 10.0, to_int16(registers[1]) / 10.0)
 
 
-def _default_open(url: str, baudrate: int, timeout_s: float):
-    import serial
-
-    return serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
-                                 timeout=timeout_s)
-
-
-class TurbidityProbe:
+class TurbidityProbe(PolledPort):
     """Read an RS-485 turbidity probe over Modbus RTU.
 
     Parameters
@@ -165,40 +160,22 @@ class TurbidityProbe:
                  baudrate: int = 4800, timeout_s: float = 0.3, retries: int = 2,
                  open_port: Optional[Callable] = None):
         self._request = build_read_request(address, function, 0, 2)
-        self.url, self.address, self.function = url, address, function
-        self.baudrate, self.timeout_s, self.retries = baudrate, timeout_s, retries
-        self._open_port = open_port or _default_open
-        self._port = None
+        self._init_port(url, baudrate, timeout_s, open_port)
+        self.address, self.function, self.retries = address, function, retries
         self.counts = {k: 0 for k in ("readings", "timeouts", "bad_frames", "exceptions",
                                       "reconnects")}
-        self.last_fault = ""
-
-    def close(self) -> None:
-        if self._port is not None:
-            try:
-                self._port.close()
-            except Exception:  # noqa: BLE001
-                pass
-            self._port = None
 
     def read(self) -> Optional[TurbidityReading]:
         """One reading, or None after ``retries + 1`` failed attempts."""
         for _ in range(self.retries + 1):
-            if self._port is None:
-                try:
-                    self._port = self._open_port(self.url, self.baudrate, self.timeout_s)
-                except Exception as exc:  # noqa: BLE001
-                    self.counts["reconnects"] += 1
-                    self.last_fault = f"open {self.url}: {exc}"
-                    return None
+            if not self._ensure_open():
+                return None
             try:
                 self._port.reset_input_buffer()
                 self._port.write(self._request)
                 frame = self._read_frame()
             except Exception as exc:  # noqa: BLE001 - a dead port: reopen
-                self.counts["reconnects"] += 1
-                self.last_fault = f"{self.url}: {exc}"
-                self.close()
+                self._drop_port(exc)
                 continue
             if frame is None:
                 self.counts["timeouts"] += 1

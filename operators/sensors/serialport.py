@@ -8,6 +8,7 @@ a TCP bridge (``socket://host:port``, the simulator's devices) and
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable, Optional
 from urllib.parse import urlsplit
 
 #: Largest chunk taken from a port in one read, bytes.
@@ -79,3 +80,50 @@ def read_available(port, max_bytes: int = MAX_CHUNK_BYTES) -> bytes:
         return data + port.read(max_bytes)
     finally:
         port.timeout = timeout
+
+
+class PolledPort:
+    """The life cycle of a polled (request/response) probe's port.
+
+    Opened by URL on first use, closed after a failed exchange so that the
+    next poll reopens it; every failed open or exchange counts in
+    ``counts["reconnects"]`` and says why in ``last_fault``. A driver
+    subclasses it, calls :meth:`_init_port` and sets ``counts``.
+    """
+
+    def _init_port(self, url: str, baudrate: int, timeout_s: float,
+                   open_port: Optional[Callable]) -> None:
+        self.url, self.baudrate, self.timeout_s = url, baudrate, timeout_s
+        self._open_port = open_port or open_serial
+        self._port = None
+        self.last_fault = ""
+
+    def close(self) -> None:
+        if self._port is not None:
+            try:
+                self._port.close()
+            except Exception:  # noqa: BLE001 - closing a dead port must not fail
+                pass
+            self._port = None
+
+    def _ensure_open(self) -> bool:
+        """True when the port is open (opened now if need be; then :meth:`_on_open`)."""
+        if self._port is not None:
+            return True
+        try:
+            self._port = self._open_port(self.url, self.baudrate, self.timeout_s)
+        except Exception as exc:  # noqa: BLE001 - serial raises many types
+            self.counts["reconnects"] += 1
+            self.last_fault = f"open {self.url}: {exc}"
+            return False
+        self._on_open()
+        return True
+
+    def _on_open(self) -> None:
+        """Set up a freshly opened port (nothing by default)."""
+
+    def _drop_port(self, exc: Exception) -> None:
+        """An exchange failed: the port is closed and reopened at the next poll."""
+        self.counts["reconnects"] += 1
+        self.last_fault = f"{self.url}: {exc}"
+        self.close()

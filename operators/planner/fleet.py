@@ -31,6 +31,7 @@ from .coverage import CoveragePlan, best_direction_deg, plan_coverage
 from .energy import EnergyModel
 from .fine import FinePlan, realise_route, strip_patterns
 from .roi import RegionOfInterest
+from .routing import OrToolsRouting
 from .water import WaterMap
 
 
@@ -182,8 +183,6 @@ def assign_rois(boats: list[BoatTask], rois: list[RegionOfInterest], water: Wate
     term one boat takes every ROI it can afford (the least energy overall)
     while the others go home: the fleet would take as long as one boat.
     """
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
-
     if not boats:
         raise ValueError("no boats")
     pats = {r.roi_id: strip_patterns(r, water, model, n_strips) for r in rois}
@@ -204,34 +203,19 @@ def assign_rois(boats: list[BoatTask], rois: list[RegionOfInterest], water: Wate
     arc = np.where(np.isfinite(arc), arc, 1e12).astype(np.int64)
     starts = [nr + b for b in range(nb)]
     ends = [nr + nb + b for b in range(nb)]
-    manager = pywrapcp.RoutingIndexManager(len(pts), nb, starts, ends)
-    routing = pywrapcp.RoutingModel(manager)
-    rows = arc.tolist()
-
-    def cost(i, j):
-        return rows[manager.IndexToNode(i)][manager.IndexToNode(j)]
-
-    cb = routing.RegisterTransitCallback(cost)
-    routing.SetArcCostEvaluatorOfAllVehicles(cb)
+    routing = OrToolsRouting(arc.tolist(), starts, ends)
     caps = [max(0, int(b.budget_wh * 1000.0)) for b in boats]
-    routing.AddDimensionWithVehicleCapacity(cb, 0, caps, True, "energy")
-    routing.GetDimensionOrDie("energy").SetGlobalSpanCostCoefficient(int(balance))
+    routing.model.AddDimensionWithVehicleCapacity(routing.transit, 0, caps, True, "energy")
+    routing.model.GetDimensionOrDie("energy").SetGlobalSpanCostCoefficient(int(balance))
     weight = (1 + int(balance)) * int(arc[arc < 10 ** 11].sum()) + 1
     for i, r in enumerate(usable):
         penalty = int(max(r.value, 1e-6) * 1e6) * weight // 10 ** 6 + 1
-        routing.AddDisjunction([manager.NodeToIndex(i)], penalty)
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-    params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
-    sol = routing.SolveWithParameters(params)
+        routing.model.AddDisjunction([routing.manager.NodeToIndex(i)], penalty)
+    sol = routing.solve(guided=True, time_limit_s=time_limit_s)
     orders: list[list[RegionOfInterest]] = [[] for _ in boats]
     if sol is not None:
         for b in range(nb):
-            i = sol.Value(routing.NextVar(routing.Start(b)))
-            while not routing.IsEnd(i):
-                orders[b].append(usable[manager.IndexToNode(i)])
-                i = sol.Value(routing.NextVar(i))
+            orders[b] = [usable[k] for k in routing.visits(sol, b)]
     out = {}
     visited: set[int] = set()
     for b, task in enumerate(boats):

@@ -411,6 +411,61 @@ def _cost(D, path) -> float:
 # ------------------------------------------------------------------- OR-Tools
 
 
+class OrToolsRouting:
+    """An OR-Tools routing model over integer arc costs, one vehicle per start/end.
+
+    Parameters
+    ----------
+    cost_rows : list[list[int]]
+        ``cost_rows[i][j]``: the integer cost of arc i -> j between nodes.
+    starts, ends : list[int]
+        Each vehicle's start and end node.
+
+    Attributes
+    ----------
+    manager, model : the OR-Tools index manager and routing model (for
+        dimensions and disjunctions).
+    transit : int
+        The registered arc-cost callback's index.
+    """
+
+    def __init__(self, cost_rows: list[list[int]], starts: list[int], ends: list[int]):
+        from ortools.constraint_solver import pywrapcp
+
+        self.manager = pywrapcp.RoutingIndexManager(len(cost_rows), len(starts), starts, ends)
+        self.model = pywrapcp.RoutingModel(self.manager)
+
+        def cost(i, j):
+            return cost_rows[self.manager.IndexToNode(i)][self.manager.IndexToNode(j)]
+
+        self._cost = cost  # the solver calls back into it: it must live as long as the model
+        self.transit = self.model.RegisterTransitCallback(cost)
+        self.model.SetArcCostEvaluatorOfAllVehicles(self.transit)
+
+    def solve(self, guided: bool, time_limit_s: float | None):
+        """Path cheapest arc, then local search (guided local search when ``guided``)
+        within ``time_limit_s`` (None: to a local optimum); the solution or None."""
+        from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+        params = pywrapcp.DefaultRoutingSearchParameters()
+        params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+        if guided:
+            params.local_search_metaheuristic = (
+                routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
+        if time_limit_s is not None:
+            params.time_limit.FromMilliseconds(int(1000 * time_limit_s))
+        return self.model.SolveWithParameters(params)
+
+    def visits(self, solution, vehicle: int) -> list[int]:
+        """The nodes ``vehicle`` visits between its start and its end."""
+        out = []
+        i = solution.Value(self.model.NextVar(self.model.Start(vehicle)))
+        while not self.model.IsEnd(i):
+            out.append(self.manager.IndexToNode(i))
+            i = solution.Value(self.model.NextVar(i))
+        return out
+
+
 def solve_ortools(dist, start: int, end: int, nodes=None, metaheuristic: str = "default",
                   time_limit_s: float | None = None, scale: float = 1000.0) -> list[int]:
     """Open path by OR-Tools routing (integer costs: ``dist * scale``).
@@ -419,45 +474,22 @@ def solve_ortools(dist, start: int, end: int, nodes=None, metaheuristic: str = "
     local search to a local optimum) or "gls" (guided local search until
     ``time_limit_s``).
     """
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
-
     d = _check(dist, start, end)
     inner = _inner(len(d), start, end, nodes)
     if not inner:
         return [start, end]
+    if metaheuristic not in ("default", "gls"):
+        raise ValueError(f"metaheuristic must be 'default' or 'gls', got {metaheuristic!r}")
     idx = [start, *inner] + ([end] if end != start else [])
     n = len(idx)
     sub = np.rint(d[np.ix_(idx, idx)] * scale).astype(np.int64)
     e_loc = n - 1 if end != start else 0
-    manager = pywrapcp.RoutingIndexManager(n, 1, [0], [e_loc])
-    routing = pywrapcp.RoutingModel(manager)
-    rows = sub.tolist()
-
-    def cost(i, j):
-        return rows[manager.IndexToNode(i)][manager.IndexToNode(j)]
-
-    cb = routing.RegisterTransitCallback(cost)
-    routing.SetArcCostEvaluatorOfAllVehicles(cb)
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    if metaheuristic == "gls":
-        params.local_search_metaheuristic = (
-            routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
-        params.time_limit.FromMilliseconds(int(1000 * (time_limit_s or 1.0)))
-    elif metaheuristic != "default":
-        raise ValueError(f"metaheuristic must be 'default' or 'gls', got {metaheuristic!r}")
-    elif time_limit_s is not None:
-        params.time_limit.FromMilliseconds(int(1000 * time_limit_s))
-    sol = routing.SolveWithParameters(params)
+    routing = OrToolsRouting(sub.tolist(), [0], [e_loc])
+    guided = metaheuristic == "gls"
+    sol = routing.solve(guided, (time_limit_s or 1.0) if guided else time_limit_s)
     if sol is None:
         raise RuntimeError("OR-Tools found no route")
-    out = []
-    i = routing.Start(0)
-    while not routing.IsEnd(i):
-        out.append(idx[manager.IndexToNode(i)])
-        i = sol.Value(routing.NextVar(i))
-    out.append(end)
-    return out
+    return [start, *[idx[k] for k in routing.visits(sol, 0)], end]
 
 
 def solve_path(dist, start: int, end: int, nodes=None, method: str = "auto", seed: int = 0,

@@ -103,7 +103,7 @@ def main() -> int:
         if not rois:
             t.add_row(str(thr), str(k), str(passes), "0", "", "", "", "", "", "")
             continue
-        plan = plan_fine_survey(start_m, mission.dock_m, rois, mission.water, mission._model(),
+        plan = plan_fine_survey(start_m, mission.dock_m, rois, mission.water, mission.energy_model(),
                                 budget, n_strips=params.strips, seed=seed, max_passes=passes)
         wps = np.asarray(plan.waypoints_m, float)
         p = float(true_p(points_along(wps)).mean())

@@ -124,7 +124,7 @@ class FleetMission:
         first = self.missions[params.boats[0]]
         # Every boat's mission loads the same lake: one frame, one water map.
         self.frame, self.water, self.region = first.frame, first.water, first.region
-        self._local = first._local
+        self.to_local = first.to_local
         self.s = FleetState(boats={b: m.s for b, m in self.missions.items()})
 
     # ------------------------------------------------------------- state
@@ -156,7 +156,7 @@ class FleetMission:
             return []
         pp = self.p.planner
         boats = self.p.boats
-        here = np.array([self.missions[b]._position_m() for b in boats])
+        here = np.array([self.missions[b].position_m() for b in boats])
         direction, strips = assign_strips(self.region, self.water, here, pp.spacing_m,
                                           pp.direction_deg)
         out: list[tuple[str, Any]] = []
@@ -242,7 +242,7 @@ class FleetMission:
                                                 detail="lost: stage 1 ends here")))
         elif m.s.state in ("fine_survey", "returning"):
             if m.s.nav is not None and m.s.nav.route_id == m.s.stage2_route_id:
-                m._mark_done(m.s.nav.leg_index)
+                m.mark_rois_done(m.s.nav.leg_index)
             out += self._reshare_rois(t, f"re-shared after {b} was lost")
         out += m.mark_lost(t, detail)
         out.append(self._plan(t, detail))
@@ -259,15 +259,15 @@ class FleetMission:
         takers = self._active(("survey", "survey_done"))
         if len(pts) < 2 or not takers:
             return []
-        rest = self._local(pts)
+        rest = self.to_local(pts)
         ends = []
         for b in takers:
             mb = self.missions[b]
             if mb.s.state == "survey" and mb.s.route is not None:
                 last = mb.s.route.waypoints[-1]
-                ends.append(self._local([(last.lat_deg, last.lon_deg)])[0])
+                ends.append(self.to_local([(last.lat_deg, last.lon_deg)])[0])
             else:
-                ends.append(self.water.nearest_safe(mb._position_m()))
+                ends.append(self.water.nearest_safe(mb.position_m()))
         out: list[tuple[str, Any]] = []
         for b, extra in zip(takers, share_lanes(rest, np.array(ends), self.water)):
             if len(extra):
@@ -279,8 +279,8 @@ class FleetMission:
         tasks = []
         for b in boats:
             m = self.missions[b]
-            tasks.append(BoatTask(b, m._position_m(), m.dock_m,
-                                  m._budget_wh()))
+            tasks.append(BoatTask(b, m.position_m(), m.dock_m,
+                                  m.survey_budget_wh()))
         return tasks
 
     def _regions(self, ids: list[int]) -> list[RegionOfInterest]:
@@ -288,7 +288,7 @@ class FleetMission:
         out = []
         for i in ids:
             r = by_id[i]
-            c = self._local([(r.lat_deg, r.lon_deg)])[0]
+            c = self.to_local([(r.lat_deg, r.lon_deg)])[0]
             out.append(RegionOfInterest(r.roi_id, c, r.radius_m, r.value, r.n_sites))
         return out
 
@@ -296,7 +296,7 @@ class FleetMission:
                ) -> list[tuple[str, Any]]:
         """Share ROIs ``ids`` between ``boats`` (VRP) and have each plan its part."""
         pp = self.p.planner
-        model = self.missions[boats[0]]._model()
+        model = self.missions[boats[0]].energy_model()
         plans = assign_rois(self._tasks(boats), self._regions(ids), self.water, model,
                             n_strips=pp.strips, time_limit_s=self.p.vrp_time_limit_s,
                             seed=self.seed)
@@ -343,7 +343,7 @@ class FleetMission:
                       float).reshape(-1, 2)
         p_fish = np.array([p for sp in sites for p in sp.p_fish], float)
         pp = self.p.planner
-        pts = self._local(ll) if len(ll) else np.zeros((0, 2))
+        pts = self.to_local(ll) if len(ll) else np.zeros((0, 2))
         found = extract_rois(pts, p_fish, pp.threshold, pp.k or None, self.water, seed=self.seed,
                              value_mode=pp.value_mode, min_radius_m=pp.min_roi_radius_m)
         rois = []

@@ -149,6 +149,12 @@ class Mission:
     boat : str
     seed : int
         The mission seed (the simulator's lake uses it too).
+
+    Notes
+    -----
+    Besides the inputs (``on_*``) and stages, the fleet mission drives each
+    boat's Mission through :meth:`to_local`, :meth:`position_m`,
+    :meth:`survey_budget_wh`, :meth:`energy_model` and :meth:`mark_rois_done`.
     """
 
     def __init__(self, params: PlannerParams, boat: str, seed: int = 0, rank: int = 0,
@@ -197,18 +203,19 @@ class Mission:
             lat0 = float(np.mean([q[0] for q in pts]))
             lon0 = float(np.mean([q[1] for q in pts]))
             self.frame = LocalFrame(lat0, lon0)
-            water_poly = MultiPoint(self._local(pts)).convex_hull.buffer(
+            water_poly = MultiPoint(self.to_local(pts)).convex_hull.buffer(
                 2.0 * p.margin_m + 1.0, join_style="mitre")
-            dock = self._local(pts)[0]
+            dock = self.to_local(pts)[0]
         if p.dock is not None:
-            dock = self._local([p.dock])[0]
+            dock = self.to_local([p.dock])[0]
         self.dock_m = dock
         self.water = WaterMap(water_poly, p.margin_m)
-        self.region = Polygon(self._local(p.area)) if p.area else water_poly
+        self.region = Polygon(self.to_local(p.area)) if p.area else water_poly
         if not self.region.is_valid:
             raise ValueError(f"area polygon is invalid: {shapely.is_valid_reason(self.region)}")
 
-    def _local(self, latlon) -> np.ndarray:
+    def to_local(self, latlon) -> np.ndarray:
+        """``(lat_deg, lon_deg)`` pairs -> ``(east_m, north_m)`` rows in the mission's frame."""
         ll = np.asarray(latlon, float).reshape(-1, 2)
         e, n = self.frame.to_local(ll[:, 0], ll[:, 1])
         return np.column_stack([np.atleast_1d(e), np.atleast_1d(n)])
@@ -217,16 +224,17 @@ class Mission:
         lat, lon = self.frame.to_geodetic(pts_m[:, 0], pts_m[:, 1])
         return [Waypoint(float(a), float(b)) for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon))]
 
-    def _position_m(self) -> np.ndarray:
+    def position_m(self) -> np.ndarray:
+        """The boat's last known position (east, north) m; the dock before any NavState."""
         nav = self.s.nav
         if nav is None:
             return self.dock_m
-        return self._local([(nav.lat_deg, nav.lon_deg)])[0]
+        return self.to_local([(nav.lat_deg, nav.lon_deg)])[0]
 
     def _energy_wh(self) -> float:
         return self.s.battery.energy_wh if self.s.battery is not None else self.p.assumed_energy_wh
 
-    def _budget_wh(self) -> float:
+    def survey_budget_wh(self) -> float:
         """The battery's energy less the reserve (a fraction of its capacity), Wh."""
         cap = self.s.battery.capacity_wh if self.s.battery is not None else None
         return budget_wh(self._energy_wh(), self.p.reserve_fraction, cap)
@@ -255,9 +263,9 @@ class Mission:
             return []
         if self.p.mode == "lawnmower":
             return self._start_lawnmower(t)
-        here = self._position_m()
+        here = self.position_m()
         if self.p.turning_points:
-            plan = plan_turning_points(self._local(self.p.turning_points), self.water)
+            plan = plan_turning_points(self.to_local(self.p.turning_points), self.water)
         else:
             plan = plan_coverage(self.region if region is None else region, self.water,
                                  self.p.spacing_m,
@@ -267,7 +275,7 @@ class Mission:
         rid = self._new_route_id()
         route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
                       speed_mps=self.p.speed_mps, end="hold")
-        energy = float(cumulative_energy_wh(plan.waypoints_m, self._model())[-1])
+        energy = float(cumulative_energy_wh(plan.waypoints_m, self.energy_model())[-1])
         self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
                                   length_m=plan.length_m, energy_wh=energy)
         self.s.stage1_route_id = rid
@@ -292,7 +300,7 @@ class Mission:
         leg = min(max(leg, 0), len(self.s.plan_cum_wh) - 1)
         expected = self.s.plan_energy_wh - self.s.plan_cum_wh[leg]
         if b.energy_wh < expected - self.p.replan_drop_fraction * self.s.plan_energy_wh:
-            self._mark_done(leg)
+            self.mark_rois_done(leg)
             self.s.replans += 1
             return self._plan_stage2(b.t, f"replan {self.s.replans}: battery {b.energy_wh:.1f} "
                                           f"Wh, plan expected {expected:.1f} Wh")
@@ -314,7 +322,7 @@ class Mission:
             self.s.state = "survey_done"
             out.append(self._status(nav.t))
         elif self.s.state in ("fine_survey", "returning") and nav.route_id == self.s.stage2_route_id:
-            self._mark_done(nav.leg_index)
+            self.mark_rois_done(nav.leg_index)
             if nav.route_done or nav.mode == "docked":
                 self.s.stage, self.s.state = 4, "done"
                 out.append(self._status(nav.t, f"visited ROIs {self.s.roi_done}"))
@@ -333,7 +341,7 @@ class Mission:
         if len(sp.lon_deg) != n or len(sp.p_fish) != n:
             raise ValueError(f"SitePredictions arrays differ in length: {n}, "
                              f"{len(sp.lon_deg)}, {len(sp.p_fish)}")
-        sites = self._local(np.column_stack([sp.lat_deg, sp.lon_deg])) if n else np.zeros((0, 2))
+        sites = self.to_local(np.column_stack([sp.lat_deg, sp.lon_deg])) if n else np.zeros((0, 2))
         rois = extract_rois(sites, np.asarray(sp.p_fish, float), self.p.threshold,
                             self.p.k or None, self.water, seed=self.seed,
                             value_mode=self.p.value_mode, min_radius_m=self.p.min_roi_radius_m)
@@ -362,7 +370,7 @@ class Mission:
         if self.s.state == "survey" and old is not None:
             leg = nav.leg_index if nav is not None and nav.route_id == old.route_id else 0
             pts = np.array([[w.lat_deg, w.lon_deg] for w in old.waypoints[max(leg, 0):]])
-            rest = self._local(pts) if len(pts) else rest
+            rest = self.to_local(pts) if len(pts) else rest
         extra = np.asarray(extra_m, float).reshape(-1, 2)
         if len(rest) and np.hypot(*(extra[0] - rest[-1])) < 1e-6:
             extra = extra[1:]  # the transit starts where the route ends
@@ -372,7 +380,7 @@ class Mission:
         route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
                       speed_mps=self.p.speed_mps, end="hold")
         length = float(np.hypot(*np.diff(wps_m, axis=0).T).sum())
-        energy = float(cumulative_energy_wh(wps_m, self._model())[-1])
+        energy = float(cumulative_energy_wh(wps_m, self.energy_model())[-1])
         self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
                                   length_m=length, energy_wh=energy)
         self.s.stage1_route_id = rid
@@ -391,7 +399,7 @@ class Mission:
                                 k=len(rois))
         if self.s.state in ("fine_survey", "returning") and self.s.nav is not None \
                 and self.s.nav.route_id == self.s.stage2_route_id:
-            self._mark_done(self.s.nav.leg_index)
+            self.mark_rois_done(self.s.nav.leg_index)
         if self.s.stage2 is not None:
             self.s.replans += 1
         return self._plan_stage2(t, detail)
@@ -409,9 +417,9 @@ class Mission:
             # The budget must be the real battery's, as stage 2's is: wait for it.
             return []
         energy = self._energy_wh()
-        budget = self._budget_wh()
-        plan = plan_lawnmower(self.region, self.water, self._position_m(), self.dock_m,
-                              self.p.lawnmower_spacing_m, self._model(), budget,
+        budget = self.survey_budget_wh()
+        plan = plan_lawnmower(self.region, self.water, self.position_m(), self.dock_m,
+                              self.p.lawnmower_spacing_m, self.energy_model(), budget,
                               self.p.direction_deg)
         wps = self._waypoints(plan.waypoints_m)
         rid = self._new_route_id()
@@ -446,7 +454,8 @@ class Mission:
         return out
 
     # ------------------------------------------------------------ stage 2
-    def _model(self) -> EnergyModel:
+    def energy_model(self) -> EnergyModel:
+        """The planning energy model of this boat's parameters."""
         m = self.p.energy
         return EnergyModel(speed_mps=self.p.speed_mps, wh_per_m=m.wh_per_m,
                            wh_per_turn_deg=m.wh_per_turn_deg, hotel_w=m.hotel_w)
@@ -456,21 +465,22 @@ class Mission:
         for r in self.s.roi_set.rois if self.s.roi_set else []:
             if r.roi_id in self.s.roi_done:
                 continue
-            c = self._local([(r.lat_deg, r.lon_deg)])[0]
+            c = self.to_local([(r.lat_deg, r.lon_deg)])[0]
             out.append(RegionOfInterest(r.roi_id, c, r.radius_m, r.value, r.n_sites))
         return out
 
-    def _mark_done(self, leg_index: int) -> None:
+    def mark_rois_done(self, leg_index: int) -> None:
+        """Count as surveyed every ROI whose last leg is before ``leg_index``."""
         for roi_id, end in self.s.roi_end_leg:
             if leg_index > end and roi_id not in self.s.roi_done:
                 self.s.roi_done.append(roi_id)
 
     def _plan_stage2(self, t: float, detail: str) -> list[tuple[str, Any]]:
-        model = self._model()
+        model = self.energy_model()
         energy = self._energy_wh()
-        budget = self._budget_wh()
+        budget = self.survey_budget_wh()
         rois = self._rois_m()
-        plan = plan_fine_survey(self._position_m(), self.dock_m, rois, self.water, model, budget,
+        plan = plan_fine_survey(self.position_m(), self.dock_m, rois, self.water, model, budget,
                                 n_strips=self.p.strips, seed=self.seed,
                                 max_passes=self.p.max_passes)
         wps_m = plan.waypoints_m

@@ -106,7 +106,7 @@ def test_lawnmower_mode_protocol():
     assert route.stage == 1 and route.end == "dock" and plan.route_id == route.route_id
     assert plan.energy_wh <= budget_wh(100.0, 0.2) + 1e-9
     m = h.op.mission
-    last = m._local([(route.waypoints[-1].lat_deg, route.waypoints[-1].lon_deg)])[0]
+    last = m.to_local([(route.waypoints[-1].lat_deg, route.waypoints[-1].lon_deg)])[0]
     assert np.hypot(*(last - m.dock_m)) < 1e-3
     assert [s.state for s in h.published["status"]] == ["survey"]
     # Stage-1 predictions never start a stage 2 in this mode.

@@ -29,7 +29,7 @@ def _last(h, output, boat):
 
 def _route_m(h, route):
     m = h.op.mission.missions[route.boat]
-    return m._local([(w.lat_deg, w.lon_deg) for w in route.waypoints])
+    return m.to_local([(w.lat_deg, w.lon_deg) for w in route.waypoints])
 
 
 def _nav(h, boat, t, *, leg=0, done=False, mode="follow"):

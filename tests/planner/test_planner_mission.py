@@ -35,7 +35,7 @@ def _sites(mission, rng, stage=1):
 
 def _route_m(mission, route):
     ll = np.array([[w.lat_deg, w.lon_deg] for w in route.waypoints])
-    return mission._local(ll)
+    return mission.to_local(ll)
 
 
 def test_full_mission_protocol():

@@ -516,13 +516,10 @@ def _cell_csv(v: Any) -> Any:
     return v
 
 
-def export_csv(db: Union[str, Path], out_dir: Union[str, Path]) -> dict[str, Path]:
-    """Write one CSV per stored message type (``<snake_type>.csv``).
-
-    Columns are the typed table's: ``id, key, boat, t`` then the fields;
-    lists/dicts are JSON strings, bytes base64, None an empty cell.
-    Returns type name -> file.
-    """
+def _export(db: Union[str, Path], out_dir: Union[str, Path], suffix: str,
+            write: Callable[[Path, str, list, list], None]) -> dict[str, Path]:
+    """Call ``write(path, type_name, column_names, rows)`` for each stored
+    message type, ``path`` being ``out_dir/<snake_type><suffix>``; type name -> file."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     store = MissionStore(db, readonly=True)
@@ -530,16 +527,29 @@ def export_csv(db: Union[str, Path], out_dir: Union[str, Path]) -> dict[str, Pat
         written = {}
         for tname in store.counts_by_type():
             names, rows = store.typed_rows(tname)
-            path = out / f"{table_name(tname)}.csv"
-            with path.open("w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(names)
-                for r in rows:
-                    w.writerow([_cell_csv(v) for v in r])
+            path = out / f"{table_name(tname)}{suffix}"
+            write(path, tname, names, rows)
             written[tname] = path
         return written
     finally:
         store.close()
+
+
+def export_csv(db: Union[str, Path], out_dir: Union[str, Path]) -> dict[str, Path]:
+    """Write one CSV per stored message type (``<snake_type>.csv``).
+
+    Columns are the typed table's: ``id, key, boat, t`` then the fields;
+    lists/dicts are JSON strings, bytes base64, None an empty cell.
+    Returns type name -> file.
+    """
+    def write(path: Path, tname: str, names: list, rows: list) -> None:
+        with path.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(names)
+            for r in rows:
+                w.writerow([_cell_csv(v) for v in r])
+
+    return _export(db, out_dir, ".csv", write)
 
 
 def export_parquet(db: Union[str, Path], out_dir: Union[str, Path]) -> dict[str, Path]:
@@ -554,23 +564,15 @@ def export_parquet(db: Union[str, Path], out_dir: Union[str, Path]) -> dict[str,
 
     arrow_of = {"INTEGER": pa.int64(), "REAL": pa.float64(), "TEXT": pa.string(), "BLOB": pa.binary()}
     base = [("id", pa.int64()), ("key", pa.string()), ("boat", pa.string()), ("t", pa.float64())]
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    store = MissionStore(db, readonly=True)
-    try:
-        written = {}
-        for tname in store.counts_by_type():
-            names, rows = store.typed_rows(tname)
-            types = dict(base)
-            types.update({c.name: arrow_of[c.sql_type] for c in columns_of(BY_NAME[tname])})
-            cols = list(zip(*rows)) if rows else [() for _ in names]
-            table = pa.table({n: pa.array(list(col), type=types[n]) for n, col in zip(names, cols)})
-            path = out / f"{table_name(tname)}.parquet"
-            pq.write_table(table, path)
-            written[tname] = path
-        return written
-    finally:
-        store.close()
+
+    def write(path: Path, tname: str, names: list, rows: list) -> None:
+        types = dict(base)
+        types.update({c.name: arrow_of[c.sql_type] for c in columns_of(BY_NAME[tname])})
+        cols = list(zip(*rows)) if rows else [() for _ in names]
+        table = pa.table({n: pa.array(list(col), type=types[n]) for n, col in zip(names, cols)})
+        pq.write_table(table, path)
+
+    return _export(db, out_dir, ".parquet", write)
 
 
 def row_to_message(type_name: str, row: dict) -> Message:

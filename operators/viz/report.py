@@ -176,11 +176,27 @@ def _save(fig, path: Path) -> str:
     return path.name
 
 
-def _fig_route(data, frame, lake, out: Path) -> str:
+def _map_figure(frame: LocalFrame, lake, title: str, fixes=(), track_color: str = "0.6"):
+    """One map figure (lake, axes, title), with the GPS track of ``fixes`` in ``track_color``."""
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 6))
-    _base_axes(ax, frame, lake, "planned vs driven route")
+    _base_axes(ax, frame, lake, title)
+    if fixes:
+        tr = _track(fixes, frame)
+        ax.plot(tr[:, 0], tr[:, 1], color=track_color, lw=0.8, label="GPS track")
+    return fig, ax
+
+
+def _save_map(fig, ax, path: Path) -> str:
+    """:func:`_save` with a legend when anything is labelled."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    return _save(fig, path)
+
+
+def _fig_route(data, frame, lake, out: Path) -> str:
+    fig, ax = _map_figure(frame, lake, "planned vs driven route")
     styles = {1: dict(color="#3c78dc", ls="--", lw=1.2), 2: dict(color="#c83cc8", ls="--", lw=1.2)}
     for stage, p in sorted(data.plans.items()):
         pts = scene.route_points(frame, p.waypoints)
@@ -192,9 +208,7 @@ def _fig_route(data, frame, lake, out: Path) -> str:
     if data.fixes:
         tr = _track(data.fixes, frame)
         ax.plot(tr[:, 0], tr[:, 1], color="#e6501e", lw=1.0, label="GPS track")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / "route.png")
+    return _save_map(fig, ax, out / "route.png")
 
 
 def _fig_water(data, frame, lake, out: Path) -> str:
@@ -215,30 +229,16 @@ def _fig_water(data, frame, lake, out: Path) -> str:
 
 
 def _fig_fish(data, frame, lake, out: Path) -> str:
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 6))
-    _base_axes(ax, frame, lake, f"fish events ({len(data.fish)})")
-    if data.fixes:
-        tr = _track(data.fixes, frame)
-        ax.plot(tr[:, 0], tr[:, 1], color="0.6", lw=0.8, label="GPS track")
+    fig, ax = _map_figure(frame, lake, f"fish events ({len(data.fish)})", data.fixes, "0.6")
     pos = _placed(data.fish, data, frame)
     ok = np.isfinite(pos[:, 0])
     if ok.any():
         ax.scatter(pos[ok, 0], pos[ok, 1], color="#fac800", edgecolor="k", s=40, zorder=3, label="fish event")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / "fish.png")
+    return _save_map(fig, ax, out / "fish.png")
 
 
 def _fig_rois(data, frame, lake, out: Path) -> str:
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 6))
-    _base_axes(ax, frame, lake, f"regions of interest ({len(data.rois)})")
-    if data.fixes:
-        tr = _track(data.fixes, frame)
-        ax.plot(tr[:, 0], tr[:, 1], color="0.75", lw=0.8, label="GPS track")
+    fig, ax = _map_figure(frame, lake, f"regions of interest ({len(data.rois)})", data.fixes, "0.75")
     strips, labels = scene.roi_strips(frame, data.rois)
     for s, lab in zip(strips, labels):
         ax.plot(s[:, 0], s[:, 1], color="#dc1e1e", lw=1.5)
@@ -248,9 +248,7 @@ def _fig_rois(data, frame, lake, out: Path) -> str:
         pts = scene.route_points(frame, data.plans[2].waypoints)
         if len(pts):
             ax.plot(pts[:, 0], pts[:, 1], color="#c83cc8", ls="--", lw=1.0, label="stage 2 plan")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="best", fontsize=8)
-    return _save(fig, out / "rois.png")
+    return _save_map(fig, ax, out / "rois.png")
 
 
 def _fig_maps(data, frame, lake, out: Path) -> Optional[str]:

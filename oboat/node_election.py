@@ -33,6 +33,7 @@ class NodeElection:
     def _init_election(self) -> None:
         self.preference = list(self.placement)
         self._alive: set[str] = set()
+        self._token = None  # this instance's liveliness token, once announced
 
     def _declare_election(self) -> None:
         """The migration commands' subscriber (boat nodes only)."""

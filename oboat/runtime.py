@@ -168,11 +168,7 @@ class Node(NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers, Nod
 
     def _undeclare_live(self) -> None:
         live, self._live = self._live, []
-        for sub in live:
-            try:
-                sub.undeclare()
-            except Exception:  # already gone with the session
-                pass
+        _undeclare(live)
 
     def _deactivate(self) -> None:
         op = self._op
@@ -242,16 +238,18 @@ class Node(NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers, Nod
         self._undeclare_live()
         for th in self._threads:
             th.join(timeout=0.5)
-        for d in reversed(self._declared):
-            try:
-                d.undeclare()
-            except Exception:  # already gone with the session
-                pass
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
+        _undeclare(reversed(self._declared))
+        _undeclare([self._token])
 
+
+
+def _undeclare(entities) -> None:
+    """Undeclare each Zenoh entity; one already gone with the session is no error."""
+    for entity in entities:
+        try:
+            entity.undeclare()
+        except Exception:  # already gone with the session
+            pass
 
 
 class _Instance(Binding):

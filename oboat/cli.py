@@ -517,10 +517,6 @@ def main(argv: Optional[list[str]] = None) -> int:
     from .launcher import LaunchError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] not in (["run"], ["replay"]) and hasattr(signal, "SIGPIPE"):
-        # `oboat check | head`: end quietly when the reader goes, as Unix tools do.
-        # Not for the launchers, which must stop their operators first.
-        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     try:
         return dispatch(argv)
     except CliError as exc:
@@ -539,5 +535,16 @@ def main(argv: Optional[list[str]] = None) -> int:
         return 1
 
 
+def console() -> int:
+    """The ``oboat`` command: :func:`main` in a process of its own."""
+    argv = sys.argv[1:]
+    if argv[:1] not in (["run"], ["replay"]) and hasattr(signal, "SIGPIPE"):
+        # `oboat check | head`: end quietly when the reader goes, as Unix tools do.
+        # Not for the launchers, which must stop their operators first; and not
+        # in main(), which tests call in their own process.
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    return main(argv)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

@@ -121,6 +121,21 @@ def test_check_into_head_ends_quietly(tmp_path):
     assert p.stderr == "", p.stderr  # no BrokenPipeError
 
 
+def test_main_called_in_a_process_leaves_its_sigpipe_alone(tmp_path):
+    # Only the `oboat` command itself dies quietly on a closed pipe: a test runner
+    # (or any program) that calls main() must not be killed by a later broken pipe.
+    import signal
+
+    from oboat import cli
+
+    before = signal.getsignal(signal.SIGPIPE)
+    path = tmp_path / "f.yaml"
+    path.write_text('mission: {name: t}\nhosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}\n'
+                    "operators: {relay: {run: tests.runtime.opmods.relay, on: shore}}\n")
+    assert cli.main(["check", str(path)]) == 0
+    assert signal.getsignal(signal.SIGPIPE) == before
+
+
 def test_run_into_head_goes_on_quietly(tmp_path):
     path = tmp_path / "f.yaml"
     path.write_text('mission: {name: t, end_when_done: false}\n'

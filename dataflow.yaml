@@ -3,9 +3,12 @@
 mission:
   name: demo-lake
   seed: 7
+  # The survey area, for every operator that needs it: a simulator lake (demo, small, big,
+  # shaped by the seed) or a GeoJSON file (docs/dataflow.md, mission.area).
+  area: demo
   clock: sim
   timeout_s: 1200
-  report: {store: out/demo-lake.db, out: out/report, lake: demo}
+  report: {store: out/demo-lake.db, out: out/report}
 
 hosts:
   shore:  {listen: ["tcp/127.0.0.1:7447"]}
@@ -22,7 +25,7 @@ operators:
   # The sounder is a Blue Robotics Ping2 (Ping1D binary protocol, 200-bin profiles):
   # fish come from its profiles through the habitat operator's detector.
   world:    {run: operators.sim.world_op, on: shore,
-             with: {lake: demo, speedup: 60, echogram: true, sonar_device: ping2,
+             with: {speedup: 60, echogram: true, sonar_device: ping2,
                     gps_period_s: 0.5, heading_period_s: 0.2, sonar_period_s: 0.5,
                     truth_period_s: 1.0, world: {battery_wh: 250, physics_dt_s: 0.1}}}
 
@@ -39,7 +42,7 @@ operators:
   # less than an operator process may wait for a core here; 5-13 s keep them meaningful
   # (telemetry_timeout_s: how old ESC telemetry may be before the motion test replaces it).
   pilot:    {run: operators.control.pilot_op,  on: boat-1,
-             with: {lake: demo, pilot: {heading_hold_after_s: 5.0, heading_stop_after_s: 10.0,
+             with: {pilot: {heading_hold_after_s: 5.0, heading_stop_after_s: 10.0,
                                         gps_hold_after_s: 5.0, gps_stop_after_s: 13.0,
                                         telemetry_timeout_s: 10.0, motion: {window_s: 3.0}}}}
 
@@ -49,7 +52,7 @@ operators:
   # to where the fish are, and up to 3 crossing passes per ROI spend what is left of it:
   # docs/planner.md, "The default mission's settings".
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10,
-             with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
+             with: {energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
                     max_passes: 3}}
   # Fish from the Ping2's pings; the simulated transducer rings down to 0.9 m, and its
   # schools are up to 1.5 m thick: a 1 m blanking zone and a 4 m noise window.
@@ -64,4 +67,4 @@ operators:
                 with: {path: out/demo-lake.db,
                        include: [sensor/gps, sensor/water, sensor/sonar, sensor/battery, cmd/route,
                                  cmd/mission, state/**, plan/**, habitat/**, sim/truth]}}
-  viz:         {run: operators.viz.viz_op, on: shore, nice: 10, with: {save: out/demo-lake.rrd, lake: demo}}
+  viz:         {run: operators.viz.viz_op, on: shore, nice: 10, with: {save: out/demo-lake.rrd}}

@@ -39,7 +39,7 @@ def main() -> None:
     from oboat import dataflow as df
     from oboat.launcher import Launcher
     from oboat.testing import Router, wait_until
-    from operators.sim.lake import make_lake
+    from operators.domain.area import make_lake
 
     con = Console()
     router = Router()
@@ -48,11 +48,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "flow.yaml"
         path.write_text(textwrap.dedent(f"""
-            mission: {{name: latency, seed: 7, clock: utc, end_when_done: false}}
+            mission: {{name: latency, seed: 7, area: small, clock: utc, end_when_done: false}}
             hosts:
               boat-1: {{boat: b1, connect: ["{router.endpoint}"]}}
             operators:
-              pilot: {{run: operators.control.pilot_op, on: boat-1, with: {{lake: small}}}}
+              pilot: {{run: operators.control.pilot_op, on: boat-1}}
             """))
         lines: list[str] = []
         la = Launcher(df.load(path), out=lines.append).start()

@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from oboat import dataflow  # noqa: E402
+from operators.domain.area import load_area  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
 from operators.sim.evaluate import MissionResult as Result  # noqa: E402
 from operators.sim.evaluate import evaluate_mission as analyse  # noqa: E402
@@ -79,12 +80,8 @@ def _load_yaml(path: Path) -> dict:
 def make_flow(src: Path, tag: str, lake: str, seed: int, speedup: float) -> tuple[Path, Path]:
     """A copy of ``src`` with lake, seed, speedup and fresh store paths; returns (yaml, shore db)."""
     flow = _load_yaml(src)
-    flow["mission"]["seed"] = seed
+    flow["mission"].update(seed=seed, area=lake)
     ops = flow["operators"]
-    for spec in ops.values():
-        w = spec.get("with") or {}
-        if "lake" in w:
-            w["lake"] = lake
     ops["world"]["with"]["speedup"] = speedup
     shore_db = OUT / f"{tag}.db"
     ops["store-shore"]["with"]["path"] = str(shore_db)
@@ -93,7 +90,7 @@ def make_flow(src: Path, tag: str, lake: str, seed: int, speedup: float) -> tupl
         ops["viz"]["with"]["save"] = str(OUT / f"{tag}.rrd")
     rep = flow["mission"].get("report")
     if rep:
-        rep.update(store=str(shore_db), out=str(OUT / f"report-{tag}"), lake=lake)
+        rep.update(store=str(shore_db), out=str(OUT / f"report-{tag}"))
     for p in OUT.glob(f"{tag}*.db*"):
         p.unlink()
     shutil.rmtree(OUT / f"report-{tag}", ignore_errors=True)
@@ -377,8 +374,8 @@ def main() -> int:
     flow = _load_yaml(runs[0].flow_path)
     world_with = flow["operators"]["world"]["with"]
     # The simulator's world as the mission built it: same params, lake and seed.
-    wp = msgspec.convert({**(world_with.get("world") or {}), "lake": args.lake}, WorldParams)
-    world = World(wp, seed=args.seed)
+    wp = msgspec.convert(world_with.get("world") or {}, WorldParams)
+    world = World(load_area(args.lake, args.seed), wp, seed=args.seed)
     results = [analyse(r.shore_db, world) for r in runs]
     for run, res in zip(runs, results):
         print_runtime(run, res)

@@ -117,7 +117,7 @@ def report_targets(summary: dict, console: Console) -> None:
 
 
 def bench_stage1(console: Console, repeats: int = 3) -> None:
-    from operators.sim.lake import make_lake
+    from operators.domain.area import make_lake
 
     lake = make_lake("big", seed=0)
     t = Table(title=f"Stage 1 on lake 'big' ({lake.polygon.area / 1e6:.2f} km^2, "

@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from oboat import dataflow  # noqa: E402
+from operators.domain.area import load_area  # noqa: E402
 from operators.planner.energy import budget_wh  # noqa: E402
 from operators.planner.fine import plan_fine_survey  # noqa: E402
 from operators.planner.mission import Mission, PlannerParams  # noqa: E402
@@ -57,8 +58,8 @@ def main() -> int:
     flow = dataflow.read_yaml(Path(args.flow).read_text(), args.flow)
     seed = int(flow["mission"]["seed"])
     ww = flow["operators"]["world"]["with"]
-    world = World(msgspec.convert({**(ww.get("world") or {}), "lake": ww.get("lake", "demo")},
-                                  WorldParams), seed=seed)
+    area = load_area(flow["mission"]["area"], seed)
+    world = World(area, msgspec.convert(ww.get("world") or {}, WorldParams), seed=seed)
     params = msgspec.convert(flow["operators"]["planner"].get("with") or {}, PlannerParams)
     store = MissionStore(Path(args.store), readonly=True)
     try:
@@ -71,7 +72,7 @@ def main() -> int:
     if not sites or not stage2 or not poses:
         print("the store holds no stage-1 sites or no stage 2: nothing to re-plan")
         return 1
-    mission = Mission(params, "b1", seed)
+    mission = Mission(params, "b1", area, seed)
     frame = mission.frame
     sp = sites[0]  # the stage-1 predictions (later ones are stage-2 held-out sites)
     e, n = frame.to_local(np.asarray(sp.lat_deg), np.asarray(sp.lon_deg))

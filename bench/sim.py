@@ -27,8 +27,10 @@ from rich.table import Table
 
 from oboat.harness import Harness
 from oboat.messages import ThrusterCommand
+from oboat.operator import MissionContext
+from operators.domain.area import make_lake
 from operators.sim.dynamics import BoatState, HullParams, step_boat
-from operators.sim.world import World, WorldParams
+from operators.sim.world import World
 from operators.sim.world_op import DEFAULT_PORTS, WorldOp
 
 CMD = [10.0, -10.0, 0.0]
@@ -69,7 +71,8 @@ def with_queries(w: World, sim_s: float) -> float:
 def operator_loop(sim_s: float, lake: str) -> float:
     # Every device served but the motor controller: the command comes over Zenoh.
     devices = {**{k: 0 for k in DEFAULT_PORTS}, "motor": -1}
-    h = Harness(WorldOp, {"lake": lake, "paced": False, "devices": devices}, seed=7).start()
+    h = Harness(WorldOp, {"paced": False, "devices": devices}, seed=7,
+                mission=MissionContext(seed=7, area=lake)).start()
     try:
         h.feed("thrusters", ThrusterCommand(
             boat="b1", t=0.0, thrust_n=CMD))
@@ -116,10 +119,10 @@ def main() -> None:
     worlds = {}
     for lake in ("small", "demo", "big"):
         t0 = time.perf_counter()
-        w = World(WorldParams(lake=lake), 7)
+        w = World(make_lake(lake, 7), seed=7)
         dt = time.perf_counter() - t0
         worlds[lake] = w
-        build.add_row(lake, f"{w.lake.area_m2:,.0f}", str(len(w.schools)),
+        build.add_row(lake, f"{w.area.area_m2:,.0f}", str(len(w.schools)),
                       str(len(w.truth.hotspots_en)), f"{dt:.2f}")
     con.print(build)
 
@@ -131,9 +134,10 @@ def main() -> None:
     rt.add_column("operator loop", justify="right")
     rt.add_column("queries / physics", justify="right")
     for lake in ("small", "demo", "big"):
-        p = physics_only(World(WorldParams(lake=lake), 7), args.sim_s)
-        q = with_queries(World(WorldParams(lake=lake), 7), args.sim_s)
-        f = with_queries(World(WorldParams(lake=lake), 7, boats=["b1", "b2", "b3"]), args.sim_s)
+        area = make_lake(lake, 7)
+        p = physics_only(World(area, seed=7), args.sim_s)
+        q = with_queries(World(area, seed=7), args.sim_s)
+        f = with_queries(World(area, seed=7, boats=["b1", "b2", "b3"]), args.sim_s)
         o = operator_loop(args.sim_s, lake)
         rt.add_row(lake, f"{p:,.0f}x", f"{q:,.0f}x", f"{f:,.0f}x", f"{o:,.0f}x", f"{q / p:.2f}")
     con.print(rt)

@@ -4,9 +4,12 @@
 mission:
   name: demo-lake-baseline
   seed: 7
+  # The survey area, for every operator that needs it: a simulator lake (demo, small, big,
+  # shaped by the seed) or a GeoJSON file (docs/dataflow.md, mission.area).
+  area: demo
   clock: sim
   timeout_s: 1200
-  report: {store: out/baseline.db, out: out/report-baseline, lake: demo}
+  report: {store: out/baseline.db, out: out/report-baseline}
 
 hosts:
   shore:  {listen: ["tcp/127.0.0.1:7447"]}
@@ -21,7 +24,7 @@ operators:
   # ground truth is kept once a second, and the hull is integrated in 0.1 s steps: what
   # lets 2 cores run the mission at 50x and more (docs/benchmarks-mission.md).
   world:    {run: operators.sim.world_op, on: shore,
-             with: {lake: demo, speedup: 60, echogram: false, gps_period_s: 0.5,
+             with: {speedup: 60, echogram: false, gps_period_s: 0.5,
                     heading_period_s: 0.2, sonar_period_s: 0.5, truth_period_s: 1.0,
                     world: {battery_wh: 250, physics_dt_s: 0.1}}}
 
@@ -37,14 +40,14 @@ operators:
   # less than an operator process may wait for a core here; 5-13 s keep them meaningful
   # (telemetry_timeout_s: how old ESC telemetry may be before the motion test replaces it).
   pilot:    {run: operators.control.pilot_op,  on: boat-1,
-             with: {lake: demo, pilot: {heading_hold_after_s: 5.0, heading_stop_after_s: 10.0,
+             with: {pilot: {heading_hold_after_s: 5.0, heading_stop_after_s: 10.0,
                                         gps_hold_after_s: 5.0, gps_stop_after_s: 13.0,
                                         telemetry_timeout_s: 10.0, motion: {window_s: 3.0}}}}
 
   # Planner and habitat model: active on shore, standby on the boat.
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10,
-             with: {lake: demo, energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
+             with: {energy: {wh_per_m: 0.03}, spacing_m: 30, threshold: 0.7, k: 8,
                     max_passes: 3, mode: lawnmower, lawnmower_spacing_m: 10.0}}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
 
@@ -56,4 +59,4 @@ operators:
                 with: {path: out/baseline.db,
                        include: [sensor/gps, sensor/water, sensor/sonar, sensor/battery, cmd/route,
                                  cmd/mission, state/**, plan/**, habitat/**, sim/truth]}}
-  viz:         {run: operators.viz.viz_op, on: shore, nice: 10, with: {save: out/baseline.rrd, lake: demo}}
+  viz:         {run: operators.viz.viz_op, on: shore, nice: 10, with: {save: out/baseline.rrd}}

@@ -6,6 +6,10 @@
 mission:
   name: farm-survey
   seed: 1
+  # The survey area, for every operator that needs it (pilot's geofence and dock, planner,
+  # viewer, report): the farm's lake as GeoJSON (polygon, islands as holes, dock point),
+  # relative to the directory oboat runs in (docs/dataflow.md, mission.area).
+  area: dataflows/farm-lake.geojson
   clock: utc            # field time: UTC from the computers' clocks (keep them on NTP/GPS time)
   end_when_done: true
   report: {store: out/farm-survey.db, out: out/report}
@@ -36,11 +40,10 @@ operators:
              with: {ph_url: /dev/oboat-ph, do_url: /dev/oboat-do, ec_url: /dev/oboat-ec,
                     rtd_url: /dev/oboat-rtd, turbidity_url: /dev/oboat-turbidity,
                     ezo_baud: 9600, turbidity_baud: 4800, turbidity_address: 1, period_s: 2.0}}
-  # The survey area: the farm's lake as GeoJSON (polygon, islands as holes, dock point);
-  # operator file paths are relative to the directory oboat runs in, TLS paths to this file.
-  pilot:    {run: operators.control.pilot_op,  on: boat-1, with: {lake_geojson: dataflows/farm-lake.geojson}}
+  # Operator file paths are relative to the directory oboat runs in, TLS paths to this file.
+  pilot:    {run: operators.control.pilot_op,  on: boat-1}
   planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10,
-             with: {geojson: dataflows/farm-lake.geojson, spacing_m: 20.0, k: 5, threshold: 0.5}}
+             with: {spacing_m: 20.0, k: 5, threshold: 0.5}}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
   store-boat:  {run: operators.recorder.recorder_op, on: boat-1, nice: 10, with: {path: out/farm-survey-boat.db}}
   store-shore: {run: operators.recorder.recorder_op, on: shore, nice: 10,  with: {path: out/farm-survey.db}}

@@ -17,9 +17,12 @@
 mission:
   name: fleet-lake
   seed: 7
+  # The survey area, for every operator that needs it: a simulator lake (demo, small, big,
+  # shaped by the seed) or a GeoJSON file (docs/dataflow.md, mission.area).
+  area: demo
   clock: sim
   timeout_s: 1800
-  report: {store: out/fleet-lake.db, out: out/fleet-report, lake: demo}
+  report: {store: out/fleet-lake.db, out: out/fleet-report}
 
 hosts:
   shore:  {listen: ["tcp/127.0.0.1:7460"]}
@@ -31,7 +34,7 @@ operators:
   # One world for the fleet: clock, ground truth (on its own boat's key, msg.boat says
   # which) and one set of emulated devices per boat.
   world:  {run: operators.sim.world_op, on: shore, boat: b1,
-           with: {lake: demo, speedup: 15, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
+           with: {speedup: 15, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
                   boats: [b1, b2, b3], world: {battery_wh: 250},
                   devices: {gps: 6601, heading: 6602, sonar: 6603, motor: 6604,
                             ph: 6610, do: 6611, ec: 6612, rtd: 6613, turbidity: 6614}}}
@@ -40,7 +43,7 @@ operators:
                 with: {path: out/fleet-lake.db}}
   planner:     {run: operators.planner.fleet_op, on: shore, nice: 10, boat: fleet,
                 with: {boats: [b1, b2, b3], lost_after_s: 60,
-                       planner: {lake: demo, energy: {wh_per_m: 0.03}}}}
+                       planner: {energy: {wh_per_m: 0.03}}}}
 
   # ---- boat b1
   gps-b1:     {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:6601"}}
@@ -51,7 +54,7 @@ operators:
                with: {ph_url: "socket://127.0.0.1:6610", do_url: "socket://127.0.0.1:6611", ec_url: "socket://127.0.0.1:6612",
                       rtd_url: "socket://127.0.0.1:6613", turbidity_url: "socket://127.0.0.1:6614"}}
   pilot-b1:   {run: operators.control.pilot_op,  on: boat-1,
-               with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
+               with: {pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
   habitat-b1: {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10, boat: b1}
   store-b1:   {run: operators.recorder.recorder_op, on: boat-1, nice: 10,
@@ -66,7 +69,7 @@ operators:
                with: {ph_url: "socket://127.0.0.1:6710", do_url: "socket://127.0.0.1:6711", ec_url: "socket://127.0.0.1:6712",
                       rtd_url: "socket://127.0.0.1:6713", turbidity_url: "socket://127.0.0.1:6714"}}
   pilot-b2:   {run: operators.control.pilot_op,  on: boat-2,
-               with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
+               with: {pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
   habitat-b2: {run: operators.habitat.habitat_op, on: [shore, boat-2], nice: 10, boat: b2}
   store-b2:   {run: operators.recorder.recorder_op, on: boat-2, nice: 10,
@@ -81,7 +84,7 @@ operators:
                with: {ph_url: "socket://127.0.0.1:6810", do_url: "socket://127.0.0.1:6811", ec_url: "socket://127.0.0.1:6812",
                       rtd_url: "socket://127.0.0.1:6813", turbidity_url: "socket://127.0.0.1:6814"}}
   pilot-b3:   {run: operators.control.pilot_op,  on: boat-3,
-               with: {lake: demo, pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
+               with: {pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
                                           gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
   habitat-b3: {run: operators.habitat.habitat_op, on: [shore, boat-3], nice: 10, boat: b3}
   store-b3:   {run: operators.recorder.recorder_op, on: boat-3, nice: 10,

@@ -16,6 +16,8 @@
 mission:
   name: lake-survey
   seed: 7
+  # The survey area: a GeoJSON path relative to where `oboat run` starts (here the repo root).
+  area: dataflows/farm-lake.geojson
   clock: utc
   report: {store: out/lake-survey.db, out: out/report}
 
@@ -39,7 +41,6 @@ hosts:
 
 operators:
   # Boat: drivers on the real serial devices (adapt the paths to the boat's wiring).
-  # The lake: a GeoJSON path relative to where `oboat run` starts (here the repo root).
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: /dev/ttyUSB0, baud: 4800}}
   heading:  {run: operators.sensors.heading,   on: boat-1, with: {port: /dev/ttyUSB1}}
   sonar:    {run: operators.sensors.sonar,     on: boat-1, with: {port: /dev/ttyUSB2}}
@@ -47,10 +48,10 @@ operators:
   water:    {run: operators.sensors.water,     on: boat-1,
              with: {ph_url: /dev/ttyUSB3, do_url: /dev/ttyUSB4, ec_url: /dev/ttyUSB5,
                     rtd_url: /dev/ttyUSB6, turbidity_url: /dev/ttyUSB7}}
-  pilot:    {run: operators.control.pilot_op,  on: boat-1, with: {lake_geojson: dataflows/farm-lake.geojson}}
+  pilot:    {run: operators.control.pilot_op,  on: boat-1}
 
   # Planner and habitat model: active on shore, standby on the boat.
-  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10, with: {geojson: dataflows/farm-lake.geojson}}
+  planner:  {run: operators.planner.planner_op, on: [shore, boat-1], nice: 10}
   habitat:  {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10}
 
   # Every sample is kept on the boat; the shore's store catches up from it after a cut.

@@ -38,17 +38,7 @@ def _flow(path: str):
     from . import dataflow as df
 
     try:
-        flow = df.load(path)
-        rep = flow.mission.report
-        if rep is not None and rep.lake:
-            # The report runs after the mission: its lake is checked before it.
-            from operators.sim.lake import load_lake
-
-            try:
-                load_lake(rep.lake, flow.mission.seed)
-            except ValueError as exc:
-                raise df.DataflowError(f"{df.where(flow, 'mission', 'report', 'lake')}: {exc}") from None
-        return flow
+        return df.load(path)
     except df.DataflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
@@ -186,8 +176,8 @@ def _report(flow) -> None:
     rep = flow.mission.report
     if rep is not None and Path(rep.store).exists():
         argv = [rep.store, "--out", rep.out]
-        if rep.lake:
-            argv += ["--lake", rep.lake, "--lake-seed", str(flow.mission.seed)]
+        if flow.mission.area is not None:
+            argv += ["--area", flow.mission.area]  # the store has the seed that shapes a sim lake
         from operators.viz.cli import report_main
 
         report_main(argv)
@@ -439,15 +429,12 @@ def cmd_replay(args) -> int:
     if not isinstance(planner, dict):
         print("error: --planner-with must be a JSON object", file=sys.stderr)
         return 1
-    if args.lake:
-        planner["lake"] = args.lake
-    if not simulated and not any(planner.get(k) for k in ("lake", "geojson", "area",
-                                                          "turning_points")):
-        # The planner's default lake is the simulator's demo lake: never plan a field
-        # survey there without being told.
-        print(f"error: {src} is not a simulated mission: give the water with --planner-with "
-              "'{\"geojson\": \"lake.geojson\"}' (or an \"area\" of [lat, lon]), or use "
-              "oboat analyze", file=sys.stderr)
+    if not args.area:
+        # The store does not say which water it was: the planner is never given one unasked.
+        kind = "a simulated mission" if simulated else "not a simulated mission"
+        print(f"error: {src} is {kind}: give its survey area with --area (a simulator lake "
+              "name or a .geojson path)" + ("" if simulated else ", or use oboat analyze"),
+              file=sys.stderr)
         return 1
     replay_with = {"store": str(src), "speedup": args.speedup, "boat": boat,
                    "wait_for_status": True, "lead_wall_s": 3.0}
@@ -462,6 +449,8 @@ def cmd_replay(args) -> int:
         (span[1] - span[0]) / args.speedup * 1.5 + 300.0
     flow_doc = {
         "mission": {"name": f"{info.get('name') or src.stem}-replay", "seed": int(info.get("seed") or 0),
+                    # A file is resolved here: the operators may run in another folder.
+                    "area": str(Path(args.area).resolve()) if Path(args.area).is_file() else args.area,
                     "clock": "sim", "end_when_done": True, "timeout_s": timeout},
         # The shore host plays the boat, so the mission watch knows whose mission ends.
         "hosts": {"shore": {"boat": boat, "listen": ["tcp/127.0.0.1:0"]}},
@@ -571,7 +560,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("store", help="the recorded mission store (SQLite)")
     p.add_argument("--speedup", type=float, default=30.0, help="mission s per wall s")
     p.add_argument("--out", default="out/replay", help="directory of the new store (replay.db)")
-    p.add_argument("--lake", default="", help="simulator lake of the planner (its default: demo)")
+    p.add_argument("--area", default="", help="the mission's survey area: a simulator lake name "
+                                              "or a .geojson path")
     p.add_argument("--planner-with", default="{}",
                    help="planner parameters as JSON (the recorded mission's, e.g. its energy model)")
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit, s")

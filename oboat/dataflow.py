@@ -90,8 +90,7 @@ class ReportSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The report written when `oboat run` ends: from this mission store, into this folder."""
 
     store: str
-    out: str = "out/report"
-    lake: str = ""  # a simulator lake: its shoreline on the maps
+    out: str = "out/report"  # the maps draw the mission's area (mission.area)
 
 
 class ComputeCost(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

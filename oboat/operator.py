@@ -65,9 +65,9 @@ class Output:
 
 
 class ParamError(ValueError):
-    """Parameters that decode but cannot work (a lake that does not exist, a
+    """Parameters that decode but cannot work (a port URL of an unknown scheme, a
     threshold out of range). ``field`` is the path of the parameter in the
-    operator's ``with:`` mapping (``lake``, ``world.lake``), or of a mission
+    operator's ``with:`` mapping (``port``, ``pilot.los.lookahead_m``), or of a mission
     declaration (``mission.area``) the operator cannot use; ``oboat check``
     turns it into the file's line."""
 

@@ -13,10 +13,13 @@ Outputs:
     state/nav        NavState        (every ``nav_period_s``, and at once when the
                      mode, route, leg, route_done or active thrusters change)
     state/event      Event           (thruster failure, failsafes, refused routes, ...)
-Parameters: PilotOpParams — the water (``lake`` name, ``lake_geojson`` path, or an
-explicit ``geofence`` [[lat, lon], ...] and ``dock`` [lat, lon]), the thrusters
-(default: the hull's), ``pilot`` (PilotParams: gains, look-ahead, acceptance
-radius, watchdogs, low-battery threshold), ``nav_period_s``. The pilot steps at
+The water is the mission's ``mission.area`` (docs/control.md, "The geofence"):
+the frame, the dock, and the geofence (the area's water, islands excluded,
+shrunk by the larger of ``pilot.fence_margin_m`` and the area's own
+``fence_margin_m``).
+Parameters: PilotOpParams — the thrusters (default: the hull's), ``pilot``
+(PilotParams: gains, look-ahead, acceptance radius, watchdogs, low-battery
+threshold, fence margin), ``nav_period_s``. The pilot steps at
 every heading message, and on a 10 Hz timer (mission time) when no heading came
 for FALLBACK_STEP_S.
 """
@@ -27,12 +30,13 @@ import math
 from typing import Optional
 
 import msgspec
-import numpy as np
 
 from oboat.messages import (Battery, Event, GpsFix, Heading, MissionCommand, NavState, Route,
                             ThrusterCommand, ThrusterStatus)
-from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
+from oboat.operator import Input, MissionContext, Operator, Output, timer
+from operators.domain.area import Area
 from operators.geodesy import LocalFrame
+from operators.mission_area import area_of
 from operators.sim.dynamics import Thruster, default_thrusters, thrust_matrix
 
 from .failsafe import Geofence
@@ -56,16 +60,6 @@ TIME_SLACK_S = 1e-6
 class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Pilot operator parameters.
 
-    lake : str
-        Named test lake (``operators.sim.lake.make_lake``, seeded by the mission
-        seed) used when neither ``geofence`` nor ``lake_geojson`` is given; ""
-        for no geofence.
-    lake_geojson : str
-        Path of a lake GeoJSON (``operators.sim.lake.lake_from_geojson``).
-    geofence : list of [lat_deg, lon_deg]
-        Explicit fence polygon (wins over the lake).
-    dock : [lat_deg, lon_deg]
-        Dock position (wins over the lake's).
     thrusters : list of Thruster
         Hull thrusters; empty = ``operators.sim.dynamics.default_thrusters()``.
     pilot : PilotParams
@@ -76,10 +70,6 @@ class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         draws a track.
     """
 
-    lake: str = "demo"
-    lake_geojson: str = ""
-    geofence: list[list[float]] = []
-    dock: list[float] = []
     thrusters: list[Thruster] = []
     pilot: PilotParams = PilotParams()
     nav_period_s: float = 0.5
@@ -87,39 +77,13 @@ class PilotOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self):
         if not self.nav_period_s >= 0:
             raise ValueError(f"nav_period_s must be >= 0, got {self.nav_period_s}")
-        if self.geofence and (len(self.geofence) < 3 or any(len(p) != 2 for p in self.geofence)):
-            raise ValueError("geofence: at least 3 [lat_deg, lon_deg] points")
-        if self.dock and len(self.dock) != 2:
-            raise ValueError("dock: [lat_deg, lon_deg]")
         if self.thrusters and max(self.pilot.active_thrusters) >= len(self.thrusters):
             raise ValueError("pilot.active_thrusters refers to a thruster that is not listed")
 
 
-def _resolve_water(params: PilotOpParams, seed: int):
-    """(frame, fence or None, dock_en or None) from the parameters."""
-    lake = None
-    if not params.geofence:
-        from operators.sim.lake import lake_from_geojson, load_lake
-        if params.lake_geojson:
-            lake = lake_from_geojson(params.lake_geojson)
-        elif params.lake:
-            lake = load_lake(params.lake, seed=seed)
-    if lake is not None:
-        frame = lake.frame
-        fence = Geofence(lake.polygon, params.pilot.fence_margin_m)
-        dock_en = lake.dock_en
-    else:
-        pts = np.asarray(params.geofence, dtype=float)
-        ref = pts[0] if pts.size else (np.asarray(params.dock) if params.dock else None)
-        frame = LocalFrame(float(ref[0]), float(ref[1])) if ref is not None else None
-        fence, dock_en = None, None
-        if pts.size:
-            e, n = frame.to_local(pts[:, 0], pts[:, 1])
-            fence = Geofence(np.column_stack([e, n]), params.pilot.fence_margin_m)
-    if params.dock and frame is not None:
-        e, n = frame.to_local(params.dock[0], params.dock[1])
-        dock_en = (float(e), float(n))
-    return frame, fence, dock_en
+def geofence_of(area: Area, params: PilotParams) -> Geofence:
+    """The fence of ``area``: its water shrunk by the larger margin, the pilot's or the water's."""
+    return Geofence(area.polygon, max(params.fence_margin_m, area.fence_margin_m))
 
 
 class PilotOperator(Operator):
@@ -140,22 +104,15 @@ class PilotOperator(Operator):
 
     @classmethod
     def check(cls, params: PilotOpParams, mission: MissionContext) -> None:
-        field = "geofence" if params.geofence else "lake_geojson" if params.lake_geojson else "lake"
-        try:
-            _resolve_water(params, mission.seed)
-        except ValueError as exc:
-            raise ParamError(field, str(exc)) from None
+        area_of(mission)
 
     def start(self):
         prm = self.params
         thrusters = prm.thrusters or default_thrusters()
-        frame, fence, dock_en = _resolve_water(prm, self.seed)
-        self._fence, self._dock_en = fence, dock_en
+        area = area_of(self.mission)
+        self._fence, self._dock_en = geofence_of(area, prm.pilot), area.dock_en
         self._thrusters = thrusters
-        self.pilot: Optional[Pilot] = None
-        if frame is not None:
-            self._make_pilot(frame)
-        self._pending: list = []  # messages before a frame exists (no lake, no dock)
+        self._make_pilot(area.frame)
         self._last_cmd_t = -math.inf
         self._last_step_t = -math.inf
         self._last_nav_t = -math.inf
@@ -170,15 +127,6 @@ class PilotOperator(Operator):
 
     # ------------------------------------------------------------------ inputs
     def on_gps(self, msg: GpsFix):
-        if self.pilot is None:
-            if not (msg.fix_quality and msg.navigable and math.isfinite(msg.lat_deg)
-                    and math.isfinite(msg.lon_deg)):
-                return
-            # No lake or fence given: the first fix is the frame origin.
-            self._make_pilot(LocalFrame(msg.lat_deg, msg.lon_deg))
-            for name, m in self._pending:
-                getattr(self.pilot, f"on_{name}")(m, self.now())
-            self._pending.clear()
         # Position updates the guidance; the heading update that follows
         # drives the next command (one command per control cycle, not two).
         self.pilot.on_gps(msg, self.now())
@@ -203,10 +151,6 @@ class PilotOperator(Operator):
         self._flush_events()
 
     def _feed(self, name: str, msg) -> bool:
-        if self.pilot is None:
-            if name != "thrusters":
-                self._pending.append((name, msg))
-            return False
         getattr(self.pilot, f"on_{name}")(msg, self.now())
         return True
 
@@ -214,7 +158,7 @@ class PilotOperator(Operator):
     @timer(period_s=CONTROL_PERIOD_S)
     def tick(self):
         # A heading message's recent step has already run the watchdogs.
-        if self.pilot is None or self.now() - self._last_step_t < FALLBACK_STEP_S - TIME_SLACK_S:
+        if self.now() - self._last_step_t < FALLBACK_STEP_S - TIME_SLACK_S:
             return
         self._step(from_timer=True)
 
@@ -240,8 +184,7 @@ class PilotOperator(Operator):
         self._publish_events(t, out.events)
 
     def _flush_events(self) -> None:
-        if self.pilot is not None:
-            self._publish_events(self.now(), self.pilot.take_events())
+        self._publish_events(self.now(), self.pilot.take_events())
 
     def _publish_events(self, t: float, events) -> None:
         for kind, text in events:

@@ -44,6 +44,7 @@ from shapely.geometry.base import BaseGeometry
 from oboat.keys import FLEET, check_id
 from oboat.messages import (Battery, BoatShare, FleetPlan, MissionCommand, MissionStatus,
                             NavState, Roi, RoiSet, SitePredictions, Waypoint)
+from operators.domain.area import Area
 
 from .fleet import BoatTask, assign_rois, assign_strips, share_lanes
 from .mission import Mission, PlannerParams, PlannerState
@@ -53,8 +54,8 @@ from .roi import RegionOfInterest, extract_rois
 class FleetParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Fleet planner parameters (the dataflow's ``with:``).
 
-    ``planner`` holds everything the single-boat planner takes (lake, area,
-    spacing, k, threshold, strips, energy, reserve, autostart); it applies
+    ``planner`` holds everything the single-boat planner takes (the part of
+    the mission's water to survey, spacing, k, threshold, strips, energy, reserve, autostart); it applies
     to every boat.
     """
 
@@ -110,19 +111,22 @@ class FleetMission:
     Parameters
     ----------
     params : FleetParams
+    area : operators.domain.area.Area
+        The mission's water (``mission.area``), shared by every boat.
     seed : int
         The mission seed.
     rank, n_instances : int
         This instance's place among the fleet planner's placements (route ids).
     """
 
-    def __init__(self, params: FleetParams, seed: int = 0, rank: int = 0, n_instances: int = 1):
+    def __init__(self, params: FleetParams, area: Area, seed: int = 0, rank: int = 0,
+                 n_instances: int = 1):
         self.p = params
         self.seed = int(seed)
-        self.missions = {b: Mission(params.planner, b, seed, rank, n_instances)
+        self.missions = {b: Mission(params.planner, b, area, seed, rank, n_instances)
                          for b in params.boats}
         first = self.missions[params.boats[0]]
-        # Every boat's mission loads the same lake: one frame, one water map.
+        # Every boat's mission has the same area: one frame, one water map.
         self.frame, self.water, self.region = first.frame, first.water, first.region
         self._local = first._local
         self.s = FleetState(boats={b: m.s for b, m in self.missions.items()})

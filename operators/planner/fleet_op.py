@@ -15,7 +15,8 @@ Outputs (per boat, under ``oboat/<boat>/``, as the single-boat planner's):
 Outputs (fleet):
     plan (FleetPlan)                         strips, ROI shares, lost boats
 Parameters: :class:`operators.planner.fleet_mission.FleetParams` (boats, the
-single-boat planner's parameters, lost_after_s, vrp_time_limit_s).
+single-boat planner's parameters, lost_after_s, vrp_time_limit_s). The water
+is the mission's ``mission.area``, shared by every boat.
 
 The logic is in :mod:`operators.planner.fleet_mission`; the wiring (state
 saved after every change, the plan in force re-sent on taking over, bad
@@ -27,7 +28,8 @@ from __future__ import annotations
 
 from oboat.messages import (Battery, FleetPlan, MissionCommand, MissionStatus, NavState, RoiSet,
                             Route, SitePredictions, StagePlan)
-from oboat.operator import Input, Output, timer
+from oboat.operator import Input, MissionContext, Output, ParamError, timer
+from operators.mission_area import area_of
 
 from .fleet_mission import FleetMission, FleetParams, FleetState
 from .planner_op import MissionOperator
@@ -54,8 +56,16 @@ class FleetPlanner(MissionOperator):
         "plan": Output("plan", FleetPlan, history=1),
     }
 
+    @classmethod
+    def check(cls, params: FleetParams, mission: MissionContext) -> None:
+        area = area_of(mission)
+        try:
+            FleetMission(params, area, mission.seed)
+        except ValueError as exc:
+            raise ParamError("planner.area", str(exc)) from None
+
     def new_mission(self, rank: int, n_instances: int) -> FleetMission:
-        return FleetMission(self.params, self.seed, rank=rank, n_instances=n_instances)
+        return FleetMission(self.params, self.area, self.seed, rank=rank, n_instances=n_instances)
 
     @timer(period_s=LOST_CHECK_PERIOD_S)
     def tick(self) -> None:

@@ -30,10 +30,11 @@ from typing import Any, Optional
 import msgspec
 import numpy as np
 import shapely
-from shapely.geometry import MultiPoint, Polygon
+from shapely.geometry import Polygon
 
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, Roi, RoiSet,
                             Route, SitePredictions, StagePlan, Waypoint)
+from operators.domain.area import Area
 from operators.geodesy import LocalFrame
 
 from .baseline import plan_lawnmower
@@ -43,30 +44,19 @@ from .fine import plan_fine_survey
 from .roi import RegionOfInterest, extract_rois
 from .water import WaterMap
 
-#: Default geographic origin when no lake gives one (the simulator's default).
-DEFAULT_ORIGIN_DEG = (59.91, 10.75)
-
-
 class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Planner parameters (the dataflow's ``with:``).
 
-    The survey area is, in order of precedence: ``geojson`` (a lake file),
-    ``lake`` (a simulator lake name, built with the mission seed unless
-    ``lake_seed`` >= 0), and ``area`` (a polygon of [lat, lon] inside the
-    lake; default: the whole lake). ``turning_points`` ([lat, lon] list)
-    replaces the zig-zag by the user's route. Without any lake, the water is
-    the convex hull of ``area`` / ``turning_points`` grown by twice the
-    margin.
+    The water, its islands and the dock are the mission's ``mission.area``
+    (:class:`operators.domain.area.Area`), not a parameter. ``area`` is a
+    polygon of [lat, lon] *inside* it: survey only that part (default: the
+    whole water); the routes still go around the whole water's islands and
+    end at its dock. ``turning_points`` ([lat, lon] list) replaces the
+    zig-zag by the user's route.
     """
 
-    lake: str = "demo"
-    lake_seed: int = -1
-    geojson: str = ""
-    origin_lat_deg: float = DEFAULT_ORIGIN_DEG[0]
-    origin_lon_deg: float = DEFAULT_ORIGIN_DEG[1]
     area: list[tuple[float, float]] = []
     turning_points: list[tuple[float, float]] = []
-    dock: Optional[tuple[float, float]] = None  # lat, lon; default the lake's
     spacing_m: float = 20.0
     margin_m: float = 5.0
     direction_deg: Optional[float] = None
@@ -114,8 +104,6 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("turning_points needs at least two [lat, lon] points")
         if self.area and len(self.area) < 3:
             raise ValueError("area needs at least three [lat, lon] points")
-        if not self.lake and not self.geojson and not self.area and not self.turning_points:
-            raise ValueError("give a lake, a geojson file, an area or turning points")
 
 
 class PlannerState(msgspec.Struct, kw_only=True):
@@ -147,12 +135,14 @@ class Mission:
     ----------
     params : PlannerParams
     boat : str
+    area : operators.domain.area.Area
+        The mission's water (``mission.area``).
     seed : int
-        The mission seed (the simulator's lake uses it too).
+        The mission seed (clustering).
     """
 
-    def __init__(self, params: PlannerParams, boat: str, seed: int = 0, rank: int = 0,
-                 n_instances: int = 1):
+    def __init__(self, params: PlannerParams, boat: str, area: Area, seed: int = 0,
+                 rank: int = 0, n_instances: int = 1):
         self.p = params
         self.boat = boat
         self.seed = int(seed)
@@ -160,7 +150,7 @@ class Mission:
             raise ValueError(f"rank {rank} not in 0..{n_instances - 1}")
         self.rank, self.n_instances = rank, n_instances
         self.s = PlannerState()
-        self._load_area()
+        self._load_area(area)
 
     # ------------------------------------------------------------- state
     @property
@@ -177,36 +167,15 @@ class Mission:
         return state.next_route_id, state.stage, state.replans
 
     # ------------------------------------------------------------ the area
-    def _load_area(self) -> None:
-        p = self.p
-        lake = None
-        if p.geojson or p.lake:
-            from operators.sim import lake as simlake  # the simulator's lake loader
-
-            if p.geojson:
-                lake = simlake.lake_from_geojson(p.geojson)
-            else:
-                seed = self.seed if p.lake_seed < 0 else p.lake_seed
-                lake = simlake.load_lake(p.lake, seed, (p.origin_lat_deg, p.origin_lon_deg))
-        if lake is not None:
-            self.frame: LocalFrame = lake.frame
-            water_poly = lake.polygon
-            dock = np.asarray(lake.dock_en, float)
-        else:
-            pts = p.area or p.turning_points
-            lat0 = float(np.mean([q[0] for q in pts]))
-            lon0 = float(np.mean([q[1] for q in pts]))
-            self.frame = LocalFrame(lat0, lon0)
-            water_poly = MultiPoint(self._local(pts)).convex_hull.buffer(
-                2.0 * p.margin_m + 1.0, join_style="mitre")
-            dock = self._local(pts)[0]
-        if p.dock is not None:
-            dock = self._local([p.dock])[0]
-        self.dock_m = dock
-        self.water = WaterMap(water_poly, p.margin_m)
-        self.region = Polygon(self._local(p.area)) if p.area else water_poly
+    def _load_area(self, area: Area) -> None:
+        self.frame: LocalFrame = area.frame
+        self.dock_m = np.asarray(area.dock_en, float)
+        self.water = WaterMap(area.polygon, self.p.margin_m)
+        self.region = Polygon(self._local(self.p.area)) if self.p.area else area.polygon
         if not self.region.is_valid:
             raise ValueError(f"area polygon is invalid: {shapely.is_valid_reason(self.region)}")
+        if not self.region.intersects(area.polygon):
+            raise ValueError(f"area: the polygon is not on the water of {area.name!r}")
 
     def _local(self, latlon) -> np.ndarray:
         ll = np.asarray(latlon, float).reshape(-1, 2)

@@ -27,6 +27,7 @@ import msgspec
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, RoiSet, Route,
                             SitePredictions, StagePlan)
 from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
+from operators.mission_area import area_of
 
 from .mission import Mission, PlannerParams, PlannerState
 
@@ -42,6 +43,9 @@ class MissionOperator(Operator):
 
     def __init__(self, **kw):
         super().__init__(**kw)
+        # The mission's area, read from the MissionContext that the state
+        # machine then replaces as ``self.mission``.
+        self.area = area_of(self.mission)
         self.mission = self.new_mission(rank=self.placement.index(self.host),
                                         n_instances=len(self.placement))
         self.rejected: dict[str, int] = {}
@@ -140,15 +144,16 @@ class Planner(MissionOperator):
 
     @classmethod
     def check(cls, params: PlannerParams, mission: MissionContext) -> None:
-        # The survey area as the mission will load it: the lake or GeoJSON, the area inside it.
-        field = "geojson" if params.geojson else "lake" if params.lake else "area"
+        # The water as the mission will load it, then the part of it to survey.
+        area = area_of(mission)
         try:
-            Mission(params, "b1", mission.seed)
+            Mission(params, "b1", area, mission.seed)
         except ValueError as exc:
-            raise ParamError(field, str(exc)) from None
+            raise ParamError("area", str(exc)) from None
 
     def new_mission(self, rank: int, n_instances: int) -> Mission:
-        return Mission(self.params, self.boat, self.seed, rank=rank, n_instances=n_instances)
+        return Mission(self.params, self.boat, self.area, self.seed, rank=rank,
+                       n_instances=n_instances)
 
 
 OPERATOR = Planner

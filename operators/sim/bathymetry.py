@@ -14,7 +14,8 @@ import math
 import msgspec
 import numpy as np
 
-from .lake import Lake
+from operators.domain.area import Area
+
 from .randomfield import RandomField
 
 
@@ -52,12 +53,12 @@ class Bathymetry:
 
     Parameters
     ----------
-    lake : Lake
+    lake : operators.domain.area.Area
     params : BathymetryParams
     seed : int
     """
 
-    def __init__(self, lake: Lake, params: BathymetryParams = BathymetryParams(), seed: int = 0):
+    def __init__(self, lake: Area, params: BathymetryParams = BathymetryParams(), seed: int = 0):
         self.lake = lake
         self.params = params
         rng = np.random.default_rng([seed, 0xBA7])

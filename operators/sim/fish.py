@@ -21,9 +21,10 @@ import msgspec
 import numpy as np
 from scipy import ndimage
 
+from operators.domain.area import Area, grid_points
+
 from .bathymetry import Bathymetry
 from .fields import WaterFields
-from .lake import Lake, grid_points
 
 #: The water parameters the truth depends on, in coefficient order.
 FEATURES = ("ph", "temp_c", "do_mgl", "turbidity_ntu")
@@ -136,7 +137,7 @@ def _hotspots(mask: np.ndarray, p: np.ndarray, ee, nn, cell_m: float, min_m2: fl
     return out
 
 
-def make_truth(lake: Lake, fields: WaterFields, params: FishParams = FishParams(),
+def make_truth(lake: Area, fields: WaterFields, params: FishParams = FishParams(),
                seed: int = 0) -> tuple[FishTruth, dict]:
     """Draw the hidden logistic truth for a lake.
 

@@ -88,16 +88,14 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def check_lake(lake: str) -> None:
-    from .lake import LAKE_NAMES, lake_from_geojson
+    from operators.domain.area import LAKE_NAMES, load_area
 
     if lake in LAKE_NAMES:
         return
-    if not lake.endswith((".geojson", ".json")):
-        raise SweepError(f"--lakes: no lake {lake!r} ({', '.join(LAKE_NAMES)} or a .geojson path)")
     try:
-        lake_from_geojson(lake)
-    except (OSError, ValueError) as exc:
-        raise SweepError(f"--lakes: {lake}: {exc}") from None
+        load_area(lake)
+    except ValueError as exc:
+        raise SweepError(f"--lakes: {exc}") from None
 
 
 def parse_param(text: str) -> tuple[str, list[Any]]:
@@ -139,6 +137,7 @@ def grid(seeds: list[int], lakes: list[str], planners: list[str],
 def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
     """The dataflow mapping of one grid point, its store in ``run_dir``."""
     from oboat import dataflow as df
+    from operators.domain.area import LAKE_NAMES
 
     raw = yaml.safe_load(yaml.safe_dump(base))  # a deep copy
     raw["mission"].update(seed=point["seed"], clock="lockstep", report=None,
@@ -156,16 +155,11 @@ def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
     ops[shore].setdefault("with", {})["path"] = str(run_dir / "mission.db")
     ops[shore]["with"].pop("include", None)
     lake = point["lake"]
-    geo = lake.endswith((".geojson", ".json"))
-    for name, op in ops.items():
-        w = op.setdefault("with", {})
-        if op["run"] == "operators.sim.world_op":
-            w["lake"] = str(Path(lake).resolve()) if geo else lake
-        elif op["run"] == "operators.control.pilot_op":
-            w.update({"lake": "", "lake_geojson": str(Path(lake).resolve())} if geo else {"lake": lake})
-        elif op["run"] == "operators.planner.planner_op":
-            w.update({"lake": "", "geojson": str(Path(lake).resolve())} if geo else {"lake": lake})
-            w.update(PLANNERS[point["planner"]])
+    # The grid's lake is the mission's area, declared once for every operator.
+    raw["mission"]["area"] = lake if lake in LAKE_NAMES else str(Path(lake).resolve())
+    for op in ops.values():
+        if op["run"] == "operators.planner.planner_op":
+            op.setdefault("with", {}).update(PLANNERS[point["planner"]])
     for key, value in point.items():
         if key not in ("lake", "seed", "planner"):
             _set(raw, key, value)
@@ -184,6 +178,8 @@ def run_point(base: dict, point: dict, run_dir: str, max_mission_s: float) -> di
     from oboat import dataflow as df
     from oboat.lockstep import run_flow
 
+    from operators.domain.area import load_area
+
     from .evaluate import evaluate_mission
     from .world import World, WorldParams
 
@@ -200,8 +196,9 @@ def run_point(base: dict, point: dict, run_dir: str, max_mission_s: float) -> di
     wall = time.monotonic() - t0
     (rd / "run.log").write_text("\n".join(lines) + "\n")
     world_op = next(op for op in flow.operators.values() if op.run == "operators.sim.world_op")
-    w = dict(world_op.with_.get("world") or {}, lake=world_op.with_["lake"])
-    world = World(msgspec.convert(w, WorldParams), seed=flow.mission.seed)
+    world = World(load_area(flow.mission.area, flow.mission.seed),
+                  msgspec.convert(world_op.with_.get("world") or {}, WorldParams),
+                  seed=flow.mission.seed)
     res = evaluate_mission(rd / "mission.db", world)
     row = dict(point)
     row.update({f: getattr(res, f) for f in res.__struct_fields__ if f != "model_note"})
@@ -336,13 +333,12 @@ def main(argv: Optional[list[str]] = None) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from oboat import dataflow as df
+    from oboat.lockstep import LockstepError, check_runnable
 
     args = build_parser().parse_args(argv)
     try:
         flow = df.load(args.dataflow)
         base = df.read_yaml(Path(args.dataflow).read_text(), args.dataflow)
-        from oboat.lockstep import LockstepError, check_runnable
-
         check_runnable(flow)
         points = grid(parse_seeds(args.seeds), args.lakes, args.planners,
                       [parse_param(p) for p in args.param])

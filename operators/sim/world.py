@@ -16,11 +16,12 @@ does not change another's noise.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Iterable, Mapping, Optional
 
 import msgspec
 import numpy as np
+
+from operators.domain.area import Area
 
 from .bathymetry import Bathymetry, BathymetryParams
 from .disturbances import Current, CurrentParams, Wind, WindParams
@@ -29,7 +30,6 @@ from .dynamics import (BoatState, HullParams, effective_thrust_n, ground_velocit
 from .fields import FieldParams, WaterFields
 from .fish import FishParams, FishSchools, make_truth
 from .gnss import GpsNoise, GpsNoiseParams
-from .lake import DEFAULT_ORIGIN_DEG, LAKE_NAMES, Lake, lake_from_geojson, make_lake
 from .power import Battery, EscModel, esc_telemetry
 from .sonar import Detection, SonarParams, detect_fish, echogram_ping, schools_in_beam
 
@@ -56,10 +56,6 @@ class WorldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     Parameters
     ----------
-    lake : str
-        ``demo``, ``small``, ``big`` or a path to a GeoJSON file (see ``lake.py``).
-    origin_lat_deg, origin_lon_deg : float
-        Origin (centre) of a named lake, degrees.
     physics_dt_s : float
         Physics step, s (<= 0.05 keeps RK4 accurate).
     battery_wh : float
@@ -74,9 +70,6 @@ class WorldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Length scale of the water fields, m (0 = about a fifth of the lake's size).
     """
 
-    lake: str = "demo"
-    origin_lat_deg: float = DEFAULT_ORIGIN_DEG[0]
-    origin_lon_deg: float = DEFAULT_ORIGIN_DEG[1]
     physics_dt_s: float = 0.05
     battery_wh: float = 100.0
     start_utc_s: float = DEFAULT_START_UTC_S
@@ -96,9 +89,6 @@ class WorldParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"battery_wh must be > 0, got {self.battery_wh}")
         if self.field_length_m < 0:
             raise ValueError("field_length_m must be >= 0 (0 = automatic)")
-        if self.lake not in LAKE_NAMES and not self.lake.endswith((".geojson", ".json")):
-            raise ValueError(f"lake must be one of {', '.join(LAKE_NAMES)} or a .geojson path, "
-                             f"got {self.lake!r}")
         n = len(self.hull.thrusters)
         for f in self.failures:
             if f.thruster >= n:
@@ -157,7 +147,7 @@ class _Boat:
         self.water_at: Optional[tuple] = None
 
 
-def _auto(lake: Lake, params: WorldParams):
+def _auto(lake: Area, params: WorldParams):
     size = math.sqrt(lake.area_m2)
     length = params.field_length_m or float(np.clip(0.2 * size, 15.0, 150.0))
     cell = float(max(2.0, size / 150.0))
@@ -172,26 +162,25 @@ class World:
 
     Parameters
     ----------
+    area : operators.domain.area.Area
+        The water (the mission's ``mission.area``): the fields, depth and fish
+        are built on it.
     params : WorldParams
     seed : int
     boats : iterable of str
         Boat ids; boats start at the dock, side by side, facing the lake.
     """
 
-    def __init__(self, params: WorldParams = WorldParams(), seed: int = 0,
+    def __init__(self, area: Area, params: WorldParams = WorldParams(), seed: int = 0,
                  boats: Iterable[str] = ("b1",)):
         self.params = params
         self.seed = int(seed)
-        if params.lake in LAKE_NAMES:
-            self.lake = make_lake(params.lake, self.seed,
-                                  (params.origin_lat_deg, params.origin_lon_deg))
-        else:
-            self.lake = lake_from_geojson(Path(params.lake))
-        self.frame = self.lake.frame
-        fparams, bparams, self.fish_params = _auto(self.lake, params)
+        self.area = area
+        self.frame = area.frame
+        fparams, bparams, self.fish_params = _auto(area, params)
         self.fields = WaterFields(fparams, self.seed)
-        self.bathymetry = Bathymetry(self.lake, bparams, self.seed)
-        self.truth, self.truth_grid = make_truth(self.lake, self.fields, self.fish_params, self.seed)
+        self.bathymetry = Bathymetry(area, bparams, self.seed)
+        self.truth, self.truth_grid = make_truth(area, self.fields, self.fish_params, self.seed)
         self.schools = FishSchools(self.truth_grid, self.bathymetry, self.fish_params, self.seed)
         self.current = Current(params.current, self.seed)
         self.wind = Wind(params.wind, self.seed)
@@ -208,15 +197,15 @@ class World:
     def _add_boat(self, boat: str, k: int) -> None:
         if boat in self.boats:
             raise ValueError(f"duplicate boat id {boat!r}")
-        de, dn = self.lake.dock_en
-        c = np.asarray(self.lake.polygon.representative_point().coords[0])
+        de, dn = self.area.dock_en
+        c = np.asarray(self.area.polygon.representative_point().coords[0])
         d = c - np.array([de, dn])
         d /= max(float(np.linalg.norm(d)), 1e-9)
         side = np.array([d[1], -d[0]])
         # Boats side by side along the shore, 3 m apart, alternating sides.
         off = side * 3.0 * ((k + 1) // 2) * (1 if k % 2 else -1)
         pos = np.array([de, dn]) + off
-        if not self.lake.contains(*pos):
+        if not self.area.contains(*pos):
             pos = np.array([de, dn]) + d * 3.0 * k
         heading = math.atan2(d[0], d[1]) % (2 * math.pi)
         state = BoatState(north_m=float(pos[1]), east_m=float(pos[0]), heading_rad=heading)
@@ -275,7 +264,7 @@ class World:
                     thrust[:] = 0.0
                 cn, ce = self.current.at(s.east_m, s.north_m)
                 new = step_boat(s, thrust, hull, h, (float(cn), float(ce)), wind, b.failed)
-                if self.lake.contains_point(new.east_m, new.north_m):
+                if self.area.contains_point(new.east_m, new.north_m):
                     b.odometer_m += math.hypot(new.east_m - s.east_m, new.north_m - s.north_m)
                     b.grounded = False
                     b.state = new

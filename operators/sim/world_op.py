@@ -18,7 +18,10 @@ Outputs:
     ``sim/clock`` (ClockTick, ~20 Hz wall): the mission clock every operator follows.
     ``sim/truth`` (TruePose, every ``truth_period_s`` of mission time, one per boat;
     ``msg.boat`` says which): ground truth for tests and viz, never for the pilot.
-Parameters: WorldOpParams (world, speedup, boats, device ports, rates).
+Parameters: WorldOpParams (world, speedup, boats, device ports, rates). The
+lake is the mission's ``mission.area`` (a simulator lake name, shaped by the
+mission seed, or a GeoJSON file): the world builds its water, depth and fish
+on it, and has no lake parameter of its own.
 
 Emulated devices (``operators.sim.devices`` behind ``serial_server``), one
 set per boat on 127.0.0.1 (port 0 = ephemeral, -1 = off; boat ``k`` of a
@@ -49,6 +52,7 @@ import msgspec
 
 from oboat import messages as m
 from oboat.operator import Input, MissionContext, Operator, Output
+from operators.mission_area import area_of
 
 from . import devices
 from .serial_server import SerialServer
@@ -85,9 +89,7 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     Parameters
     ----------
     world : WorldParams
-        The lake, physics, disturbances, failures (see ``world.py``).
-    lake : str
-        Shortcut for ``world.lake`` ("" = keep ``world``'s).
+        Physics, disturbances, failures (see ``world.py``).
     speedup : float
         Mission time runs this many times faster than wall time.
     boats : list of str
@@ -105,7 +107,6 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """
 
     world: WorldParams = WorldParams()
-    lake: str = ""
     speedup: float = 30.0
     boats: list[str] = []
     devices: DevicePorts = DevicePorts()
@@ -159,15 +160,7 @@ class WorldOp(Operator):
 
     @classmethod
     def check(cls, params: WorldOpParams, mission: MissionContext) -> None:
-        from oboat.operator import ParamError
-
-        from .lake import load_lake
-
-        field, name = ("lake", params.lake) if params.lake else ("world.lake", params.world.lake)
-        try:
-            load_lake(name, mission.seed, (params.world.origin_lat_deg, params.world.origin_lon_deg))
-        except ValueError as exc:
-            raise ParamError(field, str(exc)) from None
+        area_of(mission)
 
     @classmethod
     def wall_limit_s(cls, params: WorldOpParams) -> float:
@@ -177,9 +170,8 @@ class WorldOp(Operator):
 
     def start(self) -> None:
         p = self.params
-        wp = msgspec.structs.replace(p.world, lake=p.lake) if p.lake else p.world
         self.boats = list(p.boats) or [self.boat]
-        self.world = World(wp, self.seed, self.boats)
+        self.world = World(area_of(self.mission), p.world, self.seed, self.boats)
         self.lag_events = 0
         self._holds: dict[str, float] = {}  # holder -> wall deadline (monotonic)
         self._wake = threading.Event()
@@ -194,7 +186,7 @@ class WorldOp(Operator):
             raise
         t = self.world.truth
         self.log.info("world: lake %s (%.0f m^2, seed %d), %d schools, hotspots %d, boats %s",
-                      self.world.lake.name, self.world.lake.area_m2, self.seed,
+                      self.world.area.name, self.world.area.area_m2, self.seed,
                       len(self.world.schools), len(t.hotspots_en), ", ".join(self.boats))
         for boat, urls in self.device_urls.items():
             self.log.info("world: devices of %s: %s", boat,

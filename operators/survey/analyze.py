@@ -42,14 +42,18 @@ BUDGET_WH = 100.0
 RESERVE_FRACTION = 0.2
 
 
-def _area(args_area: str, ds):
-    """(polygon in ds.frame's metres, dock (2,) or None, sentence saying where it came from)."""
+def _area(args_area: str, ds, mission_seed: int):
+    """(polygon in ds.frame's metres, dock (2,) or None, sentence saying where it came from).
+
+    ``args_area`` is read as a dataflow's ``mission.area`` (a GeoJSON path or a
+    simulator lake, shaped by the store's mission seed).
+    """
     from shapely.geometry import MultiPoint, Polygon
 
     if args_area:
-        from operators.sim.lake import lake_from_geojson
+        from operators.domain.area import load_area
 
-        lake = lake_from_geojson(args_area)
+        lake = load_area(args_area, mission_seed)
         ring = np.asarray(lake.polygon.exterior.coords)
         lat, lon = lake.frame.to_geodetic(ring[:, 0], ring[:, 1])
         e, n = ds.frame.to_local(lat, lon)
@@ -199,7 +203,7 @@ def analyze(store_path: str, out_dir: str, *, area: str = "", features=(), quadr
             f"{v['calibration_slope']:.2f}, folds {v['n_splits']:.0f}, unscored "
             f"{v['n_unscored']:.0f}")
 
-    poly, dock, area_text = _area(area, ds)
+    poly, dock, area_text = _area(area, ds, int(info.get("seed") or 0))
     say(area_text)
     extent = math.hypot(*np.ptp(np.column_stack([e, n]), axis=0))
     cell = cell_m if cell_m > 0 else max(2.0, extent / 100.0)

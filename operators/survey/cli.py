@@ -108,8 +108,9 @@ def add_survey_commands(sub) -> None:
                                        "plan from a mission store")
     p.add_argument("store", help="a mission store (from oboat import or a mission)")
     p.add_argument("--out", required=True, help="directory of the outputs")
-    p.add_argument("--area", default="", help="survey area GeoJSON (default: the survey's "
-                                               "convex hull, said so)")
+    p.add_argument("--area", default="", help="survey area, as a dataflow's mission.area: a "
+                                               "GeoJSON path or a simulator lake name (default: "
+                                               "the survey's convex hull, said so)")
     p.add_argument("--features", default="", help="comma-separated variables (default: every "
                                                    "variable most samples have)")
     p.add_argument("--quadratic", default="", help="comma-separated features with a squared term")

@@ -2,7 +2,11 @@
 
 ``report_main(argv)`` is the entry function the ``oboat`` CLI calls::
 
-    oboat report out/mission.db --out out/report [--lake demo --lake-seed 7]
+    oboat report out/mission.db --out out/report [--area demo | --area lake.geojson]
+
+``oboat run`` passes the dataflow's ``mission.area``; a store reported on
+its own takes ``--area`` (a simulator lake is shaped by the mission seed
+the store recorded).
 """
 
 from __future__ import annotations
@@ -20,23 +24,23 @@ def report_main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="oboat report", description="Write a mission report (HTML + PNG maps).")
     ap.add_argument("db", help="the mission's SQLite file")
     ap.add_argument("--out", default="out/report", help="output directory (default out/report)")
-    ap.add_argument("--lake", default="", help="simulator lake name: draws its shoreline, maps in its frame")
-    ap.add_argument("--lake-seed", type=int, default=None,
-                    help="seed of that lake (default: the mission's seed from the store)")
+    ap.add_argument("--area", default="",
+                    help="the survey area (a simulator lake name or a GeoJSON path): its shoreline "
+                         "and islands on the maps, the maps in its frame")
     args = ap.parse_args(argv)
-    lake = None
+    area = None
     try:
-        if args.lake:
+        if args.area:
+            from operators.domain.area import load_area
             from operators.recorder.store import MissionStore
-            from operators.sim.lake import make_lake
 
-            seed = args.lake_seed
-            if seed is None:
-                st = MissionStore(args.db, readonly=True)
+            st = MissionStore(args.db, readonly=True)
+            try:
                 seed = int((st.mission() or {}).get("seed") or 0)
+            finally:
                 st.close()
-            lake = make_lake(args.lake, seed)
-        path = make_report(args.db, args.out, truth=lake)
+            area = load_area(args.area, seed)
+        path = make_report(args.db, args.out, area=area)
     except (FileNotFoundError, sqlite3.Error, ValueError) as exc:
         print(f"oboat report: {exc}", file=sys.stderr)
         return 2

@@ -1,6 +1,6 @@
 """The mission report: ``report.html`` + PNG maps and a metrics table, from the mission store.
 
-``make_report(db_path, out_dir, truth=None)`` reads a mission file written by
+``make_report(db_path, out_dir, area=None)`` reads a mission file written by
 the recorder and writes, in ``out_dir``:
 
 - ``route.png``: planned stage-1/stage-2 routes vs the driven GPS track
@@ -14,9 +14,10 @@ the recorder and writes, in ``out_dir``:
   (duration, distance driven, energy used, samples, fish events, plans,
   model metrics with confusion matrices) and the event log.
 
-Maps are in local east/north metres around the lake's origin when ``truth``
-(a simulator ``Lake``: its shoreline is drawn on every map) is given, else
-around the first recorded position. Pure except for matplotlib (Agg).
+Maps are in local east/north metres around the area's origin when ``area``
+(the mission's :class:`operators.domain.area.Area`: its shoreline and every
+island are drawn on every map) is given, else around the first recorded
+position. Pure except for matplotlib (Agg).
 """
 
 from __future__ import annotations
@@ -157,10 +158,13 @@ def _placed(msgs, data: MissionData, frame: LocalFrame, max_gap_s: float = 10.0)
                                        [x.t for x in msgs], max_gap_s)
 
 
-def _base_axes(ax, frame: LocalFrame, lake, title: str):
-    if lake is not None:
-        for ring in scene.lake_strips(frame, lake.rings_deg()):
-            ax.plot(ring[:, 0], ring[:, 1], color="#5a8cc8", lw=1.0)
+def _base_axes(ax, frame: LocalFrame, area, title: str):
+    if area is not None:
+        shore, *islands = scene.area_strips(frame, area.rings_deg())
+        # gids name the outlines in the figure (and in an SVG of it).
+        ax.plot(shore[:, 0], shore[:, 1], color="#5a8cc8", lw=1.0, gid="shoreline")
+        for k, ring in enumerate(islands):
+            ax.plot(ring[:, 0], ring[:, 1], color="#5a8cc8", lw=1.0, gid=f"island-{k}")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
@@ -176,11 +180,11 @@ def _save(fig, path: Path) -> str:
     return path.name
 
 
-def _fig_route(data, frame, lake, out: Path) -> str:
+def _fig_route(data, frame, area, out: Path) -> str:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 6))
-    _base_axes(ax, frame, lake, "planned vs driven route")
+    _base_axes(ax, frame, area, "planned vs driven route")
     styles = {1: dict(color="#3c78dc", ls="--", lw=1.2), 2: dict(color="#c83cc8", ls="--", lw=1.2)}
     for stage, p in sorted(data.plans.items()):
         pts = scene.route_points(frame, p.waypoints)
@@ -197,13 +201,13 @@ def _fig_route(data, frame, lake, out: Path) -> str:
     return _save(fig, out / "route.png")
 
 
-def _fig_water(data, frame, lake, out: Path) -> str:
+def _fig_water(data, frame, area, out: Path) -> str:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 9))
     pos = _placed(data.samples, data, frame)
     for ax, (param, (label, unit)) in zip(axes.ravel(), scene.WATER_PARAMS.items()):
-        _base_axes(ax, frame, lake, f"{label}" + (f" ({unit})" if unit else ""))
+        _base_axes(ax, frame, area, f"{label}" + (f" ({unit})" if unit else ""))
         v = np.array([scene.water_value(s, param) for s in data.samples]) if data.samples else np.zeros(0)
         ok = np.isfinite(v) & np.isfinite(pos[:, 0]) if len(v) else np.zeros(0, bool)
         if ok.any():
@@ -214,11 +218,11 @@ def _fig_water(data, frame, lake, out: Path) -> str:
     return _save(fig, out / "water.png")
 
 
-def _fig_fish(data, frame, lake, out: Path) -> str:
+def _fig_fish(data, frame, area, out: Path) -> str:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 6))
-    _base_axes(ax, frame, lake, f"fish events ({len(data.fish)})")
+    _base_axes(ax, frame, area, f"fish events ({len(data.fish)})")
     if data.fixes:
         tr = _track(data.fixes, frame)
         ax.plot(tr[:, 0], tr[:, 1], color="0.6", lw=0.8, label="GPS track")
@@ -231,11 +235,11 @@ def _fig_fish(data, frame, lake, out: Path) -> str:
     return _save(fig, out / "fish.png")
 
 
-def _fig_rois(data, frame, lake, out: Path) -> str:
+def _fig_rois(data, frame, area, out: Path) -> str:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 6))
-    _base_axes(ax, frame, lake, f"regions of interest ({len(data.rois)})")
+    _base_axes(ax, frame, area, f"regions of interest ({len(data.rois)})")
     if data.fixes:
         tr = _track(data.fixes, frame)
         ax.plot(tr[:, 0], tr[:, 1], color="0.75", lw=0.8, label="GPS track")
@@ -253,7 +257,7 @@ def _fig_rois(data, frame, lake, out: Path) -> str:
     return _save(fig, out / "rois.png")
 
 
-def _fig_maps(data, frame, lake, out: Path) -> Optional[str]:
+def _fig_maps(data, frame, area, out: Path) -> Optional[str]:
     import matplotlib.pyplot as plt
 
     maps = [data.maps[k] for k in sorted(data.maps)]
@@ -269,7 +273,7 @@ def _fig_maps(data, frame, lake, out: Path) -> Optional[str]:
         except ValueError as exc:
             ax.text(0.5, 0.5, str(exc), transform=ax.transAxes, ha="center", wrap=True)
             continue
-        _base_axes(ax, frame, lake, f"roi {pm.roi_id}: P(fish)")
+        _base_axes(ax, frame, area, f"roi {pm.roi_id}: P(fish)")
         # Cells are axis-aligned in the map's frame; at lake scale its rotation against ours is
         # negligible, so the grid is drawn as an image over its (converted) extent.
         half = pm.cell_m / 2
@@ -380,7 +384,15 @@ _CSS = ("body{font-family:sans-serif;margin:2em;max-width:1100px}img{max-width:1
         "text-align:left}section{margin-bottom:2em}")
 
 
-def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any = None) -> Path:
+def _area_text(area) -> str:
+    if area is None:
+        return "survey area: not given (no shoreline on the maps)"
+    n = area.islands
+    return (f"survey area: {html.escape(area.name)}, {area.area_m2:,.0f} m² of water, "
+            f"{n} island{'' if n == 1 else 's'}, drawn on every map")
+
+
+def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], area: Any = None) -> Path:
     """Write the mission report; returns the path of ``report.html``.
 
     Parameters
@@ -389,9 +401,9 @@ def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any
         The mission store (opened read-only).
     out_dir : str or Path
         Created when missing; figures are written beside the HTML.
-    truth : operators.sim.lake.Lake, optional
-        The simulated lake: its frame is the maps' origin and its shoreline
-        is drawn on every map.
+    area : operators.domain.area.Area, optional
+        The mission's survey area: its frame is the maps' origin and its
+        shoreline and islands are drawn on every map.
     """
     import matplotlib
 
@@ -403,17 +415,17 @@ def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any
         data = MissionData(store)
     finally:
         store.close()
-    if truth is not None:
-        frame = truth.frame
+    if area is not None:
+        frame = area.frame
     else:
         first = data.first_position()
         frame = LocalFrame(*first) if first else LocalFrame(0.0, 0.0)
     figs = {
-        "route": _fig_route(data, frame, truth, out),
-        "water": _fig_water(data, frame, truth, out),
-        "fish": _fig_fish(data, frame, truth, out),
-        "rois": _fig_rois(data, frame, truth, out),
-        "maps": _fig_maps(data, frame, truth, out),
+        "route": _fig_route(data, frame, area, out),
+        "water": _fig_water(data, frame, area, out),
+        "fish": _fig_fish(data, frame, area, out),
+        "rois": _fig_rois(data, frame, area, out),
+        "maps": _fig_maps(data, frame, area, out),
     }
     e = html.escape
     title = f"Oboat mission report: {data.mission.get('name', Path(db_path).stem)}"
@@ -422,6 +434,7 @@ def make_report(db_path: Union[str, Path], out_dir: Union[str, Path], truth: Any
     body = [
         f"<h1>{e(title)}</h1>",
         f"<p>origin of the maps: {frame.lat0_deg:.6f}, {frame.lon0_deg:.6f} (lat, lon)</p>",
+        f'<p id="area">{_area_text(area)}</p>',
         '<section id="route"><h2>Route: planned vs driven</h2>', _img(figs["route"], "route"), "</section>",
         f'<section id="water"><h2>Water quality</h2><p>{len(data.samples)} samples, {n_placed} placed on '
         "the GPS track by time</p>", _img(figs["water"], "water"), "</section>",

@@ -76,8 +76,8 @@ def roi_strips(frame: LocalFrame, rois: Iterable[Roi], n_seg: int = 64) -> tuple
     return strips, labels
 
 
-def lake_strips(frame: LocalFrame, rings_deg: Sequence[Sequence[tuple[float, float]]]) -> list[np.ndarray]:
-    """Shoreline rings given as (lat, lon) lists (a Lake's ``rings_deg()``) as strips."""
+def area_strips(frame: LocalFrame, rings_deg: Sequence[Sequence[tuple[float, float]]]) -> list[np.ndarray]:
+    """Shoreline then island rings given as (lat, lon) lists (an Area's ``rings_deg()``) as strips."""
     out = []
     for ring in rings_deg:
         arr = np.asarray(ring, float).reshape(-1, 2)

@@ -14,13 +14,16 @@ Outputs: (none)
 Parameters: VizParams
     ``save`` (``.rrd`` path, "" = none), ``live`` (also stream to a viewer),
     ``live_mode`` (``spawn`` a local viewer or ``serve`` gRPC for one to
-    connect), ``grpc_port``, ``lake`` (sim lake name for the outline, "" =
-    none) and ``lake_seed`` (-1 = the mission seed), ``origin_lat_deg`` /
-    ``origin_lon_deg`` (map origin; default the lake's, else the first fix),
-    ``track_max_points``, ``redraw_growth``, ``max_gap_s``, ``pose_period_s``.
+    connect), ``grpc_port``, ``origin_lat_deg`` / ``origin_lon_deg`` (map
+    origin; default the area's, else the first fix), ``track_max_points``,
+    ``redraw_growth``, ``max_gap_s``, ``pose_period_s``.
+The shoreline drawn is the mission's ``mission.area`` (a simulator lake or a
+GeoJSON file, islands included); a mission that declares none gets no
+shoreline, and the map's origin is the first fix.
 
 Entity tree (east/north metres, timeline ``mission`` = mission time, s):
-``lake`` (shoreline strips, static), ``boat/pose`` (heading arrow from the
+``area/shoreline`` (the outer shore, one strip, static), ``area/islands``
+(one strip per island, static), ``boat/pose`` (heading arrow from the
 position; a point until a heading is known),
 ``boat/track``, ``truth/pose``, ``truth/track``, ``plan/stage1``,
 ``plan/stage2``, ``plan/route``, ``samples/<param>`` (points coloured by
@@ -39,11 +42,13 @@ import numpy as np
 import rerun as rr
 
 from oboat import messages as m
-from oboat.operator import Input, MissionContext, Operator, ParamError
+from oboat.operator import Input, MissionContext, Operator
 from operators.geodesy import LocalFrame
+from operators.mission_area import area_of
 
 from . import scene
 
+SHORE_RGBA = (90, 140, 200, 255)
 BOAT_RGBA = (230, 80, 30, 255)
 TRUTH_RGBA = (40, 180, 90, 255)
 STAGE_RGBA = {1: (60, 120, 220, 255), 2: (200, 60, 200, 255)}
@@ -64,13 +69,8 @@ class VizParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         ``spawn`` starts a local viewer and connects to it; ``serve`` opens
         a gRPC server (``grpc_port``) that a viewer connects to.
     grpc_port : int
-    lake : str
-        A simulator lake name (``operators.sim.lake.make_lake``) for the
-        shoreline; "" = no outline.
-    lake_seed : int
-        Seed of that lake; -1 = the mission seed (the simulator's).
     origin_lat_deg, origin_lon_deg : float, optional
-        Map origin; default the lake's origin, else the first position seen.
+        Map origin; default the area's origin, else the first position seen.
     track_max_points : int
         Longest track strip drawn (decimated beyond).
     redraw_growth : float
@@ -87,8 +87,6 @@ class VizParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     live: bool = False
     live_mode: Literal["spawn", "serve"] = "spawn"
     grpc_port: int = 9876
-    lake: str = ""
-    lake_seed: int = -1
     origin_lat_deg: Optional[float] = None
     origin_lon_deg: Optional[float] = None
     track_max_points: int = 20000
@@ -136,13 +134,8 @@ class Viz(Operator):
 
     @classmethod
     def check(cls, params: VizParams, mission: MissionContext) -> None:
-        if params.lake:
-            from operators.sim.lake import load_lake
-
-            try:
-                load_lake(params.lake, mission.seed if params.lake_seed < 0 else params.lake_seed)
-            except ValueError as exc:
-                raise ParamError("lake", str(exc)) from None
+        if mission.area is not None:  # drawn when declared; the viewer runs without one
+            area_of(mission)
 
     def start(self):
         p = self.params
@@ -160,12 +153,9 @@ class Viz(Operator):
             self.log.info("viz: viewers connect to %s", server.uri)
         self.rec.set_sinks(*sinks)
         self.frame: Optional[LocalFrame] = None
-        self.lake = None
-        if p.lake:
-            from operators.sim.lake import load_lake
-
-            self.lake = load_lake(p.lake, self.seed if p.lake_seed < 0 else p.lake_seed)
-            self.frame = self.lake.frame
+        self.area = area_of(self.mission) if self.mission.area is not None else None
+        if self.area is not None:
+            self.frame = self.area.frame
         if p.origin_lat_deg is not None:
             self.frame = LocalFrame(p.origin_lat_deg, p.origin_lon_deg)
         self.heading_deg: Optional[float] = None
@@ -194,10 +184,13 @@ class Viz(Operator):
         if self._static_done or self.frame is None:
             return
         self._static_done = True
-        if self.lake is not None:
-            strips = scene.lake_strips(self.frame, self.lake.rings_deg())
-            self.rec.log("lake", rr.LineStrips2D(strips, colors=[(90, 140, 200, 255)], radii=0.5),
+        if self.area is not None:
+            shore, *islands = scene.area_strips(self.frame, self.area.rings_deg())
+            self.rec.log("area/shoreline", rr.LineStrips2D([shore], colors=[SHORE_RGBA], radii=0.5),
                          static=True)
+            if islands:
+                self.rec.log("area/islands", rr.LineStrips2D(islands, colors=[SHORE_RGBA],
+                                                             radii=0.5), static=True)
 
     def _at(self, t: float):
         self.t_last = float(t)

@@ -350,7 +350,7 @@ def test_geofence_guard_agrees_with_shapely_along_a_random_track(seed):
     # the shore, an island, outside), every verdict is the polygon's own.
     from shapely.geometry import LineString, Polygon
 
-    from operators.sim.lake import make_lake
+    from operators.domain.area import make_lake
 
     lake = make_lake("demo", seed)
     fence = Geofence(lake.polygon, margin_m=3.0)

@@ -1,21 +1,38 @@
 """The pilot operator in the in-process harness with scripted inputs."""
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 
 from oboat.harness import Harness
 from oboat.messages import GpsFix, Heading, MissionCommand, Route, ThrusterStatus, Waypoint
-from operators.control.pilot_op import PilotOperator
+from oboat.operator import MissionContext, ParamError
+from operators.control.pilot import PilotParams
+from operators.control.pilot_op import PilotOperator, geofence_of
+from operators.domain.area import area_from_geojson
 from operators.geodesy import LocalFrame
 
 ORIGIN = (59.91, 10.75)
-FENCE = [[ORIGIN[0] + dn / 111_000, ORIGIN[1] + de / 55_600]
-         for de, dn in [(-100, -100), (100, -100), (100, 100), (-100, 100)]]
+#: A square of about 200 m around the origin, the dock 50 m south of it ([lon, lat]).
+SQUARE = [[ORIGIN[1] + de / 55_600, ORIGIN[0] + dn / 111_000]
+          for de, dn in [(-100, -100), (100, -100), (100, 100), (-100, 100), (-100, -100)]]
+AREA = MissionContext(area="square.geojson")
+
+
+@pytest.fixture(autouse=True)
+def square_area(tmp_path, monkeypatch):
+    """``square.geojson`` in the working directory: the mission's area of these tests."""
+    (tmp_path / "square.geojson").write_text(json.dumps({
+        "type": "Feature", "geometry": {"type": "Polygon", "coordinates": [SQUARE]},
+        "properties": {"origin": [ORIGIN[1], ORIGIN[0]],
+                       "dock": [ORIGIN[1], ORIGIN[0] - 50 / 111_000]}}))
+    monkeypatch.chdir(tmp_path)
 
 
 def make(**extra):
-    params = {"geofence": FENCE, "dock": [ORIGIN[0] - 50 / 111_000, ORIGIN[1]], **extra}
-    return Harness(PilotOperator, params=params).start()
+    return Harness(PilotOperator, params=extra, mission=AREA).start()
 
 
 def ll(frame, e, n):
@@ -65,7 +82,7 @@ def test_nav_period_sets_the_nav_rate_and_the_timer_steps_only_without_heading()
     assert [round(n.t, 3) for n in h.published["nav"]] == [0.0, 0.4, 0.8]
     assert [round(c.t, 3) for c in h.published["thrust"]] == [0.0, 0.8]
     with pytest.raises(Exception, match="nav_period_s"):
-        PilotOperator.decode_params({"geofence": FENCE, "nav_period_s": -1})
+        PilotOperator.decode_params({"nav_period_s": -1})
 
 
 def test_operator_refuses_outside_route_and_reports_failures():
@@ -112,16 +129,31 @@ def test_operator_watchdog_stops_without_gps():
     h.stop()
 
 
-def test_operator_default_lake_and_bad_params():
-    h = Harness(PilotOperator, params={}).start()  # the demo lake
-    assert h.op.pilot.fence is not None and h.op.pilot.dock_en is not None
+def test_the_fence_and_dock_are_the_mission_area_and_bad_params_are_refused():
+    h = make()
+    assert h.op.pilot.dock_en == pytest.approx((0.0, -50.0), abs=0.5)
+    assert h.op.pilot.fence.polygon.area == pytest.approx(200 * 200, rel=0.02)
+    assert h.op.pilot.fence.margin_m == h.op.params.pilot.fence_margin_m == 3.0
     h.stop()
-    with pytest.raises(Exception):
-        Harness(PilotOperator, params={"geofence": [[1.0, 2.0]]})
+    h = Harness(PilotOperator, params={}, mission=MissionContext(area="demo", seed=3)).start()
+    assert h.op.pilot.fence.polygon.interiors  # the demo lake's island is outside the fence
+    h.stop()
+    with pytest.raises(ParamError, match="no survey area declared"):
+        Harness(PilotOperator, params={}).start()
+    with pytest.raises(Exception, match="unknown field"):
+        PilotOperator.decode_params({"geofence": [[1.0, 2.0]]})
     with pytest.raises(Exception):
         Harness(PilotOperator, params={"pilot": {"los": {"lookahead_m": -1}}})
     with pytest.raises(Exception):
         Harness(PilotOperator, params={"no_such": 1})
+
+
+def test_the_fence_keeps_the_larger_margin_the_pilots_or_the_waters():
+    square = area_from_geojson("square.geojson")
+    wide = dataclasses.replace(square, fence_margin_m=8.0)
+    assert geofence_of(square, PilotParams()).margin_m == 3.0
+    assert geofence_of(wide, PilotParams()).margin_m == 8.0
+    assert geofence_of(wide, PilotParams(fence_margin_m=12.0)).margin_m == 12.0
 
 
 def test_an_older_route_arriving_late_is_ignored():

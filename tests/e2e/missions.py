@@ -107,7 +107,7 @@ def write_mission(directory: Path, *, name: str = "e2e", speedup: float = 40.0,
         shore_rec.update(catch_up_from="store-boat", catch_up_period_s=catch_up_period_s)
     ops = {
         "world": {"run": "operators.sim.world_op", "on": world_on,
-                  "with": {"lake": "small", "speedup": speedup, "echogram": False,
+                  "with": {"speedup": speedup, "echogram": False,
                            "heading_period_s": 0.2, "sonar_period_s": 0.5,
                            "world": {"battery_wh": 250}, "devices": devices}},
         "gps": {"run": "operators.sensors.gps", "on": "boat-1", "with": {"port": url("gps")}},
@@ -119,12 +119,11 @@ def write_mission(directory: Path, *, name: str = "e2e", speedup: float = 40.0,
         "water": {"run": "operators.sensors.water", "on": "boat-1",
                   "with": {f"{k}_url": url(k) for k in ("ph", "do", "ec", "rtd", "turbidity")}},
         "pilot": {"run": "operators.control.pilot_op", "on": "boat-1",
-                  "with": {"lake": "small",
-                           "pilot": {"heading_hold_after_s": 3.0, "heading_stop_after_s": 6.0,
+                  "with": {"pilot": {"heading_hold_after_s": 3.0, "heading_stop_after_s": 6.0,
                                      "gps_hold_after_s": 3.0, "gps_stop_after_s": 8.0,
                                      "telemetry_timeout_s": 6.0, "motion": {"window_s": 3.0}}}},
         "planner": {"run": "operators.planner.planner_op", "on": list(planner_on),
-                    "with": {"lake": "small", "energy": {"wh_per_m": 0.03}}},
+                    "with": {"energy": {"wh_per_m": 0.03}}},
         "habitat": {"run": "operators.habitat.habitat_op", "on": list(habitat_on)},
         "store-boat": {"run": "operators.recorder.recorder_op", "on": "boat-1",
                        "with": {"path": str(boat_store), "serve": catch_up}},
@@ -135,7 +134,8 @@ def write_mission(directory: Path, *, name: str = "e2e", speedup: float = 40.0,
         spec["max_restarts"] = max_restarts
         if op_id in ("planner", "habitat", "store-boat", "store-shore"):
             spec["nice"] = 10  # as in the default dataflow
-    flow = {"mission": {"name": name, "seed": 7, "clock": "sim", "timeout_s": timeout_s},
+    flow = {"mission": {"name": name, "seed": 7, "area": "small", "clock": "sim",
+                        "timeout_s": timeout_s},
             "hosts": hosts, "operators": ops}
     path = directory / f"{name}.yaml"
     # Oboat's loader reads only true/false as booleans, so PyYAML's plain dump is safe.
@@ -491,7 +491,7 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
     store = directory / "fleet-shore.db"
     ops = {
         "world": {"run": "operators.sim.world_op", "on": "shore", "boat": boats[0],
-                  "with": {"lake": "small", "speedup": speedup, "echogram": False,
+                  "with": {"speedup": speedup, "echogram": False,
                            "heading_period_s": 0.2, "sonar_period_s": 0.5, "boats": list(boats),
                            "world": {"battery_wh": 250}, "devices": devices}},
         "planner": {"run": "operators.planner.fleet_op", "on": "shore", "boat": "fleet", "nice": 10,
@@ -499,7 +499,7 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
                     # nice 0: at 15x they take hundreds of mission seconds.
                     "with": {"boats": list(boats), "lost_after_s": lost_after_s,
                              "sites_wait_s": 1200.0,
-                             "planner": {"lake": "small", "energy": {"wh_per_m": 0.03}}}},
+                             "planner": {"energy": {"wh_per_m": 0.03}}}},
         "store-shore": {"run": "operators.recorder.recorder_op", "on": "shore", "boat": "*",
                         "nice": 10, "with": {"path": str(store)}},
     }
@@ -522,8 +522,7 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
                            "with": {f"{d}_url": url(d) for d in ("ph", "do", "ec", "rtd",
                                                                  "turbidity")}},
             f"pilot-{b}": {"run": "operators.control.pilot_op", "on": host,
-                           "with": {"lake": "small",
-                                    "pilot": {"heading_hold_after_s": 3.0,
+                           "with": {"pilot": {"heading_hold_after_s": 3.0,
                                               "heading_stop_after_s": 6.0,
                                               "gps_hold_after_s": 3.0, "gps_stop_after_s": 8.0,
                                               "telemetry_timeout_s": 6.0,
@@ -531,7 +530,8 @@ def write_fleet_mission(directory: Path, *, boats: Sequence[str] = ("b1", "b2", 
             f"habitat-{b}": {"run": "operators.habitat.habitat_op", "on": "shore", "boat": b,
                              "nice": 10},
         })
-    flow = {"mission": {"name": "fleet", "seed": 7, "clock": "sim", "timeout_s": timeout_s,
+    flow = {"mission": {"name": "fleet", "seed": 7, "area": "small", "clock": "sim",
+                        "timeout_s": timeout_s,
                         "final_wait_s": final_wait_s},
             "hosts": hosts, "operators": ops}
     path = directory / "fleet.yaml"

@@ -20,6 +20,7 @@ from shapely.geometry import Point
 from oboat.messages import GpsFix, WaterSample
 from oboat.session import open_client
 from oboat.testing import Collector, wait_until
+from operators.domain.area import make_lake
 from operators.recorder.store import MissionStore
 from operators.sim.sonar import schools_in_beam
 from operators.sim.world import World, WorldParams
@@ -35,9 +36,8 @@ def mission(tmp_path_factory):
     m = write_mission(d, name="mission", speedup=40.0, timeout_s=480.0)
     flow = yaml.safe_load(m.path.read_text())
     flow["operators"]["viz"] = {"run": "operators.viz.viz_op", "on": "shore",
-                                "with": {"save": str(d / "mission.rrd"), "lake": "small"}}
-    flow["mission"]["report"] = {"store": str(m.shore_store), "out": str(d / "report"),
-                                 "lake": "small"}
+                                "with": {"save": str(d / "mission.rrd")}}
+    flow["mission"]["report"] = {"store": str(m.shore_store), "out": str(d / "report")}
     m.path.write_text(yaml.safe_dump(flow, sort_keys=False))
     proc = subprocess.Popen([sys.executable, "-m", "oboat.cli", "run", str(m.path)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -74,8 +74,8 @@ def test_rois_overlap_the_true_hotspots(mission):
     rois = store.last("RoiSet")
     store.close()
     assert rois is not None and rois.rois
-    world = World(WorldParams(lake="small"), 7, ["b1"])
-    lake = world.lake
+    world = World(make_lake("small", 7), WorldParams(), 7, ["b1"])
+    lake = world.area
     frame = lake.frame
     # The true fish probability on a 2 m grid over the water.
     minx, miny, maxx, maxy = lake.polygon.bounds
@@ -110,7 +110,7 @@ def test_fish_events_arrive_on_the_pings_with_a_school_in_the_beam(mission):
     pings = np.array([d.t for d in store.messages(type="Depth")])
     events = np.sort([f.t for f in store.messages(type="FishEvent")])
     store.close()
-    world = World(WorldParams(lake="small"), 7, ["b1"])
+    world = World(make_lake("small", 7), WorldParams(), 7, ["b1"])
     pt = np.array([q.t for q in poses])
     pe, pn = np.array([q.east_m for q in poses]), np.array([q.north_m for q in poses])
     in_beam = np.array([bool(schools_in_beam(float(np.interp(t, pt, pe)), float(np.interp(t, pt, pn)),
@@ -151,5 +151,6 @@ def test_rerun_recording_loads_back(mission):
     entities = set()
     for chunk in RrdReader(str(mission["dir"] / "mission.rrd")).stream():
         entities.add(chunk.entity_path)
-    for want in ("/boat/pose", "/boat/track", "/plan/stage1", "/plan/stage2", "/rois"):
+    for want in ("/area/shoreline", "/boat/pose", "/boat/track", "/plan/stage1", "/plan/stage2",
+                 "/rois"):
         assert any(e.startswith(want) for e in entities), (want, sorted(entities)[:20])

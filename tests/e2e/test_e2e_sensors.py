@@ -16,6 +16,7 @@ from oboat.launcher import Launcher
 from oboat.messages import Depth, GpsFix, Heading, TruePose, WaterSample
 from oboat.session import open_client
 from oboat.testing import Collector, wait_until
+from operators.domain.area import make_lake
 from operators.sim.world import World, WorldParams
 from tests.e2e.missions import write_mission
 
@@ -79,7 +80,7 @@ def test_each_stream_arrives_at_its_configured_rate(streams, kind, hz):
 
 def test_values_follow_the_seeded_fields(streams):
     got, _ = streams
-    world = World(WorldParams(lake="small"), 7, ["b1"])
+    world = World(make_lake("small", 7), WorldParams(), 7, ["b1"])
     truth = got["truth"]
     tt = np.array([p.t for p in truth])
     errs = {"ph": [], "temp_c": [], "do_mgl": []}
@@ -97,7 +98,7 @@ def test_values_follow_the_seeded_fields(streams):
         # the probe reading and the truth sample: small errors, no bias.
         assert np.median(np.abs(e)) < {"ph": 0.05, "temp_c": 0.2, "do_mgl": 0.2}[k], (k, np.median(np.abs(e)))
     # GPS fixes are the true position plus a few metres of receiver error.
-    frame = world.lake.frame
+    frame = world.area.frame
     d = []
     for g in got["gps"][::10]:
         i = int(np.argmin(np.abs(tt - g.t)))

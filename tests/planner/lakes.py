@@ -3,6 +3,13 @@
 import numpy as np
 from shapely.geometry import MultiPoint, Point, Polygon
 
+from oboat.operator import MissionContext
+
+
+def on_demo(seed: int = 0) -> MissionContext:
+    """A mission on the simulator's demo lake (the planner operator's area)."""
+    return MissionContext(seed=seed, area="demo")
+
 
 def convex_lake(rng: np.random.Generator, size_m: float = 400.0) -> Polygon:
     pts = rng.uniform(0, size_m, (12, 2))

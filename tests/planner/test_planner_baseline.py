@@ -11,7 +11,8 @@ from operators.planner.mission import PlannerParams
 from operators.planner.planner_op import Planner
 from operators.planner.water import WaterMap
 
-from .lakes import convex_lake, island_lake, star_lake
+from .lakes import convex_lake, island_lake, on_demo, star_lake
+
 
 MODEL = EnergyModel(wh_per_m=0.03)
 SPACING_M = 10.0
@@ -94,8 +95,8 @@ def _nav(h, t, route_id, *, done=False, mode="follow"):
 
 
 def test_lawnmower_mode_protocol():
-    h = Harness(Planner, {"lake": "demo", "mode": "lawnmower", "lawnmower_spacing_m": 10.0,
-                          "energy": {"wh_per_m": 0.03}}, seed=7).start()
+    h = Harness(Planner, {"mode": "lawnmower", "lawnmower_spacing_m": 10.0,
+                          "energy": {"wh_per_m": 0.03}}, seed=7, mission=on_demo(7)).start()
     h.advance(3.0)
     # No battery reading yet: the budget would be a guess, so nothing is planned.
     assert not h.published["route"]
@@ -122,8 +123,8 @@ def test_lawnmower_mode_protocol():
 
 
 def test_lawnmower_done_when_the_pilot_docks_on_a_low_battery():
-    h = Harness(Planner, {"lake": "demo", "mode": "lawnmower", "lawnmower_spacing_m": 10.0,
-                          "energy": {"wh_per_m": 0.03}}, seed=7).start()
+    h = Harness(Planner, {"mode": "lawnmower", "lawnmower_spacing_m": 10.0,
+                          "energy": {"wh_per_m": 0.03}}, seed=7, mission=on_demo(7)).start()
     h.feed("battery", Battery(boat="b1", t=3.0, voltage_v=25.0, energy_wh=100.0, capacity_wh=250.0))
     h.advance(2.0)
     (route,) = h.published["route"]
@@ -142,6 +143,6 @@ def test_default_mode_is_coarse_to_fine_and_mode_is_validated():
     with pytest.raises(ValueError):
         PlannerParams(lawnmower_spacing_m=0.0)
     # Default behaviour: stage 1 starts without waiting for a battery reading.
-    h = Harness(Planner, {"lake": "demo", "spacing_m": 25.0}).start()
+    h = Harness(Planner, {"spacing_m": 25.0}, mission=on_demo()).start()
     assert h.published["route"][0].end == "hold"
     h.stop()

@@ -8,16 +8,20 @@ from shapely.geometry import LineString
 
 from oboat.harness import Harness
 from oboat.messages import Battery, NavState, SitePredictions
+from operators.domain.area import make_lake
 from operators.planner.fleet_mission import FleetMission, FleetParams
 from operators.planner.fleet_op import FleetPlanner
 
+from .lakes import on_demo
+
+
 BOATS = ["b1", "b2", "b3"]
 PARAMS = {"boats": BOATS, "lost_after_s": 30.0, "vrp_time_limit_s": 0.3,
-          "planner": {"lake": "demo", "spacing_m": 25.0, "k": 4, "threshold": 0.5}}
+          "planner": {"spacing_m": 25.0, "k": 4, "threshold": 0.5}}
 
 
 def _start(seed=3):
-    h = Harness(FleetPlanner, PARAMS, boat="fleet", seed=seed).start()
+    h = Harness(FleetPlanner, PARAMS, boat="fleet", seed=seed, mission=on_demo(seed)).start()
     h.advance(1.0)
     return h
 
@@ -186,7 +190,7 @@ def test_a_standby_takes_over_with_the_plan_in_force():
     _through_stage1(h)
     state = msgspec.msgpack.decode(msgspec.msgpack.encode(h.op.snapshot()),
                                    type=FleetPlanner.State)
-    h2 = Harness(FleetPlanner, PARAMS, boat="fleet", seed=3, host="standby")
+    h2 = Harness(FleetPlanner, PARAMS, boat="fleet", seed=3, host="standby", mission=on_demo(3))
     h2.op.restore(state)
     h2.start()
     for b in BOATS:
@@ -220,8 +224,9 @@ def test_params_are_checked(bad, match):
 
 
 def test_restore_needs_every_boat():
-    fm = FleetMission(msgspec.convert(PARAMS, FleetParams))
-    other = FleetMission(msgspec.convert({**PARAMS, "boats": ["b1"]}, FleetParams))
+    demo = make_lake("demo", 0)
+    fm = FleetMission(msgspec.convert(PARAMS, FleetParams), demo)
+    other = FleetMission(msgspec.convert({**PARAMS, "boats": ["b1"]}, FleetParams), demo)
     with pytest.raises(ValueError, match="b2"):
         fm.restore(other.s)
 
@@ -247,7 +252,7 @@ def test_stage2_goes_ahead_without_a_boat_that_sends_no_sites():
 def test_a_boat_not_heard_yet_is_timed_from_the_first_look():
     # The planner's clock reads 0 until its first tick, then jumps to the
     # simulator's time: that jump alone must not lose a boat.
-    h = Harness(FleetPlanner, PARAMS, boat="fleet", seed=3).start()
+    h = Harness(FleetPlanner, PARAMS, boat="fleet", seed=3, mission=on_demo(3)).start()
     h.jump(80.0)
     h.advance(1.0)
     assert not any(s.state == "lost" for s in h.published["status"])

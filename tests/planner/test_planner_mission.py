@@ -4,10 +4,15 @@ from shapely.geometry import LineString
 
 from oboat.harness import Harness
 from oboat.messages import Battery, MissionCommand, NavState, SitePredictions
+from oboat.operator import MissionContext, ParamError
+from operators.domain.area import make_lake
 from operators.planner.mission import Mission, PlannerParams
 from operators.planner.planner_op import Planner
 
-PARAMS = {"lake": "demo", "spacing_m": 25.0, "k": 3, "threshold": 0.5}
+from .lakes import on_demo
+
+
+PARAMS = {"spacing_m": 25.0, "k": 3, "threshold": 0.5}
 
 
 def _nav(h, t, route_id, *, done=False, mode="follow", leg=0, pos=None):
@@ -39,7 +44,7 @@ def _route_m(mission, route):
 
 
 def test_full_mission_protocol():
-    h = Harness(Planner, PARAMS, seed=3).start()
+    h = Harness(Planner, PARAMS, seed=3, mission=on_demo(3)).start()
     m = h.op.mission
     # Stage 1 at start (autostart at t >= 0).
     assert [s.state for s in h.published["status"]] == ["survey"]
@@ -82,7 +87,7 @@ def test_full_mission_protocol():
 
 
 def test_stage2_done_when_the_pilot_docks_on_its_own_return():
-    h = Harness(Planner, PARAMS, seed=3).start()
+    h = Harness(Planner, PARAMS, seed=3, mission=on_demo(3)).start()
     r1 = h.published["route"][0]
     h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
     h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
@@ -98,7 +103,7 @@ def test_stage2_done_when_the_pilot_docks_on_its_own_return():
 
 
 def test_wait_for_start_command_and_bad_input_is_counted():
-    h = Harness(Planner, {**PARAMS, "autostart_s": None}).start()
+    h = Harness(Planner, {**PARAMS, "autostart_s": None}, mission=on_demo()).start()
     h.advance(5.0)
     assert h.published["route"] == []
     h.feed("sites", _sites(h.op.mission, np.random.default_rng(1))[0])  # before start: ignored
@@ -116,7 +121,7 @@ def test_wait_for_start_command_and_bad_input_is_counted():
 
 
 def test_autostart_later():
-    h = Harness(Planner, {**PARAMS, "autostart_s": 30.0}).start()
+    h = Harness(Planner, {**PARAMS, "autostart_s": 30.0}, mission=on_demo()).start()
     h.advance(29.0)
     assert h.published["route"] == []
     h.advance(2.0)
@@ -125,7 +130,7 @@ def test_autostart_later():
 
 
 def test_replan_when_battery_drops():
-    h = Harness(Planner, PARAMS).start()
+    h = Harness(Planner, PARAMS, mission=on_demo()).start()
     m = h.op.mission
     r1 = h.published["route"][0]
     h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
@@ -148,19 +153,19 @@ def test_replan_when_battery_drops():
 
 
 def test_standby_takes_over_without_duplicate_or_missing_route():
-    a = Harness(Planner, PARAMS, seed=3).start()
+    a = Harness(Planner, PARAMS, seed=3, mission=on_demo(3)).start()
     r1 = a.published["route"][0]
     # The active dies right after saving the planned route, before publishing it:
     # the first saved state already holds the route and its status.
     first_saved = a.states[0]
     assert first_saved.route == r1 and first_saved.status == a.published["status"][0]
-    b = Harness(Planner, PARAMS, seed=3)
+    b = Harness(Planner, PARAMS, seed=3, mission=on_demo(3))
     b.op.restore(first_saved)
     b.start()
     assert b.published["route"] == [r1]  # sent by the new instance, the same message
     # Taking over from the final state sends the plan in force again, unchanged
     # (for late joiners), and does not re-plan stage 1.
-    c = Harness(Planner, PARAMS, seed=3)
+    c = Harness(Planner, PARAMS, seed=3, mission=on_demo(3))
     c.op.restore(a.states[-1])
     c.start()
     assert c.published["route"] == [r1] and c.published["stage1"] == a.published["stage1"]
@@ -173,26 +178,47 @@ def test_standby_takes_over_without_duplicate_or_missing_route():
 
 
 def test_turning_points_and_params_validation():
-    m = Mission(PlannerParams(lake="demo"), "b1", seed=0)
+    demo = make_lake("demo", 0)
+    m = Mission(PlannerParams(), "b1", demo, seed=0)
     pts_m = [m.water.nearest_safe(p) for p in [(-60, -30), (60, -30), (60, 30)]]
     ll = [tuple(float(v) for v in m.frame.to_geodetic(*p)) for p in pts_m]
-    m2 = Mission(PlannerParams(lake="demo", turning_points=ll), "b1", seed=0)
+    m2 = Mission(PlannerParams(turning_points=ll), "b1", demo, seed=0)
     out = dict(m2.start(0.0))
     assert np.allclose(_route_m(m2, out["route"]), pts_m, atol=1e-3)
     with pytest.raises(ValueError):
         PlannerParams(spacing_m=0)
     with pytest.raises(ValueError):
         PlannerParams(reserve_fraction=1.0)
-    with pytest.raises(ValueError):
-        PlannerParams(lake="", turning_points=[])
+    with pytest.raises(ValueError, match="turning_points"):
+        PlannerParams(turning_points=[(59.91, 10.75)])
+
+
+def test_the_water_is_the_missions_area_and_area_is_a_part_of_it():
+    demo = make_lake("demo", 0)
+    m = Mission(PlannerParams(), "b1", demo, seed=0)
+    assert m.region.equals(demo.polygon) and np.allclose(m.dock_m, demo.dock_en)
+    # ``area``: survey only the eastern half; routes still keep to the whole water.
+    e0, n0, e1, n1 = demo.bounds_en
+    half = [(0.0, n0), (e1, n0), (e1, n1), (0.0, n1)]
+    ll = [tuple(float(v) for v in demo.frame.to_geodetic(*p)) for p in half]
+    east = Mission(PlannerParams(area=ll), "b1", demo, seed=0)
+    route = _route_m(east, dict(east.start(0.0))["route"])
+    assert np.all(route[1:-1, 0] > -east.p.spacing_m)  # the lanes are in the eastern half
+    far = [(lat + 1.0, lon) for lat, lon in ll]  # a degree north: not on this lake
+    with pytest.raises(ValueError, match="not on the water"):
+        Mission(PlannerParams(area=far), "b1", demo, seed=0)
+    with pytest.raises(ParamError, match="no survey area declared"):
+        Planner.check(Planner.decode_params({}), MissionContext(seed=0))
+    with pytest.raises(Exception, match="unknown field `lake`"):
+        Planner.decode_params({"lake": "demo"})
 
 
 def test_after_a_partition_the_planner_adopts_the_plan_that_got_further():
-    shore = Harness(Planner, PARAMS, seed=3).start()
+    shore = Harness(Planner, PARAMS, seed=3, mission=on_demo(3)).start()
     r1 = shore.published["route"][0]
     # Cut: the boat's planner takes over from the shore's state, ends the
     # survey and plans stage 2; the shore hears none of it.
-    boat = Harness(Planner, PARAMS, seed=3, host="boat")
+    boat = Harness(Planner, PARAMS, seed=3, host="boat", mission=on_demo(3))
     boat.op.restore(shore.states[-1])
     boat.start()
     boat.feed("nav", _nav(boat, 20.0, r1.route_id, done=True, mode="hold"))
@@ -217,9 +243,9 @@ def test_after_a_partition_the_planner_adopts_the_plan_that_got_further():
 
 def test_two_instances_planning_at_once_never_share_a_route_id():
     place = ["shore", "boat-1"]
-    shore = Harness(Planner, PARAMS, seed=3, host="shore", placement=place).start()
+    shore = Harness(Planner, PARAMS, seed=3, host="shore", placement=place, mission=on_demo(3)).start()
     r1 = shore.published["route"][0]
-    boat = Harness(Planner, PARAMS, seed=3, host="boat-1", placement=place)
+    boat = Harness(Planner, PARAMS, seed=3, host="boat-1", placement=place, mission=on_demo(3))
     boat.op.restore(shore.states[-1])
     boat.start()
     # Both hear the survey end and the sites before they hear each other.

@@ -13,8 +13,9 @@ def _modules_after(code: str) -> str:
 
 def test_planner_operator_and_its_mission_load_without_scikit_learn():
     code = ("import sys; from oboat.harness import Harness; "
+            "from oboat.operator import MissionContext; "
             "from operators.planner.planner_op import OPERATOR; "
-            "Harness(OPERATOR, {'lake': 'small'}).start()")
+            "Harness(OPERATOR, {}, mission=MissionContext(area='small')).start()")
     assert _modules_after(code) == "False"
 
 

@@ -9,17 +9,17 @@ import pytest
 from oboat import dataflow as df
 
 GOOD = """\
-mission: {name: lake-survey, seed: 7}
+mission: {name: lake-survey, seed: 7, area: demo}
 hosts:
   shore: {listen: ["tcp/0.0.0.0:7547"]}
   boat-1: {boat: b1, connect: ["tcp/192.168.1.10:7547"]}
 operators:
-  world: {run: operators.sim.world_op, on: shore, with: {lake: demo, speedup: 30}}
+  world: {run: operators.sim.world_op, on: shore, with: {speedup: 30}}
   gps: {run: operators.sensors.gps, on: boat-1, with: {port: "socket://127.0.0.1:5701"}}
   water: {run: operators.sensors.water, on: boat-1, with: {ph_url: "socket://127.0.0.1:5710"}}
-  pilot: {run: operators.control.pilot_op, on: boat-1, with: {lake: demo}}
-  planner: {run: operators.planner.planner_op, on: [shore, boat-1], with: {lake: demo, threshold: 0.7}}
-  viz: {run: operators.viz.viz_op, on: shore, with: {save: "", live: true, lake: demo}}
+  pilot: {run: operators.control.pilot_op, on: boat-1, with: {nav_period_s: 0.5}}
+  planner: {run: operators.planner.planner_op, on: [shore, boat-1], with: {threshold: 0.7}}
+  viz: {run: operators.viz.viz_op, on: shore, with: {save: "", live: true}}
 """
 
 
@@ -37,32 +37,32 @@ BOWTIE = [[10.75, 59.91], [10.752, 59.911], [10.752, 59.91], [10.75, 59.911], [1
 
 
 def _broken(tmp_path):
-    good_lake = _geojson(tmp_path, "good.geojson", SQUARE)
     bowtie = _geojson(tmp_path, "bowtie.geojson", BOWTIE)
     dry_dock = _geojson(tmp_path, "dry.geojson", SQUARE, dock=[10.76, 59.92])
     (tmp_path / "notjson.geojson").write_text("{not json")
     return {
-        # rule: lakes and areas resolve
-        "world lake name": (("lake: demo, speedup", "lake: demoo, speedup"),
-                            ":6: operators.world.with.lake: no lake 'demoo' "
-                            "(demo, small, big or a .geojson path)"),
-        "pilot lake name": (("with: {lake: demo}}", "with: {lake: dmeo}}"),
-                            ":9: operators.pilot.with.lake: no lake 'dmeo'"),
-        "planner lake name": (("with: {lake: demo, threshold", "with: {lake: Demo, threshold"),
-                              ":10: operators.planner.with.lake: no lake 'Demo'"),
-        "viz lake name": (("live: true, lake: demo}", "live: true, lake: demo2}"),
-                          ":11: operators.viz.with.lake: no lake 'demo2'"),
-        "geojson missing": (("with: {lake: demo, threshold", f"with: {{geojson: {tmp_path}/none.geojson, threshold"),
-                            ":10: operators.planner.with.geojson: cannot read lake GeoJSON"),
-        "geojson not json": (("with: {lake: demo}}", f"with: {{lake_geojson: {tmp_path}/notjson.geojson}}}}"),
-                             ":9: operators.pilot.with.lake_geojson: cannot read lake GeoJSON"),
-        "polygon invalid": (("lake: demo, speedup", f"lake: {bowtie}, speedup"),
-                            ":6: operators.world.with.lake: lake GeoJSON: polygon is invalid"),
-        "dock on land": (("lake: demo, speedup", f"lake: {dry_dock}, speedup"),
-                         ":6: operators.world.with.lake: lake GeoJSON: dock [10.76, 59.92] is not in the water"),
-        "geofence invalid": (("with: {lake: demo}}", f"with: {{lake_geojson: {good_lake}, "
-                              "geofence: [[59.91, 10.75], [59.91, 10.75], [59.91, 10.75]]}}"),
-                                   ":9: operators.pilot.with.geofence: geofence polygon is not a valid area"),
+        # rule: the mission's area resolves, for every operator that needs it
+        "area lake name": (("area: demo}", "area: demoo}"),
+                           ":1: mission.area: no lake 'demoo' (demo, small, big or a .geojson path) "
+                           "(operators.world)"),
+        "area not declared": ((", area: demo}", "}"),
+                              ":1: mission.area: no survey area declared (demo, small, big or a "
+                              ".geojson path) (operators.world)"),
+        "geojson missing": (("area: demo}", f"area: {tmp_path}/none.geojson}}"),
+                            f":1: mission.area: no GeoJSON file '{tmp_path}/none.geojson'"),
+        "geojson not json": (("area: demo}", f"area: {tmp_path}/notjson.geojson}}"),
+                             ":1: mission.area: cannot read area GeoJSON"),
+        "polygon invalid": (("area: demo}", f"area: {bowtie}}}"),
+                            ":1: mission.area: area GeoJSON: the polygon is invalid"),
+        "dock on land": (("area: demo}", f"area: {dry_dock}}}"),
+                         ":1: mission.area: area GeoJSON: dock [10.76, 59.92] is not on the water "
+                         "(operators.world)"),
+        "planner area off the water": (("with: {threshold: 0.7}", "with: {threshold: 0.7, area: "
+                                        "[[60.9, 10.7], [60.9, 10.8], [61.0, 10.8]]}"),
+                                       ":10: operators.planner.with.area: area: the polygon is not "
+                                       "on the water of 'demo'"),
+        "an operator's own lake": (("with: {nav_period_s: 0.5}", "with: {lake: demo}"),
+                                   ":9: operators.pilot.with.lake: Object contains unknown field `lake`"),
         # rule: parameter ranges
         "threshold out of range": (("threshold: 0.7", "threshold: 2"),
                                    ":10: operators.planner.with.threshold: threshold must be in [0, 1)"),
@@ -105,8 +105,8 @@ def test_an_external_router_is_accepted_when_marked():
     df.parse(text, "dataflow.yaml")
 
 
-CASES = ("world lake name", "pilot lake name", "planner lake name", "viz lake name", "geojson missing",
-         "geojson not json", "polygon invalid", "dock on land", "geofence invalid",
+CASES = ("area lake name", "area not declared", "geojson missing", "geojson not json",
+         "polygon invalid", "dock on land", "planner area off the water", "an operator's own lake",
          "threshold out of range", "port scheme", "socket without port", "probe url",
          "connect to nobody", "connect other protocol", "external not in connect",
          "mission name with ..", "mission name dots", "yaml syntax", "schema error names the operator")

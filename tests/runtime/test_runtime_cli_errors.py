@@ -35,14 +35,14 @@ def busy_port():
 def files(tmp_path_factory, busy_port):
     d = tmp_path_factory.mktemp("bad")
     (d / "typo.yaml").write_text(textwrap.dedent("""\
-        mission: {name: t}
+        mission: {name: t, area: demoo}
         hosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}
         operators:
-          world: {run: operators.sim.world_op, on: shore, with: {lake: demoo}}
+          world: {run: operators.sim.world_op, on: shore}
         """))
     (d / "syntax.yaml").write_text("mission: {name: t\nhosts:\n")
     (d / "report.yaml").write_text(textwrap.dedent("""\
-        mission: {name: t, report: {store: x.db, lake: demoo}}
+        mission: {name: t, report: {store: x.db, lake: demo}}
         hosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}
         operators: {relay: {run: tests.runtime.opmods.relay, on: shore}}
         """))
@@ -60,9 +60,11 @@ def _cases(d, nobody):
     """(command line, exit code, what the error line says)."""
     down = ["--connect", f"tcp/127.0.0.1:{nobody}"]
     return [
-        (["check", str(d / "typo.yaml")], 1, "operators.world.with.lake: no lake 'demoo'"),
+        (["check", str(d / "typo.yaml")], 1, "typo.yaml:1: mission.area: no lake 'demoo'"),
         (["check", str(d / "syntax.yaml")], 1, "syntax.yaml:2: not valid YAML"),
-        (["check", str(d / "report.yaml")], 1, "report.yaml:1: mission.report.lake: no lake 'demoo'"),
+        # The report draws the mission's area: it has no lake of its own.
+        (["check", str(d / "report.yaml")], 1, "report.yaml:1: mission.report.lake: Object contains "
+                                              "unknown field `lake`"),
         (["check", str(d / "binary.yaml")], 1, "not a text file"),
         (["check", str(d / "missing.yaml")], 1, "cannot read: No such file or directory"),
         (["check", str(d)], 1, "cannot read: Is a directory"),

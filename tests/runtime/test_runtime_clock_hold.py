@@ -8,7 +8,7 @@ from oboat import codec
 from oboat.clock import SimClock, UtcClock
 from oboat.harness import Harness
 from oboat.messages import ClockHold, Ping
-from oboat.operator import Input, Operator, Output
+from oboat.operator import Input, MissionContext, Operator, Output
 from oboat.testing import Collector, running, wait_until
 from operators.sim.world_op import OPERATOR as WorldOp
 
@@ -65,9 +65,10 @@ def test_without_the_simulators_clock_a_job_holds_nothing(router):
 
 
 def test_the_world_runs_at_1x_while_held_and_a_forgotten_hold_lapses():
-    h = Harness(WorldOp, {"lake": "small", "speedup": 50, "paced": False,
+    h = Harness(WorldOp, {"speedup": 50, "paced": False,
                           "devices": {k: -1 for k in ("gps", "heading", "sonar", "motor", "ph",
-                                                      "do", "ec", "rtd", "turbidity")}}).start()
+                                                      "do", "ec", "rtd", "turbidity")}},
+                mission=MissionContext(area="small")).start()
     try:
         world = h.op
         now = time.monotonic()

@@ -85,7 +85,7 @@ def test_oboat_run_prints_the_reason_and_exits_non_zero(tmp_path, router):
 
 def test_the_default_timeout_is_finite_and_follows_the_simulated_battery(tmp_path):
     text = textwrap.dedent("""
-        mission: {name: t, final_wait_s: 100}
+        mission: {name: t, area: small, final_wait_s: 100}
         hosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}
         operators:
           world: {run: operators.sim.world_op, on: shore, with: {speedup: 50, world: {battery_wh: 100}}}

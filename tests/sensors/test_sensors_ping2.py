@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from oboat.harness import Harness
 from oboat.messages import Depth, EchoPing
+from oboat.operator import MissionContext
 from operators.habitat.detect import DetectParams, FishDetector
 from operators.sensors import ping1d, ping2
 from operators.sim.devices import Ping2Emulator
@@ -140,9 +141,9 @@ def test_ping1d_never_raises_and_accepts_only_valid_checksums(data, chunk, with_
 
 def test_fish_are_detected_from_ping2_profiles_on_the_small_lake():
     """The world's Ping2 emulation, the driver over a socket, the habitat detector."""
-    params = {"lake": "small", "devices": {k: 0 for k in DEFAULT_PORTS}, "paced": False,
+    params = {"devices": {k: 0 for k in DEFAULT_PORTS}, "paced": False,
               "sonar_device": "ping2", "echogram": True, "sonar_period_s": 0.2}
-    world = Harness(WorldOp, params, seed=11).start()
+    world = Harness(WorldOp, params, seed=11, mission=MissionContext(seed=11, area="small")).start()
     w = world.op.world
     try:
         url = world.op.device_urls["b1"]["sonar"]

@@ -5,7 +5,7 @@ import pytest
 
 from operators.sim.bathymetry import Bathymetry
 from operators.sim.fields import RANGES, FieldParams, WaterFields, do_saturation_mgl
-from operators.sim.lake import grid_points, make_lake
+from operators.domain.area import grid_points, make_lake
 from operators.sim.randomfield import RandomField
 
 

@@ -5,14 +5,15 @@ import math
 import numpy as np
 import pytest
 
+from operators.domain.area import make_lake
 from operators.sim.fish import FEATURES, FishParams, FishSchools, make_truth, sigmoid
 from operators.sim.sonar import SonarParams, detect_fish, echogram_ping, schools_in_beam
-from operators.sim.world import World, WorldParams
+from operators.sim.world import World
 
 
 @pytest.fixture(scope="module")
 def worlds():
-    return {seed: World(WorldParams(lake="demo"), seed) for seed in (0, 1, 2)}
+    return {seed: World(make_lake("demo", seed), seed=seed) for seed in (0, 1, 2)}
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -26,7 +27,7 @@ def test_truth_base_rate_hotspots_and_mixed_signs(worlds, seed):
     assert all(1.2 <= abs(c) <= 2.8 for c in t.coef)
     # Every hotspot centre is in the water and the truth is high there.
     for e, n in t.hotspots_en:
-        assert w.lake.contains(e, n)
+        assert w.area.contains(e, n)
     g = w.truth_grid
     p = g["p"][g["water"]]
     assert np.all((p >= 0) & (p <= 1)) and np.all(np.isnan(g["p"][~g["water"]]))
@@ -45,7 +46,7 @@ def test_truth_probability_matches_the_grid(worlds):
 
 
 def test_same_seed_same_truth_and_schools_different_seed_different(worlds):
-    a, b = worlds[1], World(WorldParams(lake="demo"), 1)
+    a, b = worlds[1], World(make_lake("demo", 1), seed=1)
     assert a.truth == b.truth
     assert np.array_equal(a.schools.home_e, b.schools.home_e)
     assert a.truth.coef != worlds[2].truth.coef
@@ -66,7 +67,7 @@ def test_schools_follow_the_truth(worlds):
     # Between the surface and the bottom, and in the water.
     bottom = w.bathymetry.depth_m(s.home_e, s.home_n)
     assert np.all(s.depth_m > 0) and np.all(s.depth_m < bottom)
-    assert np.all(w.lake.contains(s.home_e, s.home_n))
+    assert np.all(w.area.contains(s.home_e, s.home_n))
 
 
 def test_schools_drift_slowly_and_stay_in_the_water(worlds):
@@ -78,7 +79,7 @@ def test_schools_drift_slowly_and_stay_in_the_water(worlds):
     assert np.hypot(e1 - e0, n1 - n0).max() < 1.0  # < 0.1 m/s
     moved = np.hypot(eh - e0, nh - n0)
     assert moved.max() > 1.0 and moved.max() <= 2 * 6.0 * math.sqrt(2) + 1e-9
-    assert np.all(worlds[2].lake.contains(eh, nh))
+    assert np.all(worlds[2].area.contains(eh, nh))
 
 
 def test_beam_footprint_grows_with_depth(worlds):
@@ -154,5 +155,5 @@ def test_no_fish_params_give_an_empty_lake(worlds):
     s = FishSchools(w.truth_grid, w.bathymetry, FishParams(schools_per_ha=0.0), 0)
     assert len(s) == 0
     assert schools_in_beam(0.0, 0.0, 0.0, s, w.bathymetry) == []
-    truth, _ = make_truth(w.lake, w.fields, FishParams(target_frac=0.2), 0)
+    truth, _ = make_truth(w.area, w.fields, FishParams(target_frac=0.2), 0)
     assert 0.18 <= truth.frac_above_half <= 0.22

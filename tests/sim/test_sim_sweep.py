@@ -43,11 +43,15 @@ def test_a_grid_point_becomes_a_lockstep_dataflow_with_its_lake_and_planner(tmp_
     ops = raw["operators"]
     assert raw["mission"]["clock"] == "lockstep" and raw["mission"]["seed"] == 4
     assert "viz" not in ops and "store-boat" not in ops  # left out: they do not change the mission
-    assert ops["world"]["with"]["lake"] == geo
-    assert ops["pilot"]["with"]["lake_geojson"] == geo and ops["pilot"]["with"]["lake"] == ""
-    assert ops["planner"]["with"]["geojson"] == geo and ops["planner"]["with"]["mode"] == "lawnmower"
+    # The lake is the mission's area, and no operator has one of its own.
+    assert raw["mission"]["area"] == geo
+    assert not any({"lake", "lake_geojson", "geojson"} & set(op.get("with") or {})
+                   for op in ops.values())
+    assert ops["planner"]["with"]["mode"] == "lawnmower"
     assert ops["planner"]["with"]["k"] == 6
     assert ops["store-shore"]["with"]["path"] == str(tmp_path / "mission.db")
+    assert sweep.mission_flow(base, {"lake": "big", "seed": 1, "planner": "c2f"},
+                              tmp_path)["mission"]["area"] == "big"
     with pytest.raises(sweep.SweepError, match="no operators.nosuch"):
         sweep.mission_flow(base, {"lake": "demo", "seed": 1, "planner": "c2f",
                                   "operators.nosuch.with.k": 1}, tmp_path)

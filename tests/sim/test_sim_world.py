@@ -5,30 +5,31 @@ import math
 import numpy as np
 import pytest
 
+from operators.domain.area import make_lake
 from operators.sim.disturbances import Current, CurrentParams, Wind, WindParams
 from operators.sim.gnss import GpsNoise, GpsNoiseParams
 from operators.sim.world import FailureSpec, World, WorldParams
 
 
 def small(**kw):
-    return World(WorldParams(lake="small", **kw), seed=4)
+    return World(make_lake("small", 4), WorldParams(**kw), seed=4)
 
 
 def test_same_seed_same_world_and_noise_different_seed_different():
-    a, b, c = small(), small(), World(WorldParams(lake="small"), seed=5)
+    a, b, c = small(), small(), World(make_lake("small", 5), seed=5)
     for w in (a, b, c):
         w.step(5.0, {"b1": [10.0, -10.0, 0.0]})
     assert a.pose("b1") == b.pose("b1")
     assert a.gnss_fix("b1") == b.gnss_fix("b1")
     assert a.water_reading("b1") == b.water_reading("b1")
     assert a.truth == b.truth and a.truth != c.truth
-    assert not a.lake.polygon.equals(c.lake.polygon)
+    assert not a.area.polygon.equals(c.area.polygon)
 
 
 def test_boats_start_at_the_dock_facing_the_lake_and_apart():
-    w = World(WorldParams(lake="demo"), 1, boats=["b1", "b2", "b3"])
+    w = World(make_lake("demo", 1), seed=1, boats=["b1", "b2", "b3"])
     poses = [w.pose(b) for b in ("b1", "b2", "b3")]
-    de, dn = w.lake.dock_en
+    de, dn = w.area.dock_en
     assert math.hypot(poses[0].east_m - de, poses[0].north_m - dn) < 1e-9
     for i in range(3):
         for j in range(i + 1, 3):
@@ -37,7 +38,7 @@ def test_boats_start_at_the_dock_facing_the_lake_and_apart():
     # Driving the pair straight ahead goes into the lake, not onto the shore.
     w.step(20.0, {b: [10.0, -10.0, 0.0] for b in ("b1", "b2", "b3")})
     for b in ("b1", "b2", "b3"):
-        assert w.lake.shore_distance_m(w.pose(b).east_m, w.pose(b).north_m) > 15.0
+        assert w.area.shore_distance_m(w.pose(b).east_m, w.pose(b).north_m) > 15.0
         assert not w.pose(b).grounded
 
 
@@ -77,8 +78,8 @@ def test_failure_by_command_and_bad_failure_specs():
         w.fail_thruster("b1", 7)
     with pytest.raises(ValueError, match="does not exist"):
         WorldParams(failures=[FailureSpec(thruster=5, t_s=1.0)])
-    with pytest.raises(ValueError, match="lake must be one of"):
-        WorldParams(lake="atlantis")
+    with pytest.raises(TypeError, match="lake"):  # the lake is the mission's area
+        WorldParams(lake="demo")
 
 
 def test_energy_drains_with_thrust_and_battery_voltage_follows():
@@ -106,12 +107,12 @@ def test_grounding_keeps_the_boat_in_the_water():
     # Reverse away from the lake: towards the shore behind the dock.
     w.step(30.0, {"b1": [-10.0, 10.0, 0.0]})
     p = w.pose("b1")
-    assert w.lake.contains(p.east_m, p.north_m)
+    assert w.area.contains(p.east_m, p.north_m)
     assert w.boats["b1"].groundings >= 1 and p.grounded
 
 
 def test_device_queries_are_plausible():
-    w = World(WorldParams(lake="demo"), 2)
+    w = World(make_lake("demo", 2), seed=2)
     w.step(30.0, {"b1": [10.0, -10.0, 0.0]})
     p = w.pose("b1")
     fix = w.gnss_fix("b1")

@@ -9,6 +9,8 @@ import serial
 
 from oboat import messages as m
 from oboat.harness import Harness
+from oboat.operator import MissionContext, ParamError
+from operators.domain.area import make_lake
 from operators.sensors.ezo import EzoFramer
 from operators.sensors.modbus import TurbidityProbe
 from operators.sensors.nmea import Dbt, Gga, Hdt, NmeaDecoder, Rmc, Rot
@@ -20,9 +22,9 @@ EPHEMERAL = {k: 0 for k in DEFAULT_PORTS}
 
 
 def start(**params):
-    base = {"lake": "small", "devices": EPHEMERAL, "paced": False}
+    base = {"devices": EPHEMERAL, "paced": False}
     base.update(params)
-    return Harness(WorldOp, base, seed=11).start()
+    return Harness(WorldOp, base, seed=11, mission=MissionContext(seed=11, area="small")).start()
 
 
 def open_url(url):
@@ -182,3 +184,16 @@ def test_bad_params_are_specific():
         Harness(WorldOp, {"speedup": 0})
     with pytest.raises(Exception, match="port"):
         Harness(WorldOp, {"devices": {"gps": 70000}})
+    with pytest.raises(Exception, match="unknown field `lake`"):  # the lake is mission.area
+        Harness(WorldOp, {"lake": "small"})
+
+
+def test_the_lake_is_the_missions_area():
+    h = start()
+    try:
+        assert h.op.world.area.name == "small" and h.op.world.area.polygon.equals(
+            make_lake("small", 11).polygon)
+    finally:
+        h.stop()
+    with pytest.raises(ParamError, match="no survey area declared"):
+        WorldOp.check(WorldOp.decode_params({}), MissionContext(seed=11))

@@ -2,14 +2,28 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 
 from oboat import messages as m
+from operators.domain.area import make_lake
 from operators.geodesy import LocalFrame
 from operators.recorder.store import MissionStore
-from operators.sim.lake import make_lake
 
 LAKE = "small"
+
+
+def write_two_island_lake(path: Path) -> Path:
+    """A GeoJSON lake of about 220 m x 220 m with two islands (a triangle and a square)."""
+    shore = [[10.748, 59.909], [10.752, 59.909], [10.752, 59.911], [10.748, 59.911], [10.748, 59.909]]
+    tri = [[10.7490, 59.9095], [10.7495, 59.9095], [10.7490, 59.9098], [10.7490, 59.9095]]
+    sq = [[10.7505, 59.9102], [10.7510, 59.9102], [10.7510, 59.9105], [10.7505, 59.9105],
+          [10.7505, 59.9102]]
+    path.write_text(json.dumps({"type": "Feature", "properties": {"name": "two-islands"},
+                                "geometry": {"type": "Polygon", "coordinates": [shore, tri, sq]}}))
+    return path
 
 
 def _wps(frame: LocalFrame, en) -> list[m.Waypoint]:

@@ -8,6 +8,7 @@ from rerun.chunk import RrdReader
 from oboat import codec
 from oboat.harness import Harness
 from oboat.messages import GpsFix, StagePlan, WaterSample, Waypoint
+from oboat.operator import MissionContext, ParamError
 from oboat.testing import running, wait_until
 from operators.viz.viz_op import Viz
 from tests.viz.synth_mission import make_mission
@@ -32,10 +33,43 @@ def _entities(path):
     return rows, timelines
 
 
+def _strips(path, entity: str) -> list[int]:
+    """Points of each strip of ``entity``'s LineStrips2D rows in a recording."""
+    out = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity:
+            for row in chunk.to_record_batch().column("LineStrips2D:strips").to_pylist():
+                out += [len(strip) for strip in row]
+    return out
+
+
+def test_a_geojson_area_is_drawn_with_each_of_its_islands(tmp_path):
+    from tests.viz.synth_mission import write_two_island_lake
+
+    geo = write_two_island_lake(tmp_path / "farm.geojson")
+    path = tmp_path / "m.rrd"
+    h = Harness(Viz, {"save": str(path)}, mission=MissionContext(area=str(geo))).start()
+    h.stop()
+    assert _strips(path, "/area/shoreline") == [5]  # the outer shore: 4 corners, closed
+    assert _strips(path, "/area/islands") == [4, 5]  # a triangle and a square island
+
+
+def test_a_mission_without_an_area_gets_no_shoreline_and_a_bad_one_is_refused(tmp_path):
+    path = tmp_path / "m.rrd"
+    h = Harness(Viz, {"save": str(path)}).start()
+    h.feed("gps", GpsFix(boat="b1", t=0.0, lat_deg=59.91, lon_deg=10.75), "oboat/b1/sensor/gps")
+    h.stop()
+    assert not any(e.startswith("/area") for e in _entities(path)[0])
+    with pytest.raises(ParamError, match="no lake 'smal'"):
+        Viz.check(Viz.decode_params({}), MissionContext(area="smal"))
+    with pytest.raises(Exception, match="unknown field `lake`"):
+        Viz.decode_params({"lake": "small"})
+
+
 def test_recording_has_every_entity_of_the_tree(tmp_path):
     path = tmp_path / "out" / "m.rrd"
     msgs = make_mission(seed=1)
-    h = Harness(Viz, {"save": str(path), "lake": "small", "lake_seed": 0}).start()
+    h = Harness(Viz, {"save": str(path)}, mission=MissionContext(area="small")).start()
     fed = 0
     for key, msg in msgs:
         if input_for(key) is not None:  # what the runtime would deliver
@@ -45,7 +79,7 @@ def test_recording_has_every_entity_of_the_tree(tmp_path):
     h.stop()
     assert path.stat().st_size > 10_000
     rows, timelines = _entities(path)
-    want = {"/lake", "/boat/pose", "/boat/track", "/truth/pose", "/truth/track", "/plan/stage1",
+    want = {"/area/shoreline", "/boat/pose", "/boat/track", "/truth/pose", "/truth/track", "/plan/stage1",
             "/plan/stage2", "/fish", "/rois", "/habitat/map/0", "/habitat/map/1", "/events",
             "/water/ph", "/water/temp_c", "/water/do_mgl", "/water/turbidity_ntu",
             "/battery/energy_wh", "/nav/cross_track_m",

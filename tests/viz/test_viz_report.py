@@ -9,13 +9,13 @@ from PIL import Image
 from oboat.messages import Event, GpsFix, TruePose
 from operators.geodesy import LocalFrame
 from operators.recorder.cli import export_main
+from operators.domain.area import load_area, make_lake
 from operators.recorder.store import MissionStore
-from operators.sim.lake import make_lake
 from operators.viz import scene
 from operators.viz.cli import report_main
 from operators.viz.odometer import odometer_m
-from operators.viz.report import SECTIONS, make_report
-from tests.viz.synth_mission import LAKE, write_store
+from operators.viz.report import SECTIONS, _base_axes, make_report
+from tests.viz.synth_mission import LAKE, write_store, write_two_island_lake
 
 
 def _cell(html_text, name):
@@ -27,7 +27,7 @@ def _cell(html_text, name):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_report_has_every_section_and_real_images(tmp_path, seed):
     msgs = write_store(tmp_path / "m.db", seed)
-    path = make_report(tmp_path / "m.db", tmp_path / "rep", truth=make_lake(LAKE, 0))
+    path = make_report(tmp_path / "m.db", tmp_path / "rep", area=make_lake(LAKE, 0))
     text = path.read_text()
     for sid in SECTIONS:
         assert f'<section id="{sid}">' in text
@@ -108,11 +108,31 @@ def test_the_distance_driven_leaves_out_the_gps_noise_of_a_wait_at_the_dock(tmp_
 
 def test_report_cli(tmp_path, capsys):
     write_store(tmp_path / "m.db", 0)
-    assert report_main([str(tmp_path / "m.db"), "--out", str(tmp_path / "r"), "--lake", LAKE]) == 0
-    assert (tmp_path / "r" / "report.html").exists()
+    assert report_main([str(tmp_path / "m.db"), "--out", str(tmp_path / "r"), "--area", LAKE]) == 0
+    assert "survey area: small," in (tmp_path / "r" / "report.html").read_text()
     assert report_main([str(tmp_path / "missing.db"), "--out", str(tmp_path / "r2")]) == 2
     assert "no mission store" in capsys.readouterr().err
-    assert report_main([str(tmp_path / "m.db"), "--lake", "atlantis", "--out", str(tmp_path / "r3")]) == 2
+    assert report_main([str(tmp_path / "m.db"), "--area", "atlantis", "--out", str(tmp_path / "r3")]) == 2
+    assert "no lake 'atlantis'" in capsys.readouterr().err
+
+
+def test_the_report_draws_a_geojson_area_with_its_islands(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    write_store(tmp_path / "m.db", 0)
+    geo = write_two_island_lake(tmp_path / "farm.geojson")
+    assert report_main([str(tmp_path / "m.db"), "--out", str(tmp_path / "r"), "--area", str(geo)]) == 0
+    text = (tmp_path / "r" / "report.html").read_text()
+    assert re.search(r'<p id="area">survey area: two-islands, [\d,]+ m² of water, 2 islands', text)
+    area = load_area(str(geo))
+    fig, ax = plt.subplots()
+    _base_axes(ax, area.frame, area, "t")
+    gids = sorted(line.get_gid() for line in ax.get_lines())
+    plt.close(fig)
+    assert gids == ["island-0", "island-1", "shoreline"]
 
 
 def test_export_cli(tmp_path, capsys):

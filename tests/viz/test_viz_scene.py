@@ -142,11 +142,11 @@ def test_decimate_and_track_length():
     assert scene.track_length_m(with_nan) == pytest.approx(2.0)
 
 
-def test_lake_strips_match_the_lake_polygon():
-    from operators.sim.lake import make_lake
+def test_area_strips_match_the_area_polygon():
+    from operators.domain.area import make_lake
 
     lake = make_lake("small", 0)
-    strips = scene.lake_strips(lake.frame, lake.rings_deg())
+    strips = scene.area_strips(lake.frame, lake.rings_deg())
     assert len(strips) == 1
     assert np.allclose(strips[0], np.asarray(lake.polygon.exterior.coords), atol=1e-6)
 

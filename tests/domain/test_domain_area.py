@@ -1,4 +1,4 @@
-"""Lakes: factories, determinism, geometry, GeoJSON round trip."""
+"""The survey area: simulator lakes, GeoJSON files, determinism, geometry, errors."""
 
 import json
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from shapely.geometry import Point
 
-from operators.sim.lake import LAKE_NAMES, grid_points, lake_from_geojson, make_lake
+from operators.domain.area import (DEFAULT_ORIGIN_DEG, LAKE_NAMES, area_from_geojson, grid_points,
+                                   load_area, make_lake)
 
 
 @pytest.mark.parametrize("name,lo_m2,hi_m2,islands", [
@@ -43,7 +44,7 @@ def test_latlon_rings_map_back_to_the_local_polygon():
     e, n = lake.frame.to_local(lat, lon)
     assert np.allclose(np.column_stack([e, n]), np.asarray(lake.polygon.exterior.coords), atol=1e-6)
     # Default origin: 59.91 N, 10.75 E, roughly at the lake's centre.
-    assert abs(lake.origin_deg[0] - 59.91) < 1e-12 and abs(lake.origin_deg[1] - 10.75) < 1e-12
+    assert DEFAULT_ORIGIN_DEG == (59.91, 10.75) and lake.origin_deg == DEFAULT_ORIGIN_DEG
     assert abs(np.mean(lat) - 59.91) < 0.002
 
 
@@ -51,7 +52,7 @@ def test_geojson_round_trip_keeps_shape_islands_and_dock(tmp_path):
     lake = make_lake("big", 5)
     path = tmp_path / "lake.geojson"
     path.write_text(json.dumps(lake.to_geojson()))
-    back = lake_from_geojson(path)
+    back = area_from_geojson(path)
     # Same origin property -> same local coordinates.
     assert back.polygon.symmetric_difference(lake.polygon).area < 1e-3
     assert len(back.polygon.interiors) == 3
@@ -60,7 +61,7 @@ def test_geojson_round_trip_keeps_shape_islands_and_dock(tmp_path):
 
 def test_geojson_without_dock_or_origin_gets_defaults():
     sq = [[10.75, 59.91], [10.752, 59.91], [10.752, 59.911], [10.75, 59.911], [10.75, 59.91]]
-    lake = lake_from_geojson({"type": "Polygon", "coordinates": [sq]})
+    lake = area_from_geojson({"type": "Polygon", "coordinates": [sq]})
     assert lake.polygon.contains(Point(lake.dock_en))
     assert abs(lake.area_m2 - 112 * 111.3) < 400  # ~112 m x 111 m at 59.9 N
 
@@ -71,11 +72,11 @@ def test_geojson_without_dock_or_origin_gets_defaults():
     ({"type": "FeatureCollection", "features": []}, "no features"),
     ({"type": "Feature", "properties": {"dock": [11.0, 60.0]}, "geometry": {
         "type": "Polygon", "coordinates": [[[10.75, 59.91], [10.752, 59.91], [10.752, 59.911],
-                                            [10.75, 59.91]]]}}, "not in the water"),
+                                            [10.75, 59.91]]]}}, "not on the water"),
 ])
 def test_bad_geojson_gets_a_specific_error(doc, match):
     with pytest.raises(ValueError, match=match):
-        lake_from_geojson(doc)
+        area_from_geojson(doc)
 
 
 def test_grid_and_shore_distance():
@@ -85,3 +86,42 @@ def test_grid_and_shore_distance():
     d = lake.shore_distance_m(ee[water], nn[water])
     assert np.all(d >= 0) and d.max() < 45.0
     assert set(LAKE_NAMES) == {"demo", "small", "big"}
+
+
+def test_load_area_reads_a_lake_name_with_the_seed_or_a_file(tmp_path):
+    assert load_area("demo", 3).polygon.equals(make_lake("demo", 3).polygon)
+    path = tmp_path / "two.geojson"
+    ring = [[10.75, 59.91], [10.754, 59.91], [10.754, 59.912], [10.75, 59.912], [10.75, 59.91]]
+    isl = [[[10.7510, 59.9105], [10.7515, 59.9105], [10.7515, 59.9108], [10.7510, 59.9105]],
+           [[10.7525, 59.9110], [10.7530, 59.9110], [10.7530, 59.9113], [10.7525, 59.9110]]]
+    path.write_text(json.dumps({"type": "Feature", "geometry": {
+        "type": "Polygon", "coordinates": [ring, *isl]},
+        "properties": {"name": "farm", "fence_margin_m": 6.5}}))
+    area = load_area(str(path), seed=99)  # a file: the seed changes nothing
+    assert area.name == "farm" and area.islands == 2 and area.fence_margin_m == 6.5
+    assert len(area.rings_en()) == 3 and area.contains_point(*area.dock_en)
+    back = area_from_geojson(area.to_geojson())
+    assert back.fence_margin_m == 6.5 and back.polygon.symmetric_difference(area.polygon).area < 1e-3
+
+
+@pytest.mark.parametrize("spec,match", [
+    ("demoo", r"no lake 'demoo' \(demo, small, big or a \.geojson path\)"),
+    ("missing.geojson", "no GeoJSON file 'missing.geojson'"),
+])
+def test_load_area_says_what_is_wrong(spec, match, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=match):
+        load_area(spec)
+
+
+def test_an_invalid_polygon_or_margin_is_refused(tmp_path):
+    bow = [[10.75, 59.91], [10.752, 59.911], [10.752, 59.91], [10.75, 59.911], [10.75, 59.91]]
+    with pytest.raises(ValueError, match="polygon is invalid"):
+        area_from_geojson({"type": "Polygon", "coordinates": [bow]})
+    sq = [[10.75, 59.91], [10.752, 59.91], [10.752, 59.911], [10.75, 59.911], [10.75, 59.91]]
+    with pytest.raises(ValueError, match="fence_margin_m must be a distance"):
+        area_from_geojson({"type": "Feature", "properties": {"fence_margin_m": -1},
+                           "geometry": {"type": "Polygon", "coordinates": [sq]}})
+    (tmp_path / "bad.geojson").write_text("{not json")
+    with pytest.raises(ValueError, match="cannot read area GeoJSON"):
+        load_area(str(tmp_path / "bad.geojson"))

@@ -1,0 +1,1 @@
+"""Descriptions the boat, the shore and the simulator share: the survey area and the boat."""

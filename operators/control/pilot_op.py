@@ -193,10 +193,9 @@ class PilotOperator(Operator):
                                         source=self.name))
 
     def stop(self):
-        if self.pilot is not None:
-            # Leave the thrusters off when the pilot goes away.
-            self.publish("thrust", ThrusterCommand(boat=self.boat, t=self.now(),
-                                                   thrust_n=[0.0] * len(self._thrusters)))
+        # Leave the thrusters off when the pilot goes away.
+        self.publish("thrust", ThrusterCommand(boat=self.boat, t=self.now(),
+                                               thrust_n=[0.0] * len(self._thrusters)))
 
 
 OPERATOR = PilotOperator

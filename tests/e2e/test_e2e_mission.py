@@ -141,6 +141,7 @@ def test_report_has_all_its_sections(mission):
     html = (mission["dir"] / "report" / "report.html").read_text()
     for section in ("route", "water", "fish", "rois", "maps", "metrics"):
         assert f'<section id="{section}"' in html, section
+    assert "survey area: small," in html  # oboat run hands the mission's area to the report
     pngs = list((mission["dir"] / "report").glob("*.png"))
     assert len(pngs) >= 4
     for p in pngs:

@@ -9,6 +9,7 @@ import textwrap
 import pytest
 
 from oboat.testing import Collector, wait_until
+from tests.viz.synth_mission import write_store
 
 
 def _free_port() -> int:
@@ -52,6 +53,7 @@ def files(tmp_path_factory, busy_port):
         operators: {{relay: {{run: tests.runtime.opmods.relay, on: shore}}}}
         """))
     (d / "text.db").write_text("not a database\n")
+    write_store(d / "sim.db", 0)  # a simulated mission's store (it has the true poses)
     (d / "binary.yaml").write_bytes(b"\xff\xfe\x00garbage")
     return d
 
@@ -85,6 +87,8 @@ def _cases(d, nobody):
         (["migrate", "planner", "--to", "boat-1", "--boat", "B1", *down], 2, "bad boat id 'B1'"),
         (["replay", str(d / "missing.db")], 1, "no mission store"),
         (["replay", str(d / "text.db")], 1, "not a mission store"),
+        # The store does not say which water it was: no replay plans on a default lake.
+        (["replay", str(d / "sim.db")], 1, "is a simulated mission: give its survey area with --area"),
         (["report", str(d / "missing.db")], 2, "no mission store"),
         (["report", str(d / "text.db"), "--out", str(d / "r")], 2, "file is not a database"),
         (["certs"], 1, "name hosts or give --dataflow"),

@@ -22,8 +22,6 @@ CONNECT_TIMEOUT_S = 3.0
 #: Entry-point group of the commands the concerns add (pyproject.toml): each
 #: ``NAME = "module:function"`` adds the sub-parser of command NAME.
 COMMANDS_GROUP = "oboat.commands"
-#: Entry-point group of the concerns' checks of a dataflow (:func:`check_flow`).
-CHECKS_GROUP = "oboat.checks"
 
 
 class CliError(Exception):
@@ -43,29 +41,10 @@ def _flow(path: str):
     from . import dataflow as df
 
     try:
-        flow = df.load(path)
-        check_flow(flow)
-        return flow
+        return df.load(path)
     except df.DataflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
-
-
-def check_flow(flow) -> None:
-    """The concerns' own checks of a loaded dataflow (entry points ``oboat.checks``).
-
-    Each is ``check(flow)`` raising :class:`~oboat.dataflow.DataflowError`
-    (e.g. the report's lake, checked before the mission it ends). A check
-    whose module does not load is said on stderr and skipped.
-    """
-    for ep in _plugins(CHECKS_GROUP):
-        try:
-            check = ep.load()
-        except Exception as exc:
-            print(f"warning: dataflow check {ep.name!r} not made: {ep.value} does not load "
-                  f"({type(exc).__name__}: {exc})", file=sys.stderr)
-            continue
-        check(flow)
 
 
 def cmd_check(args) -> int:
@@ -200,8 +179,8 @@ def _report(flow) -> None:
     rep = flow.mission.report
     if rep is not None and Path(rep.store).exists():
         argv = [rep.store, "--out", rep.out]
-        if rep.lake:
-            argv += ["--lake", rep.lake, "--lake-seed", str(flow.mission.seed)]
+        if flow.mission.area is not None:
+            argv += ["--area", flow.mission.area]  # the store has the seed that shapes a sim lake
         # The report is a concern's command (operators.viz): run by name, not imported.
         dispatch(["report", *argv])
 

@@ -21,11 +21,13 @@ Outputs:
 Parameters: WorldOpParams (world, speedup, boats, device ports, rates, and
 ``boat``: a boat description for the simulator only, unlike the mission's).
 
-The simulated hull, thrusters and battery are the mission's boat
-(``mission.boat``, docs/boat.md), the pilot's too. ``boat:`` gives the
-simulator a different one, deliberately (a heavier hull, weaker thrusters:
-how robust is the pilot to a boat unlike its model?); the mismatch is
-logged at start.
+The lake is the mission's ``mission.area`` (a simulator lake name, shaped by
+the mission seed, or a GeoJSON file): the world builds its water, depth and
+fish on it, and has no lake parameter of its own. The simulated hull,
+thrusters and battery are the mission's boat (``mission.boat``,
+docs/boat.md), the pilot's too. ``boat:`` gives the simulator a different
+one, deliberately (a heavier hull, weaker thrusters: how robust is the pilot
+to a boat unlike its model?); the mismatch is logged at start.
 
 Emulated devices (``operators.sim.devices`` behind ``serial_server``), one
 set per boat on 127.0.0.1 (port 0 = ephemeral, -1 = off; boat ``k`` of a
@@ -57,6 +59,7 @@ import msgspec
 from oboat import messages as m
 from oboat.operator import Input, MissionContext, Operator, Output
 from operators.domain.boat import Boat, BoatError, load_boat
+from operators.mission_area import area_of
 
 from . import devices
 from .serial_server import SerialServer
@@ -93,9 +96,7 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     Parameters
     ----------
     world : WorldParams
-        The lake, physics, disturbances, failures (see ``world.py``).
-    lake : str
-        Shortcut for ``world.lake`` ("" = keep ``world``'s).
+        Physics, disturbances, failures (see ``world.py``).
     speedup : float
         Mission time runs this many times faster than wall time.
     boats : list of str
@@ -117,7 +118,6 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """
 
     world: WorldParams = WorldParams()
-    lake: str = ""
     speedup: float = 30.0
     boats: list[str] = []
     devices: DevicePorts = DevicePorts()
@@ -172,15 +172,7 @@ class WorldOp(Operator):
 
     @classmethod
     def check(cls, params: WorldOpParams, mission: MissionContext) -> None:
-        from oboat.operator import ParamError
-
-        from .lake import load_lake
-
-        field, name = ("lake", params.lake) if params.lake else ("world.lake", params.world.lake)
-        try:
-            load_lake(name, mission.seed, (params.world.origin_lat_deg, params.world.origin_lon_deg))
-        except ValueError as exc:
-            raise ParamError(field, str(exc)) from None
+        area_of(mission)
         cls._simulated_boat(params, mission)
 
     @staticmethod
@@ -211,17 +203,16 @@ class WorldOp(Operator):
 
     def start(self) -> None:
         p = self.params
-        wp = msgspec.structs.replace(p.world, lake=p.lake) if p.lake else p.world
         self.boats = list(p.boats) or [self.boat]
         sim_boat = self._simulated_boat(p, self.mission)
         if p.boat:
             self.log.warning("world: simulating boat %s from %s, not the mission's %s: a "
                              "deliberate mismatch (the pilot keeps the mission's boat)",
                              sim_boat.name, p.boat, load_boat(self.mission.boat).name)
-        if wp.battery_wh is not None:
+        if p.world.battery_wh is not None:
             self.log.info("world: battery %.0f Wh (world.battery_wh), the boat file says %.0f Wh",
-                          wp.battery_wh, sim_boat.battery.capacity_wh)
-        self.world = World(wp, self.seed, self.boats, boat=sim_boat)
+                          p.world.battery_wh, sim_boat.battery.capacity_wh)
+        self.world = World(area_of(self.mission), p.world, self.seed, self.boats, boat=sim_boat)
         self.lag_events = 0
         self._holds: dict[str, float] = {}  # holder -> wall deadline (monotonic)
         self._wake = threading.Event()
@@ -236,7 +227,7 @@ class WorldOp(Operator):
             raise
         t = self.world.truth
         self.log.info("world: lake %s (%.0f m^2, seed %d), %d schools, hotspots %d, boats %s",
-                      self.world.lake.name, self.world.lake.area_m2, self.seed,
+                      self.world.area.name, self.world.area.area_m2, self.seed,
                       len(self.world.schools), len(t.hotspots_en), ", ".join(self.boats))
         for boat, urls in self.device_urls.items():
             self.log.info("world: devices of %s: %s", boat,

@@ -96,10 +96,10 @@ def _moved(d):
 
 def test_one_description_drives_the_simulator_and_the_pilot(tmp_path):
     path = str(write_boat(tmp_path, edit=_moved))
-    mission = MissionContext(seed=3, boat=path)
-    world = Harness(WorldOp, {"lake": "small", "devices": EPHEMERAL, "paced": False},
+    mission = MissionContext(seed=3, area="small", boat=path)
+    world = Harness(WorldOp, {"devices": EPHEMERAL, "paced": False},
                     seed=3, mission=mission).start()
-    pilot = Harness(PilotOperator, {"lake": "small"}, seed=3, mission=mission).start()
+    pilot = Harness(PilotOperator, {}, seed=3, mission=mission).start()
     try:
         moved = thrust_matrix(load_boat(path).thrusters)
         assert not np.array_equal(moved, thrust_matrix(default_boat().thrusters))
@@ -117,29 +117,29 @@ def test_one_description_drives_the_simulator_and_the_pilot(tmp_path):
 def test_the_simulator_may_run_another_boat_deliberately_and_says_so(tmp_path, caplog):
     heavy = str(write_boat(tmp_path, "heavy.yaml",
                            lambda d: (d.update(name="heavy"), d["hull"].update(mass_kg=30.0))))
-    mission = MissionContext(seed=3)  # the pilot's: the shipped boat
+    mission = MissionContext(seed=3, area="small")  # the pilot's: the shipped boat
     with caplog.at_level("WARNING"):
-        world = Harness(WorldOp, {"lake": "small", "devices": EPHEMERAL, "paced": False,
+        world = Harness(WorldOp, {"devices": EPHEMERAL, "paced": False,
                                   "boat": heavy}, seed=3, mission=mission).start()
     try:
         assert world.op.world.description.hull.mass_kg == 30.0
         assert "deliberate mismatch" in caplog.text and "heavy" in caplog.text
     finally:
         world.stop()
-    pilot = Harness(PilotOperator, {"lake": "small"}, seed=3, mission=mission).start()
+    pilot = Harness(PilotOperator, {}, seed=3, mission=mission).start()
     assert pilot.op.pilot.motion.mass_kg == 15.0 + 5.0  # the mission's hull, not the simulator's
     pilot.stop()
     with pytest.raises(Exception, match="not found"):
-        WorldOp.check(WorldOp.decode_params({"lake": "small", "boat": "nope.yaml"}), mission)
+        WorldOp.check(WorldOp.decode_params({"boat": "nope.yaml"}), mission)
 
 
 def test_a_dataflow_with_a_bad_boat_is_refused_at_the_mission_line(tmp_path):
     flow = tmp_path / "flow.yaml"
     flow.write_text(
-        "mission: {name: t, boat: boats/missing.yaml}\n"
+        "mission: {name: t, area: small, boat: boats/missing.yaml}\n"
         "hosts: {shore: {listen: [\"tcp/127.0.0.1:7447\"]}}\n"
         "operators:\n"
-        "  pilot: {run: operators.control.pilot_op, on: shore, with: {lake: small}}\n")
+        "  pilot: {run: operators.control.pilot_op, on: shore}\n")
     with pytest.raises(df.DataflowError) as err:
         df.operator_params(df.load(str(flow)), "pilot")
     assert str(err.value).startswith(f"{flow}:1: mission.boat: boat file 'boats/missing.yaml' "

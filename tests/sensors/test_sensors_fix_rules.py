@@ -183,15 +183,14 @@ def test_heading_from_ths_and_pashr_and_water_speed_from_vhw(tmp_path):
 
 def test_pilot_navigates_only_on_navigable_fixes():
     from operators.control.pilot import Pilot, PilotParams
+    from operators.domain.boat import default_boat
     from operators.geodesy import LocalFrame
-    import numpy as np
 
-    B = np.array([[1.0, 1.0], [0.0, 0.0], [0.3, -0.3]])
-    p = Pilot(PilotParams(), LocalFrame(59.91, 10.75), B, [-10.0, -10.0], [10.0, 10.0])
+    p = Pilot(PilotParams(), LocalFrame(59.91, 10.75), default_boat())
     p.on_gps(GpsFix(boat="b1", t=0.0, lat_deg=59.9101, lon_deg=10.75, navigable=False), 0.0)
-    assert p.dropped == {"gps": 1} and math.isnan(p.lat_deg)
+    assert p.dropped == {"gps": 1} and math.isnan(p.pose.lat_deg)
     p.on_gps(GpsFix(boat="b1", t=0.0, lat_deg=59.9101, lon_deg=10.75), 0.0)
-    assert p.lat_deg == pytest.approx(59.9101) and math.isfinite(p.pos_en[1])
+    assert p.pose.lat_deg == pytest.approx(59.9101) and math.isfinite(p.pose.pos_en[1])
 
 
 def test_gps_driver_publishes_a_cycle_when_the_line_goes_quiet():

@@ -37,6 +37,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from oboat import dataflow  # noqa: E402
+from operators.domain.area import load_area  # noqa: E402
+from operators.domain.boat import load_boat  # noqa: E402
 from operators.habitat.mission import HabitatParams  # noqa: E402
 from operators.habitat.replay import replay_store  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
@@ -102,8 +104,9 @@ def run_mission(seed: int, root: Path) -> tuple[dict, Path, float]:
 def judge(seed: int, flow: dict, db: Path, calibration: str) -> dict:
     ops = flow["operators"]
     w = ops["world"]["with"]
-    world = World(msgspec.convert(dict(w.get("world") or {}, lake=w["lake"]), WorldParams),
-                  seed=seed)
+    world = World(load_area(flow["mission"]["area"], seed),
+                  msgspec.convert(w.get("world") or {}, WorldParams), seed=seed,
+                  boat=load_boat(w.get("boat") or flow["mission"].get("boat")))
     params = msgspec.convert(ops["habitat"].get("with") or {}, HabitatParams)
     if calibration:
         params = msgspec.structs.replace(params, calibration=calibration)

@@ -28,6 +28,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from oboat import dataflow  # noqa: E402
+from operators.domain.boat import load_boat  # noqa: E402
+from operators.domain.area import load_area  # noqa: E402
 from operators.planner.energy import budget_wh  # noqa: E402
 from operators.planner.fine import plan_fine_survey  # noqa: E402
 from operators.planner.mission import Mission, PlannerParams  # noqa: E402
@@ -57,8 +59,9 @@ def main() -> int:
     flow = dataflow.read_yaml(Path(args.flow).read_text(), args.flow)
     seed = int(flow["mission"]["seed"])
     ww = flow["operators"]["world"]["with"]
-    world = World(msgspec.convert({**(ww.get("world") or {}), "lake": ww.get("lake", "demo")},
-                                  WorldParams), seed=seed)
+    area = load_area(flow["mission"]["area"], seed)
+    world = World(area, msgspec.convert(ww.get("world") or {}, WorldParams), seed=seed,
+                  boat=load_boat(ww.get("boat") or flow["mission"].get("boat")))
     params = msgspec.convert(flow["operators"]["planner"].get("with") or {}, PlannerParams)
     store = MissionStore(Path(args.store), readonly=True)
     try:
@@ -71,7 +74,7 @@ def main() -> int:
     if not sites or not stage2 or not poses:
         print("the store holds no stage-1 sites or no stage 2: nothing to re-plan")
         return 1
-    mission = Mission(params, "b1", seed)
+    mission = Mission(params, "b1", area, seed)
     frame = mission.frame
     sp = sites[0]  # the stage-1 predictions (later ones are stage-2 held-out sites)
     e, n = frame.to_local(np.asarray(sp.lat_deg), np.asarray(sp.lon_deg))
@@ -79,7 +82,7 @@ def main() -> int:
     pose = min(poses, key=lambda p: abs(p.t - min(stage2)))
     start_m = np.array(frame.to_local(pose.lat_deg, pose.lon_deg), float)
     # The planner's reserve is a fraction of the battery's capacity.
-    capacity = float(world.params.battery_wh)
+    capacity = float(world.battery("b1")[2])
     budget = budget_wh(pose.energy_wh, params.reserve_fraction, capacity)
 
     def true_p(pts: np.ndarray) -> np.ndarray:
@@ -103,7 +106,7 @@ def main() -> int:
         if not rois:
             t.add_row(str(thr), str(k), str(passes), "0", "", "", "", "", "", "")
             continue
-        plan = plan_fine_survey(start_m, mission.dock_m, rois, mission.water, mission._model(),
+        plan = plan_fine_survey(start_m, mission.dock_m, rois, mission.water, mission.energy_model(),
                                 budget, n_strips=params.strips, seed=seed, max_passes=passes)
         wps = np.asarray(plan.waypoints_m, float)
         p = float(true_p(points_along(wps)).mean())

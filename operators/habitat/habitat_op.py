@@ -35,7 +35,7 @@ import msgspec
 from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, HabitatModel, Metrics,
                             MissionStatus, ProbabilityMap, RoiSet, SitePredictions,
                             WaterSample)
-from oboat.operator import Input, Operator, Output, ParamError
+from oboat.operator import Input, MissionContext, Operator, Output, ParamError
 
 from .labels import read_marks_csv
 from .mission import HabitatMission, HabitatParams, State, known_features, unknown_features
@@ -61,7 +61,7 @@ class Habitat(Operator):
     }
 
     @classmethod
-    def check(cls, params: HabitatParams, seed: int = 0) -> None:
+    def check(cls, params: HabitatParams, mission: MissionContext) -> None:
         bad = unknown_features(params.features)
         if bad:
             raise ParamError("features", f"unknown feature(s) {', '.join(bad)}: a feature is a "

@@ -30,43 +30,33 @@ from typing import Any, Optional
 import msgspec
 import numpy as np
 import shapely
-from shapely.geometry import MultiPoint, Polygon
+from shapely.geometry import Polygon
 
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, Roi, RoiSet,
                             Route, SitePredictions, StagePlan, Waypoint)
+from operators.domain.area import Area
 from operators.geodesy import LocalFrame
 
 from .baseline import plan_lawnmower
-from .coverage import plan_coverage, plan_turning_points
+from .coverage import plan_coverage_within, plan_turning_points
 from .energy import EnergyModel, budget_wh, cumulative_energy_wh
 from .fine import plan_fine_survey
 from .roi import RegionOfInterest, extract_rois
 from .water import WaterMap
 
-#: Default geographic origin when no lake gives one (the simulator's default).
-DEFAULT_ORIGIN_DEG = (59.91, 10.75)
-
-
 class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Planner parameters (the dataflow's ``with:``).
 
-    The survey area is, in order of precedence: ``geojson`` (a lake file),
-    ``lake`` (a simulator lake name, built with the mission seed unless
-    ``lake_seed`` >= 0), and ``area`` (a polygon of [lat, lon] inside the
-    lake; default: the whole lake). ``turning_points`` ([lat, lon] list)
-    replaces the zig-zag by the user's route. Without any lake, the water is
-    the convex hull of ``area`` / ``turning_points`` grown by twice the
-    margin.
+    The water, its islands and the dock are the mission's ``mission.area``
+    (:class:`operators.domain.area.Area`), not a parameter. ``area`` is a
+    polygon of [lat, lon] *inside* it: survey only that part (default: the
+    whole water); the routes still go around the whole water's islands and
+    end at its dock. ``turning_points`` ([lat, lon] list) replaces the
+    zig-zag by the user's route.
     """
 
-    lake: str = "demo"
-    lake_seed: int = -1
-    geojson: str = ""
-    origin_lat_deg: float = DEFAULT_ORIGIN_DEG[0]
-    origin_lon_deg: float = DEFAULT_ORIGIN_DEG[1]
     area: list[tuple[float, float]] = []
     turning_points: list[tuple[float, float]] = []
-    dock: Optional[tuple[float, float]] = None  # lat, lon; default the lake's
     spacing_m: float = 20.0
     margin_m: float = 5.0
     direction_deg: Optional[float] = None
@@ -84,6 +74,11 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     replan_drop_fraction: float = 0.1
     mode: str = "coarse_to_fine"  # or "lawnmower": the baseline (see the module docstring)
     lawnmower_spacing_m: float = 10.0  # about the stage-2 strip spacing (2 r / strips)
+    #: Stage 1 may use this fraction of the energy budget; wider lanes if it would not fit.
+    stage1_budget_fraction: float = 0.5
+    #: At autostart, wait this long (mission s) for a first Battery reading, so
+    #: stage 1 is fitted to the real battery rather than ``assumed_energy_wh``.
+    battery_wait_s: float = 10.0
 
     def __post_init__(self):
         if not self.spacing_m > 0:
@@ -108,14 +103,17 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"mode must be 'coarse_to_fine' or 'lawnmower', got {self.mode!r}")
         if not self.lawnmower_spacing_m > 0:
             raise ValueError(f"lawnmower_spacing_m must be > 0, got {self.lawnmower_spacing_m}")
+        if not 0.0 < self.stage1_budget_fraction <= 1.0:
+            raise ValueError(f"stage1_budget_fraction must be in (0, 1], got "
+                             f"{self.stage1_budget_fraction}")
+        if not self.battery_wait_s >= 0:
+            raise ValueError(f"battery_wait_s must be >= 0 s, got {self.battery_wait_s}")
         if not 0.0 < self.replan_drop_fraction < 1.0:
             raise ValueError("replan_drop_fraction must be in (0, 1)")
         if self.turning_points and len(self.turning_points) < 2:
             raise ValueError("turning_points needs at least two [lat, lon] points")
         if self.area and len(self.area) < 3:
             raise ValueError("area needs at least three [lat, lon] points")
-        if not self.lake and not self.geojson and not self.area and not self.turning_points:
-            raise ValueError("give a lake, a geojson file, an area or turning points")
 
 
 class PlannerState(msgspec.Struct, kw_only=True):
@@ -147,12 +145,20 @@ class Mission:
     ----------
     params : PlannerParams
     boat : str
+    area : operators.domain.area.Area
+        The mission's water (``mission.area``).
     seed : int
-        The mission seed (the simulator's lake uses it too).
+        The mission seed (clustering).
+
+    Notes
+    -----
+    Besides the inputs (``on_*``) and stages, the fleet mission drives each
+    boat's Mission through :meth:`to_local`, :meth:`position_m`,
+    :meth:`survey_budget_wh`, :meth:`energy_model` and :meth:`mark_rois_done`.
     """
 
-    def __init__(self, params: PlannerParams, boat: str, seed: int = 0, rank: int = 0,
-                 n_instances: int = 1):
+    def __init__(self, params: PlannerParams, boat: str, area: Area, seed: int = 0,
+                 rank: int = 0, n_instances: int = 1):
         self.p = params
         self.boat = boat
         self.seed = int(seed)
@@ -160,12 +166,16 @@ class Mission:
             raise ValueError(f"rank {rank} not in 0..{n_instances - 1}")
         self.rank, self.n_instances = rank, n_instances
         self.s = PlannerState()
-        self._load_area()
+        self._load_area(area)
 
     # ------------------------------------------------------------- state
     @property
     def autostart_s(self) -> Optional[float]:
-        return self.p.autostart_s
+        """When to start on its own (None: on "start"); later while no battery reading is known."""
+        at = self.p.autostart_s
+        if at is None or self.s.battery is not None or self.p.mode == "lawnmower":
+            return at  # the lawnmower waits for the battery however long it takes
+        return at + self.p.battery_wait_s
 
     def restore(self, state: PlannerState) -> None:
         self.s = state
@@ -177,38 +187,18 @@ class Mission:
         return state.next_route_id, state.stage, state.replans
 
     # ------------------------------------------------------------ the area
-    def _load_area(self) -> None:
-        p = self.p
-        lake = None
-        if p.geojson or p.lake:
-            from operators.sim import lake as simlake  # the simulator's lake loader
-
-            if p.geojson:
-                lake = simlake.lake_from_geojson(p.geojson)
-            else:
-                seed = self.seed if p.lake_seed < 0 else p.lake_seed
-                lake = simlake.load_lake(p.lake, seed, (p.origin_lat_deg, p.origin_lon_deg))
-        if lake is not None:
-            self.frame: LocalFrame = lake.frame
-            water_poly = lake.polygon
-            dock = np.asarray(lake.dock_en, float)
-        else:
-            pts = p.area or p.turning_points
-            lat0 = float(np.mean([q[0] for q in pts]))
-            lon0 = float(np.mean([q[1] for q in pts]))
-            self.frame = LocalFrame(lat0, lon0)
-            water_poly = MultiPoint(self._local(pts)).convex_hull.buffer(
-                2.0 * p.margin_m + 1.0, join_style="mitre")
-            dock = self._local(pts)[0]
-        if p.dock is not None:
-            dock = self._local([p.dock])[0]
-        self.dock_m = dock
-        self.water = WaterMap(water_poly, p.margin_m)
-        self.region = Polygon(self._local(p.area)) if p.area else water_poly
+    def _load_area(self, area: Area) -> None:
+        self.frame: LocalFrame = area.frame
+        self.dock_m = np.asarray(area.dock_en, float)
+        self.water = WaterMap(area.polygon, self.p.margin_m)
+        self.region = Polygon(self.to_local(self.p.area)) if self.p.area else area.polygon
         if not self.region.is_valid:
             raise ValueError(f"area polygon is invalid: {shapely.is_valid_reason(self.region)}")
+        if not self.region.intersects(area.polygon):
+            raise ValueError(f"area: the polygon is not on the water of {area.name!r}")
 
-    def _local(self, latlon) -> np.ndarray:
+    def to_local(self, latlon) -> np.ndarray:
+        """``(lat_deg, lon_deg)`` pairs -> ``(east_m, north_m)`` rows in the mission's frame."""
         ll = np.asarray(latlon, float).reshape(-1, 2)
         e, n = self.frame.to_local(ll[:, 0], ll[:, 1])
         return np.column_stack([np.atleast_1d(e), np.atleast_1d(n)])
@@ -217,16 +207,17 @@ class Mission:
         lat, lon = self.frame.to_geodetic(pts_m[:, 0], pts_m[:, 1])
         return [Waypoint(float(a), float(b)) for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon))]
 
-    def _position_m(self) -> np.ndarray:
+    def position_m(self) -> np.ndarray:
+        """The boat's last known position (east, north) m; the dock before any NavState."""
         nav = self.s.nav
         if nav is None:
             return self.dock_m
-        return self._local([(nav.lat_deg, nav.lon_deg)])[0]
+        return self.to_local([(nav.lat_deg, nav.lon_deg)])[0]
 
     def _energy_wh(self) -> float:
         return self.s.battery.energy_wh if self.s.battery is not None else self.p.assumed_energy_wh
 
-    def _budget_wh(self) -> float:
+    def survey_budget_wh(self) -> float:
         """The battery's energy less the reserve (a fraction of its capacity), Wh."""
         cap = self.s.battery.capacity_wh if self.s.battery is not None else None
         return budget_wh(self._energy_wh(), self.p.reserve_fraction, cap)
@@ -255,26 +246,40 @@ class Mission:
             return []
         if self.p.mode == "lawnmower":
             return self._start_lawnmower(t)
-        here = self._position_m()
-        if self.p.turning_points:
-            plan = plan_turning_points(self._local(self.p.turning_points), self.water)
+        here = self.position_m()
+        model = self.energy_model()
+
+        def energy_of(wps_m):
+            return cumulative_energy_wh(wps_m, model)[-1]
+
+        reason = ""
+        if self.p.turning_points:  # the user's own route, flown as given
+            plan = plan_turning_points(self.to_local(self.p.turning_points), self.water)
+            energy = float(energy_of(plan.waypoints_m))
         else:
-            plan = plan_coverage(self.region if region is None else region, self.water,
-                                 self.p.spacing_m,
-                                 self.p.direction_deg if direction_deg is None else direction_deg,
-                                 start_m=self.water.nearest_safe(here))
+            allowed = self.p.stage1_budget_fraction * self.survey_budget_wh()
+            plan, energy, spacing = plan_coverage_within(
+                self.region if region is None else region, self.water, self.p.spacing_m,
+                energy_of, allowed,
+                self.p.direction_deg if direction_deg is None else direction_deg,
+                start_m=self.water.nearest_safe(here))
+            if spacing != self.p.spacing_m:
+                reason = (f"lanes {spacing:.0f} m apart, not {self.p.spacing_m:g} m, to fit "
+                          f"{allowed:.1f} Wh ({self.p.stage1_budget_fraction:g} of the budget)")
+                if energy > allowed:
+                    reason += "; still over it"
         wps = self._waypoints(plan.waypoints_m)
         rid = self._new_route_id()
         route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
                       speed_mps=self.p.speed_mps, end="hold")
-        energy = float(cumulative_energy_wh(plan.waypoints_m, self._model())[-1])
         self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
-                                  length_m=plan.length_m, energy_wh=energy)
+                                  length_m=plan.length_m, energy_wh=energy, reason=reason)
         self.s.stage1_route_id = rid
         self.s.route = route
         self.s.stage, self.s.state = 1, "survey"
+        detail = f"{plan.n_lanes} lanes, {plan.length_m:.0f} m, {energy:.1f} Wh"
         return [("stage1", self.s.stage1), ("route", route),
-                self._status(t, f"{plan.n_lanes} lanes, {plan.length_m:.0f} m, {energy:.1f} Wh")]
+                self._status(t, f"{detail}; {reason}" if reason else detail)]
 
     def on_command(self, cmd: MissionCommand) -> list[tuple[str, Any]]:
         if cmd.action == "start":
@@ -292,7 +297,7 @@ class Mission:
         leg = min(max(leg, 0), len(self.s.plan_cum_wh) - 1)
         expected = self.s.plan_energy_wh - self.s.plan_cum_wh[leg]
         if b.energy_wh < expected - self.p.replan_drop_fraction * self.s.plan_energy_wh:
-            self._mark_done(leg)
+            self.mark_rois_done(leg)
             self.s.replans += 1
             return self._plan_stage2(b.t, f"replan {self.s.replans}: battery {b.energy_wh:.1f} "
                                           f"Wh, plan expected {expected:.1f} Wh")
@@ -314,7 +319,7 @@ class Mission:
             self.s.state = "survey_done"
             out.append(self._status(nav.t))
         elif self.s.state in ("fine_survey", "returning") and nav.route_id == self.s.stage2_route_id:
-            self._mark_done(nav.leg_index)
+            self.mark_rois_done(nav.leg_index)
             if nav.route_done or nav.mode == "docked":
                 self.s.stage, self.s.state = 4, "done"
                 out.append(self._status(nav.t, f"visited ROIs {self.s.roi_done}"))
@@ -333,7 +338,7 @@ class Mission:
         if len(sp.lon_deg) != n or len(sp.p_fish) != n:
             raise ValueError(f"SitePredictions arrays differ in length: {n}, "
                              f"{len(sp.lon_deg)}, {len(sp.p_fish)}")
-        sites = self._local(np.column_stack([sp.lat_deg, sp.lon_deg])) if n else np.zeros((0, 2))
+        sites = self.to_local(np.column_stack([sp.lat_deg, sp.lon_deg])) if n else np.zeros((0, 2))
         rois = extract_rois(sites, np.asarray(sp.p_fish, float), self.p.threshold,
                             self.p.k or None, self.water, seed=self.seed,
                             value_mode=self.p.value_mode, min_radius_m=self.p.min_roi_radius_m)
@@ -343,7 +348,7 @@ class Mission:
             msgs.append(Roi(roi_id=r.roi_id, lat_deg=float(lat), lon_deg=float(lon),
                             radius_m=r.radius_m, value=r.value, n_sites=r.n_sites))
         self.s.roi_set = RoiSet(boat=self.boat, t=sp.t, rois=msgs, threshold=self.p.threshold,
-                                k=len(rois))
+                                k=len(rois), sites_t=sp.t)
         return [("rois", self.s.roi_set), *self._plan_stage2(sp.t, f"{len(rois)} ROIs")]
 
     # -------------------------------------------------- a fleet's orders
@@ -362,7 +367,7 @@ class Mission:
         if self.s.state == "survey" and old is not None:
             leg = nav.leg_index if nav is not None and nav.route_id == old.route_id else 0
             pts = np.array([[w.lat_deg, w.lon_deg] for w in old.waypoints[max(leg, 0):]])
-            rest = self._local(pts) if len(pts) else rest
+            rest = self.to_local(pts) if len(pts) else rest
         extra = np.asarray(extra_m, float).reshape(-1, 2)
         if len(rest) and np.hypot(*(extra[0] - rest[-1])) < 1e-6:
             extra = extra[1:]  # the transit starts where the route ends
@@ -372,7 +377,7 @@ class Mission:
         route = Route(boat=self.boat, t=t, route_id=rid, stage=1, waypoints=wps,
                       speed_mps=self.p.speed_mps, end="hold")
         length = float(np.hypot(*np.diff(wps_m, axis=0).T).sum())
-        energy = float(cumulative_energy_wh(wps_m, self._model())[-1])
+        energy = float(cumulative_energy_wh(wps_m, self.energy_model())[-1])
         self.s.stage1 = StagePlan(boat=self.boat, t=t, stage=1, route_id=rid, waypoints=wps,
                                   length_m=length, energy_wh=energy)
         self.s.stage1_route_id = rid
@@ -391,7 +396,7 @@ class Mission:
                                 k=len(rois))
         if self.s.state in ("fine_survey", "returning") and self.s.nav is not None \
                 and self.s.nav.route_id == self.s.stage2_route_id:
-            self._mark_done(self.s.nav.leg_index)
+            self.mark_rois_done(self.s.nav.leg_index)
         if self.s.stage2 is not None:
             self.s.replans += 1
         return self._plan_stage2(t, detail)
@@ -409,9 +414,9 @@ class Mission:
             # The budget must be the real battery's, as stage 2's is: wait for it.
             return []
         energy = self._energy_wh()
-        budget = self._budget_wh()
-        plan = plan_lawnmower(self.region, self.water, self._position_m(), self.dock_m,
-                              self.p.lawnmower_spacing_m, self._model(), budget,
+        budget = self.survey_budget_wh()
+        plan = plan_lawnmower(self.region, self.water, self.position_m(), self.dock_m,
+                              self.p.lawnmower_spacing_m, self.energy_model(), budget,
                               self.p.direction_deg)
         wps = self._waypoints(plan.waypoints_m)
         rid = self._new_route_id()
@@ -446,7 +451,8 @@ class Mission:
         return out
 
     # ------------------------------------------------------------ stage 2
-    def _model(self) -> EnergyModel:
+    def energy_model(self) -> EnergyModel:
+        """The planning energy model of this boat's parameters."""
         m = self.p.energy
         return EnergyModel(speed_mps=self.p.speed_mps, wh_per_m=m.wh_per_m,
                            wh_per_turn_deg=m.wh_per_turn_deg, hotel_w=m.hotel_w)
@@ -456,21 +462,22 @@ class Mission:
         for r in self.s.roi_set.rois if self.s.roi_set else []:
             if r.roi_id in self.s.roi_done:
                 continue
-            c = self._local([(r.lat_deg, r.lon_deg)])[0]
+            c = self.to_local([(r.lat_deg, r.lon_deg)])[0]
             out.append(RegionOfInterest(r.roi_id, c, r.radius_m, r.value, r.n_sites))
         return out
 
-    def _mark_done(self, leg_index: int) -> None:
+    def mark_rois_done(self, leg_index: int) -> None:
+        """Count as surveyed every ROI whose last leg is before ``leg_index``."""
         for roi_id, end in self.s.roi_end_leg:
             if leg_index > end and roi_id not in self.s.roi_done:
                 self.s.roi_done.append(roi_id)
 
     def _plan_stage2(self, t: float, detail: str) -> list[tuple[str, Any]]:
-        model = self._model()
+        model = self.energy_model()
         energy = self._energy_wh()
-        budget = self._budget_wh()
+        budget = self.survey_budget_wh()
         rois = self._rois_m()
-        plan = plan_fine_survey(self._position_m(), self.dock_m, rois, self.water, model, budget,
+        plan = plan_fine_survey(self.position_m(), self.dock_m, rois, self.water, model, budget,
                                 n_strips=self.p.strips, seed=self.seed,
                                 max_passes=self.p.max_passes)
         wps_m = plan.waypoints_m
@@ -518,12 +525,44 @@ class Mission:
         return rid
 
     # ------------------------------------------------------- publication
+    def published_at(self, out: list[tuple[str, Any]], t_s: float) -> list[tuple[str, Any]]:
+        """``out`` stamped with its publication time ``t_s`` (mission s).
+
+        A handler stamps what it makes with its input's time; the plan can be
+        published later (a plan charged to mission time, a fit's predictions
+        that came late), and a message's ``t`` is when it was sent. The
+        state's copies are stamped too, so that :meth:`in_force` re-sends
+        exactly what was published.
+        """
+        return stamp_published(out, t_s, [(self.s, HELD_MESSAGES)])
+
     def in_force(self) -> list[tuple[str, Any]]:
         """The plans, route and status last published, as they were (for a new instance to re-send)."""
         s = self.s
         out = [("stage1", s.stage1), ("stage2", s.stage2), ("rois", s.roi_set),
                ("route", s.route), ("status", s.status)]
         return [(name, msg) for name, msg in out if msg is not None]
+
+
+#: The PlannerState fields that hold a published message (:meth:`Mission.in_force`).
+HELD_MESSAGES = ("stage1", "stage2", "roi_set", "route", "status")
+
+
+def stamp_published(out: list[tuple[str, Any]], t_s: float,
+                    holders: list[tuple[Any, tuple[str, ...]]]) -> list[tuple[str, Any]]:
+    """Messages of ``out`` older than ``t_s`` (mission s) re-stamped ``t_s``; each
+    holder's fields (``(state, field names)``) that held one now hold its new copy."""
+    stamped = []
+    for name, msg in out:
+        if msg.t < t_s:
+            new = msgspec.structs.replace(msg, t=t_s)
+            for state, fields in holders:
+                for field in fields:
+                    if getattr(state, field) is msg:
+                        setattr(state, field, new)
+            msg = new
+        stamped.append((name, msg))
+    return stamped
 
 
 def _roi_end_legs(wps_m: np.ndarray, visited: list[int], rois: list[RegionOfInterest]):

@@ -11,8 +11,7 @@ from oboat.messages import (Depth, EchoPing, FishEvent, GpsFix, MissionStatus, R
 from operators.habitat.habitat_op import OPERATOR
 from operators.habitat.mission import HabitatParams, State
 from operators.habitat.model import HabitatClassifier
-
-from .synth import FEATURES, FRAME, Lake, sample_route, zigzag
+from operators.sim.synthetic_habitat import FEATURES, FRAME, Lake, sample_route, zigzag
 
 OFFSET_S = 6.3  # sonar clock minus GPS clock
 
@@ -372,13 +371,13 @@ def test_a_snapshot_without_the_extra_column_restores_it_as_missing(mission):
 
 @pytest.mark.parametrize("features", [["ph", "nitrate_xyz"], ["salinity"]])
 def test_check_names_an_unknown_feature(features):
-    from oboat.operator import ParamError
+    from oboat.operator import MissionContext, ParamError
 
     params = OPERATOR.decode_params({"features": features})
     with pytest.raises(ParamError) as err:
-        OPERATOR.check(params)
+        OPERATOR.check(params, MissionContext())
     assert err.value.field == "features" and features[-1] in str(err.value)
-    OPERATOR.check(OPERATOR.decode_params({"features": ["ph", "chlorophyll_ugl"]}))
+    OPERATOR.check(OPERATOR.decode_params({"features": ["ph", "chlorophyll_ugl"]}), MissionContext())
 
 
 def test_replaying_a_recorded_mission_refits_what_the_operator_fitted(mission, tmp_path):

@@ -9,6 +9,7 @@ import textwrap
 import pytest
 
 from oboat.testing import Collector, wait_until
+from tests.viz.synth_mission import write_store
 
 
 def _free_port() -> int:
@@ -35,14 +36,14 @@ def busy_port():
 def files(tmp_path_factory, busy_port):
     d = tmp_path_factory.mktemp("bad")
     (d / "typo.yaml").write_text(textwrap.dedent("""\
-        mission: {name: t}
+        mission: {name: t, area: demoo}
         hosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}
         operators:
-          world: {run: operators.sim.world_op, on: shore, with: {lake: demoo}}
+          world: {run: operators.sim.world_op, on: shore}
         """))
     (d / "syntax.yaml").write_text("mission: {name: t\nhosts:\n")
     (d / "report.yaml").write_text(textwrap.dedent("""\
-        mission: {name: t, report: {store: x.db, lake: demoo}}
+        mission: {name: t, report: {store: x.db, lake: demo}}
         hosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}
         operators: {relay: {run: tests.runtime.opmods.relay, on: shore}}
         """))
@@ -52,6 +53,7 @@ def files(tmp_path_factory, busy_port):
         operators: {{relay: {{run: tests.runtime.opmods.relay, on: shore}}}}
         """))
     (d / "text.db").write_text("not a database\n")
+    write_store(d / "sim.db", 0)  # a simulated mission's store (it has the true poses)
     (d / "binary.yaml").write_bytes(b"\xff\xfe\x00garbage")
     return d
 
@@ -60,9 +62,11 @@ def _cases(d, nobody):
     """(command line, exit code, what the error line says)."""
     down = ["--connect", f"tcp/127.0.0.1:{nobody}"]
     return [
-        (["check", str(d / "typo.yaml")], 1, "operators.world.with.lake: no lake 'demoo'"),
+        (["check", str(d / "typo.yaml")], 1, "typo.yaml:1: mission.area: no lake 'demoo'"),
         (["check", str(d / "syntax.yaml")], 1, "syntax.yaml:2: not valid YAML"),
-        (["check", str(d / "report.yaml")], 1, "report.yaml:1: mission.report.lake: no lake 'demoo'"),
+        # The report draws the mission's area: it has no lake of its own.
+        (["check", str(d / "report.yaml")], 1, "report.yaml:1: mission.report.lake: Object contains "
+                                              "unknown field `lake`"),
         (["check", str(d / "binary.yaml")], 1, "not a text file"),
         (["check", str(d / "missing.yaml")], 1, "cannot read: No such file or directory"),
         (["check", str(d)], 1, "cannot read: Is a directory"),
@@ -83,6 +87,8 @@ def _cases(d, nobody):
         (["migrate", "planner", "--to", "boat-1", "--boat", "B1", *down], 2, "bad boat id 'B1'"),
         (["replay", str(d / "missing.db")], 1, "no mission store"),
         (["replay", str(d / "text.db")], 1, "not a mission store"),
+        # The store does not say which water it was: no replay plans on a default lake.
+        (["replay", str(d / "sim.db")], 1, "is a simulated mission: give its survey area with --area"),
         (["report", str(d / "missing.db")], 2, "no mission store"),
         (["report", str(d / "text.db"), "--out", str(d / "r")], 2, "file is not a database"),
         (["certs"], 1, "name hosts or give --dataflow"),
@@ -119,6 +125,21 @@ def test_check_into_head_ends_quietly(tmp_path):
                        shell=True, capture_output=True, text=True, timeout=60)
     assert p.stdout.count("\n") == 1 and "ok" in p.stdout
     assert p.stderr == "", p.stderr  # no BrokenPipeError
+
+
+def test_main_called_in_a_process_leaves_its_sigpipe_alone(tmp_path):
+    # Only the `oboat` command itself dies quietly on a closed pipe: a test runner
+    # (or any program) that calls main() must not be killed by a later broken pipe.
+    import signal
+
+    from oboat import cli
+
+    before = signal.getsignal(signal.SIGPIPE)
+    path = tmp_path / "f.yaml"
+    path.write_text('mission: {name: t}\nhosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}\n'
+                    "operators: {relay: {run: tests.runtime.opmods.relay, on: shore}}\n")
+    assert cli.main(["check", str(path)]) == 0
+    assert signal.getsignal(signal.SIGPIPE) == before
 
 
 def test_run_into_head_goes_on_quietly(tmp_path):

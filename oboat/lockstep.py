@@ -259,6 +259,8 @@ class LockstepNode(Binding):
         self.dropped: Counter = Counter()
         self.errors: Counter = Counter()
         self.sent: Counter = Counter()
+        #: Names of this operator's background tasks (their wall time is in ``sched.task_s``).
+        self.task_names: list[str] = []
         self.op = cls(name=name, boat=boat, host=host, params=params, seed=seed, binding=self,
                       placement=placement)
         self._outputs: dict[str, tuple[str, tuple]] = {}
@@ -360,7 +362,12 @@ class LockstepNode(Binding):
         """Nothing to hand over: a lockstep operator has no standby."""
 
     def background(self, fn: Callable[[], None], name: str) -> None:
-        self.sched.spawn(fn, f"{self.name}-{name}", self.errors)
+        self.task_names.append(f"{self.name}-{name}")
+        self.sched.spawn(fn, self.task_names[-1], self.errors)
+
+    def wall_s(self) -> float:
+        """Wall seconds in this operator so far: its callbacks, timers and tasks."""
+        return self.busy_s + sum(self.sched.task_s[n] for n in self.task_names)
 
     def query(self, key: str, params: dict, timeout_s: float) -> list:
         return self.run.query(keys.resolve(self.boat, key), params)
@@ -617,6 +624,7 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
         old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     sayer = _Say()
     wall0 = time.monotonic()
+    cpu0, main_cpu0 = time.process_time(), time.thread_time()
     try:
         run.start()
         limit = flow.mission.timeout_s if timeout_s is None else timeout_s
@@ -628,9 +636,16 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.monotonic() - wall0
+    other_cpu = (time.process_time() - cpu0) - (time.thread_time() - main_cpu0)
     out(f"{'lockstep':<22}| {reason} at t = {run.sched.t:.1f} s after {wall:.1f} s of wall time "
         f"({run.sched.t / max(wall, 1e-9):.0f}x), {run.published} messages, "
         f"{run.sched.switches} task switches")
+    per_ms = 1000.0 / max(run.sched.t, 1e-9)
+    by_op = sorted(((n.wall_s(), n.name) for n in run.nodes), reverse=True)
+    out(f"{'lockstep':<22}| wall ms per mission s by operator: "
+        + ", ".join(f"{name} {s * per_ms:.2f}" for s, name in by_op)
+        + f"; the rest (scheduler, bus, decoding, start and stop) {(wall - sum(s for s, _ in by_op)) * per_ms:.2f}"
+        + f"; CPU of other threads (store writers) {other_cpu * per_ms:.2f}")
     for j in run.jobs:
         out(f"{'lockstep':<22}| job {j['kind']} by {j['operator']} at t = {j['t_s']:.1f} s: "
             f"{j['samples']} samples, {j['wall_s']:.3f} s of wall time, charged {j['charged_s']:.3f} s")

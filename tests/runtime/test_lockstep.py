@@ -202,6 +202,26 @@ def test_a_message_that_does_not_decode_is_dropped_and_counted():
     assert listener.op.heard == [(0.0, "k", 0.0)]
 
 
+def test_an_operators_wall_time_counts_its_callbacks_and_its_tasks():
+    import time
+
+    class Busy(Operator):
+        def start(self):
+            self.background(self.loop, "loop")
+
+        def loop(self):
+            while self.sleep(1.0):
+                end = time.perf_counter() + 0.002  # 2 ms of work per mission second
+                while time.perf_counter() < end:
+                    pass
+
+    run = _run(_specs(Pinger, Busy), until_t=6.5)
+    busy = next(n for n in run.nodes if n.name == "busy")
+    assert busy.task_names == ["busy-loop"]
+    assert busy.busy_s == 0.0  # no callback, no timer: all of it is the task's
+    assert busy.wall_s() >= 0.012  # six wake-ups of 2 ms each
+
+
 # ---------------------------------------------------------------- dataflows
 def _flow(ops: dict, clock: str = "lockstep") -> df.Dataflow:
     raw = {"mission": {"name": "m", "clock": clock}, "hosts": {"shore": {"listen": ["tcp/127.0.0.1:0"]}},

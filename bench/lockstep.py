@@ -4,21 +4,27 @@ Runs ``oboat run`` on copies of ``dataflow.yaml`` (stores, recording and report
 in a temporary directory): in lockstep with everything on, in lockstep with
 ``--no-viz``, and in process mode (the dataflow's ``clock: sim`` at its
 speedup) unless ``--skip-process``. For each it prints wall and mission time,
-the real-time factor, the CPU time per mission second (this process's
-children: the launcher and every worker), the boat's waits (stage 1's last
-waypoint to stage 2's route; docked to the final model), the failsafes and
-thruster failures the pilot declared, and the ROIs visited. Then the jobs
+the real-time factor (of the whole command: start-up, run and report; and,
+for lockstep, of the run alone as its summary line says), the CPU time per
+mission second (this process's children: the launcher and every worker),
+the boat's waits (stage 1's last waypoint to stage 2's route; docked to the
+final model), the failsafes and thruster failures the pilot declared, and
+the ROIs visited; then where a lockstep run's wall time went, per operator
+(its summary line). ``--against DIR`` also runs each lockstep mode from
+another checkout (e.g. a worktree of main), alternately with this one, so
+that a change is judged by ratios measured side by side. Then the jobs
 that lockstep charged (kind, samples, wall time at 1x in this single
 process, charged time), with the least-squares cost model ``job_s +
 per_sample_s * samples`` that they give: what ``mission.compute.costs``
 defaults to (docs/simulator.md).
 
-Usage: python3 bench/lockstep.py [--skip-process] [--rounds 1]
+Usage: python3 bench/lockstep.py [--skip-process] [--rounds 1] [--against DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import resource
 import sqlite3
@@ -40,6 +46,8 @@ from oboat.messages import Event, Metrics  # noqa: E402
 
 TARGET_RTF = {"lockstep": 200.0, "lockstep --no-viz": 400.0}
 FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
+RUN_LINE = re.compile(r"lockstep\s+\| \w[\w ]* at t = ([\d.]+) s after ([\d.]+) s of wall time")
+BY_OP_LINE = re.compile(r"lockstep\s+\| (wall ms per mission s by operator: [^\n]*)")
 JOB_LINE = re.compile(r"job (\S+) by (\S+) at t = ([\d.]+) s: (\d+) samples, ([\d.]+) s of wall "
                       r"time, charged ([\d.]+) s")
 console = Console(width=130)
@@ -50,22 +58,27 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_mode(mode: str, tmp: Path) -> dict:
-    d = tmp / mode.replace(" ", "").replace("-", "")
+def run_mode(mode: str, tmp: Path, root: Path = ROOT, label: str = "") -> dict:
+    d = tmp / (mode.replace(" ", "").replace("-", "") + label)
     d.mkdir(parents=True)
     path = d / "dataflow.yaml"
-    path.write_text((ROOT / "dataflow.yaml").read_text().replace("out/", f"{d}/"))
+    path.write_text((root / "dataflow.yaml").read_text().replace("out/", f"{d}/"))
     argv = [sys.executable, "-m", "oboat.cli", "run", str(path)]
     if mode.startswith("lockstep"):
         argv.append("--lockstep")
     if "no-viz" in mode:
         argv.append("--no-viz")
     cpu0, wall0 = _children_cpu_s(), time.monotonic()
-    proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run(argv, cwd=root, capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(root)})
     wall = time.monotonic() - wall0
     cpu = _children_cpu_s() - cpu0
-    res = {"mode": mode, "wall_s": wall, "cpu_s": cpu, "code": proc.returncode,
+    res = {"mode": mode + (f" [{label}]" if label else ""), "wall_s": wall, "cpu_s": cpu, "code": proc.returncode,
            "jobs": [m.groups() for m in JOB_LINE.finditer(proc.stdout)]}
+    run = RUN_LINE.search(proc.stdout)  # lockstep: the run alone (no start-up, no report)
+    res["run_wall_s"] = float(run.group(2)) if run else float("nan")
+    by_op = BY_OP_LINE.search(proc.stdout)
+    res["by_op"] = by_op.group(1) if by_op else ""
     res.update(_from_store(d / "demo-lake-boat.db"))
     m = re.search(r"visited ROIs (\[[^\]]*\])", proc.stdout)
     res["visited"] = m.group(1) if m else "?"
@@ -124,6 +137,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-process", action="store_true")
     ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--against", type=Path, default=None,
+                    help="another checkout whose lockstep modes run alternately with this one's")
     args = ap.parse_args()
     modes = ["lockstep", "lockstep --no-viz"] + ([] if args.skip_process else ["process (sim)"])
     results = []
@@ -131,18 +146,27 @@ def main() -> int:
         for r in range(args.rounds):
             for mode in modes:
                 console.print(f"round {r + 1}: {mode} ...")
-                results.append(run_mode(mode, Path(tmp) / f"r{r}"))
+                results.append(run_mode(mode, Path(tmp) / f"r{r}",
+                                        label="this" if args.against else ""))
+                if args.against and mode.startswith("lockstep"):
+                    console.print(f"round {r + 1}: {mode} from {args.against} ...")
+                    results.append(run_mode(mode, Path(tmp) / f"r{r}", args.against.resolve(),
+                                            args.against.name))
     t = Table(title="default mission: lockstep vs process mode (same machine, one run)")
-    for col in ("mode", "exit", "mission s", "wall s", "RTF", "target", "CPU s / mission s",
+    for col in ("mode", "exit", "mission s", "wall s", "RTF", "target", "run only: wall s, RTF",
+                "CPU s / mission s",
                 "wait stage 1 -> 2, s", "wait docked -> final, s", "failsafes", "ROIs visited"):
         t.add_column(col)
     for r in results:
         rtf = r["mission_s"] / r["wall_s"]
-        tgt = TARGET_RTF.get(r["mode"])
+        tgt = TARGET_RTF.get(r["mode"].split(" [")[0])
         met = "" if tgt is None else (f">= {tgt:.0f}x " + ("[green]MET[/green]" if rtf >= tgt
                                                             else "[red]NOT MET[/red]"))
         t.add_row(r["mode"], str(r["code"]), f"{r['mission_s']:.0f}", f"{r['wall_s']:.1f}",
-                  f"{rtf:.1f}x", met, f"{r['cpu_s'] / max(r['mission_s'], 1e-9):.4f}",
+                  f"{rtf:.1f}x", met,
+                  "" if r["run_wall_s"] != r["run_wall_s"] else
+                  f"{r['run_wall_s']:.1f}, {r['mission_s'] / r['run_wall_s']:.1f}x",
+                  f"{r['cpu_s'] / max(r['mission_s'], 1e-9):.4f}",
                   f"{r['wait_stage2_s']:.1f}", f"{r['wait_final_s']:.1f}",
                   f"{r['faults']} {r['fault_kinds'] or ''}", r["visited"])
     console.print(t)
@@ -152,7 +176,12 @@ def main() -> int:
             console.print(f"{r['mode']}: {base['wall_s'] / r['wall_s']:.2f}x less wall time and "
                           f"{(base['cpu_s'] / base['mission_s']) / (r['cpu_s'] / r['mission_s']):.2f}x "
                           "less CPU per mission second than process mode")
-    jobs = [j for r in results if r["mode"].startswith("lockstep") for j in r["jobs"]]
+    for r in results:
+        if r["by_op"]:
+            console.print(f"{r['mode']}: {r['by_op']}")
+    other = f" [{args.against.name}]" if args.against else None
+    jobs = [j for r in results if r["mode"].startswith("lockstep")
+            and not (other and r["mode"].endswith(other)) for j in r["jobs"]]
     jt = Table(title="jobs charged in lockstep (wall time measured at 1x in the lockstep process)")
     for col in ("kind", "operator", "t s", "samples", "wall s", "charged s"):
         jt.add_column(col)

@@ -29,6 +29,13 @@ from .world import World
 LABEL_TOLERANCE_S = 5.0
 #: Where the truth counts as a hotspot.
 HOTSPOT_P = 0.5
+#: The keys (recorder patterns, relative to ``oboat/<boat>/``) of every message
+#: :func:`evaluate_mission` reads: TruePose, WaterSample, FishEvent (from the
+#: habitat operator's detector, or from an NMEA sounder on ``sensor/sonar``),
+#: HabitatModel, RoiSet, StagePlan, MissionStatus. A store that keeps these is
+#: enough to judge.
+EVALUATED_KEYS = ("sim/truth", "sensor/water", "sensor/sonar", "habitat/**", "plan/**",
+                  "state/mission")
 
 
 class MissionResult(msgspec.Struct, frozen=True):

@@ -15,7 +15,8 @@ mission in lockstep (repeatable), up to one per core at a time, and writes
 A grid point that cannot run (an unknown lake or planner, a parameter that
 names no operator) is refused with one line before any mission starts. The
 viewer, the boat's store and the report are left out of sweep missions: they
-do not change what the boat does, and the shore store has all that is judged.
+do not change what the boat does, and the shore store keeps only what is
+judged (:data:`~operators.sim.evaluate.EVALUATED_KEYS`).
 
 Usage::
 
@@ -140,6 +141,8 @@ def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
     """The dataflow mapping of one grid point, its store in ``run_dir``."""
     from oboat import dataflow as df
 
+    from .evaluate import EVALUATED_KEYS
+
     raw = yaml.safe_load(yaml.safe_dump(base))  # a deep copy
     raw["mission"].update(seed=point["seed"], clock="lockstep", report=None,
                           name=f"sweep-{point['planner']}-{point['seed']}")
@@ -153,8 +156,10 @@ def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
     for n in stores:
         if n != shore:
             del ops[n]
+    # The store keeps what the evaluation reads, nothing more: the control loop's
+    # traffic was ~75 % of its rows (docs/simulator.md, "oboat sweep").
     ops[shore].setdefault("with", {})["path"] = str(run_dir / "mission.db")
-    ops[shore]["with"].pop("include", None)
+    ops[shore]["with"]["include"] = list(EVALUATED_KEYS)
     lake = point["lake"]
     geo = lake.endswith((".geojson", ".json"))
     for name, op in ops.items():

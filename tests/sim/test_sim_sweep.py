@@ -12,6 +12,7 @@ import pytest
 
 from oboat.dataflow import read_yaml
 from operators.sim import sweep
+from operators.sim.evaluate import EVALUATED_KEYS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -48,6 +49,10 @@ def test_a_grid_point_becomes_a_lockstep_dataflow_with_its_lake_and_planner(tmp_
     assert ops["planner"]["with"]["geojson"] == geo and ops["planner"]["with"]["mode"] == "lawnmower"
     assert ops["planner"]["with"]["k"] == 6
     assert ops["store-shore"]["with"]["path"] == str(tmp_path / "mission.db")
+    # The store keeps what the evaluation reads, not the control loop's traffic.
+    assert ops["store-shore"]["with"]["include"] == list(EVALUATED_KEYS)
+    assert not any(k.startswith(("sensor/heading", "cmd/thrusters", "state/nav", "**"))
+                   for k in ops["store-shore"]["with"]["include"])
     with pytest.raises(sweep.SweepError, match="no operators.nosuch"):
         sweep.mission_flow(base, {"lake": "demo", "seed": 1, "planner": "c2f",
                                   "operators.nosuch.with.k": 1}, tmp_path)

@@ -9,7 +9,8 @@ Outputs: (none)
 Parameters: RecorderParams
     ``path`` (mission file, default ``out/mission.db``), ``mission`` (name kept
     in the file; default the file's stem), ``flush_s`` / ``max_rows`` (commit
-    batch: at most this much wall time or this many rows), ``include`` /
+    batch: at most this much wall time or this many rows; in lockstep
+    ``lockstep_flush_s`` / ``lockstep_max_rows``), ``include`` /
     ``exclude`` (key patterns, relative to ``oboat/<boat>/`` or absolute;
     by default ``sim/clock`` and ``op/**`` are skipped); catch-up:
     ``serve`` (answer ``store/<name>/messages?since_id=N;limit=M`` with the
@@ -64,6 +65,11 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Longest wall time (s) a message waits before it is committed.
     max_rows : int
         Commit as soon as this many rows are pending.
+    lockstep_flush_s, lockstep_max_rows : float, int
+        ``flush_s`` and ``max_rows`` in a lockstep run. Larger: a lockstep
+        mission repeats from its seed, so a crash loses nothing a re-run does
+        not give back, and fewer, larger commits cost the writer thread less
+        CPU per row (docs/simulator.md, "Lockstep").
     include, exclude : sequence of str
         Key patterns (``*`` one chunk, ``**`` any chunks), relative to
         ``oboat/<boat>/`` or absolute (``oboat/...``).
@@ -83,6 +89,8 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     mission: str = ""
     flush_s: float = 0.2
     max_rows: int = 200
+    lockstep_flush_s: float = 2.0
+    lockstep_max_rows: int = 5000
     include: tuple[str, ...] = ("**",)
     exclude: tuple[str, ...] = ("sim/clock", "op/**")
     serve: bool = False
@@ -98,6 +106,10 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"flush_s must be > 0 s, got {self.flush_s}")
         if self.max_rows < 1:
             raise ValueError(f"max_rows must be >= 1, got {self.max_rows}")
+        if not self.lockstep_flush_s > 0:
+            raise ValueError(f"lockstep_flush_s must be > 0 s, got {self.lockstep_flush_s}")
+        if self.lockstep_max_rows < 1:
+            raise ValueError(f"lockstep_max_rows must be >= 1, got {self.lockstep_max_rows}")
         if not self.include:
             raise ValueError("include must list at least one key pattern")
         for p in [*self.include, *self.exclude]:
@@ -145,11 +157,13 @@ class Recorder(Operator):
         self.counts: Counter = Counter()
         self.skipped = 0
         path = Path(p.path)
+        flush_s, max_rows = ((p.lockstep_flush_s, p.lockstep_max_rows) if self.clock_driven
+                             else (p.flush_s, p.max_rows))
         self.writer = StoreWriter(
-            path, flush_s=p.flush_s, max_rows=p.max_rows,
+            path, flush_s=flush_s, max_rows=max_rows,
             mission={"name": p.mission or path.stem, "seed": self.seed,
                      "started_t": self.now(), "boat": self.boat})
-        self.log.info("recorder: %s (flush %.2f s / %d rows)", path, p.flush_s, p.max_rows)
+        self.log.info("recorder: %s (flush %.2f s / %d rows)", path, flush_s, max_rows)
         self.served = 0  # rows sent to catch-up queries
         self.fetched = Counter()  # catch-up: rows, put, skipped, bad, fetches, failures
         self.catch_up_id = 0  # last row id of the serving store ingested

@@ -50,6 +50,7 @@ def test_include_and_exclude_params_choose_keys(tmp_path):
 
 @pytest.mark.parametrize("bad,match", [
     ({"flush_s": 0}, "flush_s"), ({"max_rows": 0}, "max_rows"), ({"path": ""}, "path"),
+    ({"lockstep_flush_s": 0}, "lockstep_flush_s"), ({"lockstep_max_rows": 0}, "lockstep_max_rows"),
     ({"include": []}, "include"), ({"exclude": ["Bad Key"]}, "bad key pattern"),
 ])
 def test_bad_params_are_rejected_with_the_field_named(bad, match):

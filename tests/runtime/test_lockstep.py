@@ -222,6 +222,21 @@ def test_an_operators_wall_time_counts_its_callbacks_and_its_tasks():
     assert busy.wall_s() >= 0.012  # six wake-ups of 2 ms each
 
 
+def test_a_recorder_in_lockstep_commits_in_its_lockstep_batches_and_keeps_everything(tmp_path):
+    from operators.recorder.recorder_op import Recorder, RecorderParams
+    from operators.recorder.store import MissionStore
+
+    params = RecorderParams(path=str(tmp_path / "m.db"), lockstep_flush_s=30.0,
+                            lockstep_max_rows=4)
+    specs = _specs(Pinger) + [{"cls": Recorder, "name": "store", "boat": "b1", "host": "h",
+                               "params": params, "placement": ["h"]}]
+    run = _run(specs, until_t=9.5)
+    writer = run.nodes[1].op.writer
+    assert (writer.flush_s, writer.max_rows) == (30.0, 4)  # not flush_s / max_rows
+    stored = MissionStore(tmp_path / "m.db").messages("Heading")
+    assert len(stored) == run.nodes[0].sent["out"] >= 8  # all of it, once, at the stop
+
+
 # ---------------------------------------------------------------- dataflows
 def _flow(ops: dict, clock: str = "lockstep") -> df.Dataflow:
     raw = {"mission": {"name": "m", "clock": clock}, "hosts": {"shore": {"listen": ["tcp/127.0.0.1:0"]}},

@@ -202,6 +202,41 @@ def test_a_message_that_does_not_decode_is_dropped_and_counted():
     assert listener.op.heard == [(0.0, "k", 0.0)]
 
 
+def test_an_operators_wall_time_counts_its_callbacks_and_its_tasks():
+    import time
+
+    class Busy(Operator):
+        def start(self):
+            self.background(self.loop, "loop")
+
+        def loop(self):
+            while self.sleep(1.0):
+                end = time.perf_counter() + 0.002  # 2 ms of work per mission second
+                while time.perf_counter() < end:
+                    pass
+
+    run = _run(_specs(Pinger, Busy), until_t=6.5)
+    busy = next(n for n in run.nodes if n.name == "busy")
+    assert busy.task_names == ["busy-loop"]
+    assert busy.busy_s == 0.0  # no callback, no timer: all of it is the task's
+    assert busy.wall_s() >= 0.012  # six wake-ups of 2 ms each
+
+
+def test_a_recorder_in_lockstep_commits_in_its_lockstep_batches_and_keeps_everything(tmp_path):
+    from operators.recorder.recorder_op import Recorder, RecorderParams
+    from operators.recorder.store import MissionStore
+
+    params = RecorderParams(path=str(tmp_path / "m.db"), lockstep_flush_s=30.0,
+                            lockstep_max_rows=4)
+    specs = _specs(Pinger) + [{"cls": Recorder, "name": "store", "boat": "b1", "host": "h",
+                               "params": params, "placement": ["h"]}]
+    run = _run(specs, until_t=9.5)
+    writer = run.nodes[1].op.writer
+    assert (writer.flush_s, writer.max_rows) == (30.0, 4)  # not flush_s / max_rows
+    stored = MissionStore(tmp_path / "m.db").messages("Heading")
+    assert len(stored) == run.nodes[0].sent["out"] >= 8  # all of it, once, at the stop
+
+
 # ---------------------------------------------------------------- dataflows
 def _flow(ops: dict, clock: str = "lockstep") -> df.Dataflow:
     raw = {"mission": {"name": "m", "clock": clock}, "hosts": {"shore": {"listen": ["tcp/127.0.0.1:0"]}},

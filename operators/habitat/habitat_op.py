@@ -71,11 +71,11 @@ class Habitat(Operator):
     def __init__(self, **kw):
         super().__init__(**kw)
         # Built here, not in start(), so that restore() may come first.
-        self.mission = HabitatMission(self.params, self.boat, seed=self.seed, log=self.log)
+        self.logic = HabitatMission(self.params, self.boat, seed=self.seed, log=self.log)
         self._since_save = 0
 
     def start(self):
-        if self.params.marks_csv and not self.mission.events_loaded:
+        if self.params.marks_csv and not self.logic.events_loaded:
             try:
                 marks, errors = read_marks_csv(self.params.marks_csv, boat=self.boat,
                                                time_shift_s=self.params.marks_time_shift_s)
@@ -85,8 +85,8 @@ class Habitat(Operator):
             for line in errors:
                 self.log.warning("marks_csv %s", line)
             for ev in marks:
-                self.mission.add_sonar(ev)
-            self.mission.events_loaded = True
+                self.logic.add_sonar(ev)
+            self.logic.events_loaded = True
             self.log.info("loaded %d manual marks (%d bad rows)", len(marks), len(errors))
 
     def _emit(self, pairs):
@@ -98,16 +98,16 @@ class Habitat(Operator):
             self.publish(output, msgspec.structs.replace(msg, t=max(msg.t, t)))
 
     def on_gps(self, msg: GpsFix):
-        self.mission.add_fix(msg)
+        self.logic.add_fix(msg)
 
     def on_water(self, msg: WaterSample):
-        self.mission.add_water(msg)
+        self.logic.add_water(msg)
         self._since_save += 1
         if self._since_save >= self.params.save_every:
             self._save()
 
     def on_sonar(self, msg):
-        for ev in self.mission.add_sonar(msg):
+        for ev in self.logic.add_sonar(msg):
             self.publish("fish", ev)
 
     def _fit(self, step, msg):
@@ -115,17 +115,17 @@ class Habitat(Operator):
         with self.job("habitat-fit") as job:
             out = step(msg, self.now())
             if any(name == "model" for name, _ in out):
-                job.charge(samples=self.mission.n_samples())
+                job.charge(samples=self.logic.n_samples())
         self._emit(out)
 
     def on_mission(self, msg: MissionStatus):
-        changed = msg.stage != self.mission.stage
-        self._fit(self.mission.on_status, msg)
+        changed = msg.stage != self.logic.stage
+        self._fit(self.logic.on_status, msg)
         if changed or msg.state in ("survey_done", "done"):
             self._save()
 
     def on_rois(self, msg: RoiSet):
-        self._fit(self.mission.set_rois, msg)
+        self._fit(self.logic.set_rois, msg)
         self._save()
 
     def _save(self):
@@ -133,13 +133,13 @@ class Habitat(Operator):
         self.save_state()
 
     def snapshot(self) -> State:
-        return self.mission.snapshot()
+        return self.logic.snapshot()
 
     def restore(self, state: State) -> None:
-        self.mission.restore(state)
+        self.logic.restore(state)
 
     def merge(self, state: State) -> None:
-        self.mission.merge(state)
+        self.logic.merge(state)
 
     def stop(self):
         self._save()

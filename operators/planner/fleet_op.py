@@ -70,7 +70,7 @@ class FleetPlanner(MissionOperator):
     @timer(period_s=LOST_CHECK_PERIOD_S)
     def tick(self) -> None:
         self._maybe_autostart()
-        self._run("lost", lambda t: self.mission.check_lost(t, LOST_CHECK_PERIOD_S), self.now())
+        self._run("lost", lambda t: self.logic.check_lost(t, LOST_CHECK_PERIOD_S), self.now())
 
 
 OPERATOR = FleetPlanner

@@ -43,10 +43,9 @@ class MissionOperator(Operator):
 
     def __init__(self, **kw):
         super().__init__(**kw)
-        # The mission's area, read from the MissionContext that the state
-        # machine then replaces as ``self.mission``.
         self.area = area_of(self.mission)
-        self.mission = self.new_mission(rank=self.placement.index(self.host),
+        #: The mission's logic (a state machine); ``self.mission`` is its declarations.
+        self.logic = self.new_mission(rank=self.placement.index(self.host),
                                         n_instances=len(self.placement))
         self.rejected: dict[str, int] = {}
 
@@ -56,17 +55,17 @@ class MissionOperator(Operator):
     # ------------------------------------------------------------ state
     def snapshot(self):
         # A deep copy: the mission keeps mutating its own state afterwards.
-        return msgspec.msgpack.decode(msgspec.msgpack.encode(self.mission.s), type=self.State)
+        return msgspec.msgpack.decode(msgspec.msgpack.encode(self.logic.s), type=self.State)
 
     def restore(self, state) -> None:
-        self.mission.restore(state)
+        self.logic.restore(state)
 
     def merge(self, state) -> None:
         # The instance that got further planned what the boats now follow: adopt its plan.
-        if self.mission.progress(state) > self.mission.progress(self.mission.s):
+        if self.logic.progress(state) > self.logic.progress(self.logic.s):
             self.log.info("%s: adopting the other instance's plan (stage %d)", self.name,
                           state.stage)
-            self.mission.restore(state)
+            self.logic.restore(state)
 
     # -------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -75,7 +74,7 @@ class MissionOperator(Operator):
         # (a restarted pilot or habitat model) get their history from this
         # instance's caches from now on. Same payloads, same ids: receivers
         # and stores drop the repeats.
-        again = self.mission.in_force()
+        again = self.logic.in_force()
         if again:
             self._emit(again)
         self._maybe_autostart()
@@ -85,23 +84,23 @@ class MissionOperator(Operator):
         self._maybe_autostart()
 
     def _maybe_autostart(self) -> None:
-        at = self.mission.autostart_s
-        if at is not None and not self.mission.started and self.now() >= at:
-            self._run("start", self.mission.start, self.now())
+        at = self.logic.autostart_s
+        if at is not None and not self.logic.started and self.now() >= at:
+            self._run("start", self.logic.start, self.now())
 
     # ----------------------------------------------------------- inputs
     def on_nav(self, msg: NavState) -> None:
-        self._run("nav", self.mission.on_nav, msg)
+        self._run("nav", self.logic.on_nav, msg)
 
     def on_sites(self, msg: SitePredictions) -> None:
-        self._run("sites", self.mission.on_sites, msg)
+        self._run("sites", self.logic.on_sites, msg)
 
     def on_battery(self, msg: Battery) -> None:
-        self._run("battery", self.mission.on_battery, msg)
+        self._run("battery", self.logic.on_battery, msg)
         self._maybe_autostart()  # the first reading ends the wait for it (battery_wait_s)
 
     def on_command(self, msg: MissionCommand) -> None:
-        self._run("command", self.mission.on_command, msg)
+        self._run("command", self.logic.on_command, msg)
 
     # ---------------------------------------------------------- helpers
     def _run(self, what: str, fn, arg) -> None:
@@ -117,7 +116,7 @@ class MissionOperator(Operator):
                 job.charge()
         if out:
             # Stamped when sent, after the job's charge: not with the input's time.
-            self._emit(self.mission.published_at(out, self.now()))
+            self._emit(self.logic.published_at(out, self.now()))
 
     def _emit(self, out) -> None:
         # Save first: the state then holds any new route, so a standby that

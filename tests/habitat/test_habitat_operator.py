@@ -183,7 +183,7 @@ def test_standby_takes_over_from_snapshot_without_data_loss(mission):
             snap_at = i
     assert snap_at is not None
     wire = msgspec.msgpack.encode(active.states[-1])
-    m = active.op.mission
+    m = active.op.logic
     rows = len(m.gps) + len(m.water) + len(m.events) + len(m.sonar_temp)
     assert len(wire) < 40 * rows  # compact: raw float64 rows, not per-field maps
     # The active host dies; the standby restores and the boat's store replays
@@ -211,8 +211,8 @@ def test_detects_fish_from_pings_and_publishes_them():
     fish = h.published["fish"]
     assert len(fish) == 1 and fish[0].source == "echogram" and fish[0].t in (8.0, 9.0, 10.0)
     assert abs(fish[0].depth_m - 3.07) < 0.1
-    assert h.op.mission.dropped["ping_bad"] == 1
-    assert len(h.op.mission.events) == 1
+    assert h.op.logic.dropped["ping_bad"] == 1
+    assert len(h.op.logic.events) == 1
 
 
 def test_clock_offset_estimated_from_temperatures(mission):
@@ -227,7 +227,7 @@ def test_bad_inputs_are_dropped_and_counted():
     h.feed("gps", GpsFix(boat="b1", t=float("nan"), lat_deg=59.9, lon_deg=10.7))
     h.feed("water", WaterSample(boat="b1", t=1.0))
     h.feed("mission", status(1, "survey_done", 2.0))  # no data: no fit, no crash
-    d = h.op.mission.dropped
+    d = h.op.logic.dropped
     assert d["gps_no_fix"] == 1 and d["gps_bad"] == 1 and d["water_empty"] == 1
     assert h.published["model"] == []
 
@@ -287,7 +287,7 @@ def test_after_a_partition_the_active_instance_merges_what_the_other_heard(missi
     shore.op.merge(final)
     shore.op.merge(final)
     shore.feed("mission", status(1, "survey_done", 1.0))
-    assert len(shore.op.mission.water) == len(ref.op.mission.water)
+    assert len(shore.op.logic.water) == len(ref.op.logic.water)
     assert shore.published["model"][0].coef == ref.published["model"][0].coef
     assert shore.published["sites"][0].p_fish == ref.published["sites"][0].p_fish
 
@@ -298,7 +298,7 @@ def test_a_late_status_of_an_earlier_stage_is_ignored(mission):
     run(h, mission["s1"])
     h.feed("mission", status(2, "fine_survey", 2.0))
     h.feed("mission", status(1, "survey_done", 1.0))  # from a cache, after the newer one
-    assert h.op.mission.stage == 2 and not h.published.get("model")
+    assert h.op.logic.stage == 2 and not h.published.get("model")
 
 
 def test_what_a_fit_publishes_is_stamped_when_it_is_sent(mission):
@@ -307,14 +307,14 @@ def test_what_a_fit_publishes_is_stamped_when_it_is_sent(mission):
     h.feed("mission", status(1, "survey", 0.0))
     run(h, mission["s1"])
     h.jump(4548.0)
-    fit = h.op.mission._stage1
+    fit = h.op.logic._stage1
 
     def slow_fit(now_s):
         out = fit(now_s)
         h.jump(now_s + 3300.0)
         return out
 
-    h.op.mission._stage1 = slow_fit
+    h.op.logic._stage1 = slow_fit
     h.feed("mission", status(1, "survey_done", 4548.0))
     sent = [m for name in ("model", "sites", "metrics") for m in h.published[name]]
     assert sent and all(m.t == 4548.0 + 3300.0 for m in sent), sorted({m.t for m in sent})
@@ -347,12 +347,12 @@ def test_a_feature_from_extra_is_fitted_and_samples_lacking_it_are_counted(missi
     # Left out, not zero-filled: the fit saw only the samples that have salinity.
     assert lacking > 10 and model.n_train == len(mission["y1"]) - lacking
     assert len(h.published["sites"][0].p_fish) == model.n_train
-    assert h.op.mission.dropped["missing_salinity_psu"] == lacking
+    assert h.op.logic.dropped["missing_salinity_psu"] == lacking
     assert np.array_equal(np.sign(model.coef), [1, -1, 1, -1])
     # A standby restored from the snapshot has the extra column too.
     other = Harness(OPERATOR, params)
     other.op.restore(h.op.snapshot())
-    np.testing.assert_array_equal(other.op.mission.dataset()["X"], h.op.mission.dataset()["X"])
+    np.testing.assert_array_equal(other.op.logic.dataset()["X"], h.op.logic.dataset()["X"])
     h.stop()
 
 
@@ -360,13 +360,13 @@ def test_a_snapshot_without_the_extra_column_restores_it_as_missing(mission):
     old = Harness(OPERATOR, PARAMS)
     for name, msg in with_salinity(mission["s1"][:200])[0]:
         if name == "water":
-            old.op.mission.add_water(msg)
+            old.op.logic.add_water(msg)
     state = msgspec.structs.replace(old.op.snapshot(), water_columns=[])  # an older snapshot
     new = Harness(OPERATOR, {**PARAMS, "features": ["ph", "salinity_psu"]})
     new.op.restore(state)
-    rows = np.array(new.op.mission.water)
+    rows = np.array(new.op.logic.water)
     assert rows.shape[1] == 2 + 6 + 1 and np.isnan(rows[:, -1]).all()
-    np.testing.assert_array_equal(rows[:, :8], np.array(old.op.mission.water))
+    np.testing.assert_array_equal(rows[:, :8], np.array(old.op.logic.water))
 
 
 @pytest.mark.parametrize("features", [["ph", "nitrate_xyz"], ["salinity"]])

@@ -29,7 +29,7 @@ while node.role != "active" and time.monotonic() < deadline + 60:
     time.sleep(0.05)
 print(node.role, "sklearn" in sys.modules, flush=True)
 # The first fit imports it.
-node._op.mission._fit(np.random.default_rng(0).normal(size=(40, 4)), np.arange(40) % 2, "test")
+node._op.logic._fit(np.random.default_rng(0).normal(size=(40, 4)), np.arange(40) % 2, "test")
 print("fitted", "sklearn" in sys.modules, flush=True)
 node.close()
 session.close()

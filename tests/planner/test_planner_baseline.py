@@ -89,7 +89,7 @@ def test_budget_below_the_way_home_only_goes_home():
 
 
 def _nav(h, t, route_id, *, done=False, mode="follow"):
-    f = h.op.mission.frame
+    f = h.op.logic.frame
     return NavState(boat="b1", t=t, lat_deg=f.lat0_deg, lon_deg=f.lon0_deg, heading_deg=0.0,
                     speed_mps=1.0, mode=mode, route_id=route_id, leg_index=0, route_done=done)
 
@@ -106,7 +106,7 @@ def test_lawnmower_mode_protocol():
     plan = h.published["stage1"][0]
     assert route.stage == 1 and route.end == "dock" and plan.route_id == route.route_id
     assert plan.energy_wh <= budget_wh(100.0, 0.2) + 1e-9
-    m = h.op.mission
+    m = h.op.logic
     last = m.to_local([(route.waypoints[-1].lat_deg, route.waypoints[-1].lon_deg)])[0]
     assert np.hypot(*(last - m.dock_m)) < 1e-3
     assert [s.state for s in h.published["status"]] == ["survey"]

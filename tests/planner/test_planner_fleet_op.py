@@ -32,7 +32,7 @@ def _last(h, output, boat):
 
 
 def _route_m(h, route):
-    m = h.op.mission.missions[route.boat]
+    m = h.op.logic.missions[route.boat]
     return m.to_local([(w.lat_deg, w.lon_deg) for w in route.waypoints])
 
 
@@ -47,7 +47,7 @@ def _nav(h, boat, t, *, leg=0, done=False, mode="follow"):
 
 def _sites(h, rng, boats):
     """Each boat's sites: its stage-1 waypoints and points along them; hot spots near three."""
-    fm = h.op.mission
+    fm = h.op.logic
     hot = [np.array(c) for c in ([60.0, 60.0], [-120.0, 0.0], [120.0, -40.0])]
     out = []
     for b in boats:
@@ -78,7 +78,7 @@ def _through_stage1(h):
 
 def test_three_boats_split_the_area_and_finish():
     h = _start()
-    fm = h.op.mission
+    fm = h.op.logic
     plan = h.published["plan"][-1]
     assert plan.stage == 1 and [s.boat for s in plan.shares] == BOATS
     strips = [shapely.from_wkt(fm.s.strips_wkt[b]) for b in BOATS]

@@ -17,7 +17,7 @@ PARAMS = {"spacing_m": 25.0, "k": 3, "threshold": 0.5, "battery_wait_s": 0.0}
 
 
 def _nav(h, t, route_id, *, done=False, mode="follow", leg=0, pos=None):
-    lat, lon = pos if pos is not None else (h.op.mission.frame.lat0_deg, h.op.mission.frame.lon0_deg)
+    lat, lon = pos if pos is not None else (h.op.logic.frame.lat0_deg, h.op.logic.frame.lon0_deg)
     return NavState(boat="b1", t=t, lat_deg=lat, lon_deg=lon, heading_deg=0.0, speed_mps=1.0,
                     mode=mode, route_id=route_id, leg_index=leg, route_done=done)
 
@@ -46,7 +46,7 @@ def _route_m(mission, route):
 
 def test_full_mission_protocol():
     h = Harness(Planner, PARAMS, seed=3, mission=on_demo(3)).start()
-    m = h.op.mission
+    m = h.op.logic
     # Stage 1 at start (autostart at t >= 0).
     assert [s.state for s in h.published["status"]] == ["survey"]
     r1 = h.published["route"][0]
@@ -74,7 +74,7 @@ def test_full_mission_protocol():
     # Returning once every planned ROI is behind the boat, done at the dock.
     h.feed("nav", _nav(h, 800.0, r2.route_id, leg=len(r2.waypoints) - 1))
     assert h.published["status"][-1].stage == 3 and h.published["status"][-1].state == "returning"
-    assert sorted(h.op.mission.s.roi_done) == sorted(r.roi_id for r in plan2.rois)
+    assert sorted(h.op.logic.s.roi_done) == sorted(r.roi_id for r in plan2.rois)
     h.feed("nav", _nav(h, 900.0, r2.route_id, mode="docked", done=True, leg=len(r2.waypoints)))
     assert h.published["status"][-1].stage == 4 and h.published["status"][-1].state == "done"
     # State saved on every change (stage 1, survey done, stage 2, returning,
@@ -92,7 +92,7 @@ def test_stage2_done_when_the_pilot_docks_on_its_own_return():
     r1 = h.published["route"][0]
     h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
     h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
-    h.feed("sites", _sites(h.op.mission, np.random.default_rng(0))[0])
+    h.feed("sites", _sites(h.op.logic, np.random.default_rng(0))[0])
     r2 = h.published["route"][-1]
     h.feed("nav", _nav(h, 300.0, r2.route_id, leg=1))
     h.feed("nav", _nav(h, 310.0, -1, mode="return"))  # battery low: the pilot heads home
@@ -107,7 +107,7 @@ def test_wait_for_start_command_and_bad_input_is_counted():
     h = Harness(Planner, {**PARAMS, "autostart_s": None}, mission=on_demo()).start()
     h.advance(5.0)
     assert h.published["route"] == []
-    h.feed("sites", _sites(h.op.mission, np.random.default_rng(1))[0])  # before start: ignored
+    h.feed("sites", _sites(h.op.logic, np.random.default_rng(1))[0])  # before start: ignored
     assert h.published["rois"] == []
     h.feed("command", MissionCommand(boat="b1", t=6.0, action="start"))
     h.feed("command", MissionCommand(boat="b1", t=7.0, action="start"))
@@ -132,7 +132,7 @@ def test_autostart_later():
 
 def test_replan_when_battery_drops():
     h = Harness(Planner, PARAMS, mission=on_demo()).start()
-    m = h.op.mission
+    m = h.op.logic
     r1 = h.published["route"][0]
     h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
     h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=300.0, capacity_wh=500.0))
@@ -225,17 +225,17 @@ def test_after_a_partition_the_planner_adopts_the_plan_that_got_further():
     boat.feed("nav", _nav(boat, 20.0, r1.route_id, done=True, mode="hold"))
     boat.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0,
                                  capacity_wh=500.0))
-    boat.feed("sites", _sites(boat.op.mission, np.random.default_rng(0))[0])
+    boat.feed("sites", _sites(boat.op.logic, np.random.default_rng(0))[0])
     r2 = boat.published["route"][-1]
     assert r2.stage == 2
     # Link back: the shore merges the boat's final state (its own is older), twice.
     final = boat.op.snapshot()
     shore.op.merge(final)
     shore.op.merge(final)
-    assert shore.op.mission.s.stage2_route_id == r2.route_id
+    assert shore.op.logic.s.stage2_route_id == r2.route_id
     # ...and a merge of an older state changes nothing.
     shore.op.merge(shore.states[0])
-    assert shore.op.mission.s.stage2_route_id == r2.route_id
+    assert shore.op.logic.s.stage2_route_id == r2.route_id
     # Then it carries on from the adopted plan: the stage-2 route done ends at the dock.
     shore.feed("nav", _nav(shore, 500.0, r2.route_id, done=True, mode="docked"))
     assert shore.published["status"][-1].stage >= 3
@@ -254,7 +254,7 @@ def test_two_instances_planning_at_once_never_share_a_route_id():
         h.feed("nav", _nav(h, 20.0, r1.route_id, done=True, mode="hold"))
         h.feed("battery", Battery(boat="b1", t=21.0, voltage_v=25.0, energy_wh=400.0,
                                   capacity_wh=500.0))
-        h.feed("sites", _sites(h.op.mission, np.random.default_rng(0))[0])
+        h.feed("sites", _sites(h.op.logic, np.random.default_rng(0))[0])
     ids_shore = [r.route_id for r in shore.published["route"]]
     ids_boat = [r.route_id for r in boat.published["route"]]
     assert ids_shore == [1, 3] and ids_boat == [1, 2]  # the boat re-sent route 1 on taking over
@@ -269,7 +269,7 @@ def test_what_the_planner_sends_is_stamped_when_sent_and_resent_unchanged():
     a.jump(20.0)
     a.feed("nav", _nav(a, 20.0, r1.route_id, done=True, mode="hold"))
     a.feed("battery", Battery(boat="b1", t=20.0, voltage_v=25.0, energy_wh=400.0, capacity_wh=500.0))
-    sp, _ = _sites(a.op.mission, np.random.default_rng(0))
+    sp, _ = _sites(a.op.logic, np.random.default_rng(0))
     a.jump(500.0)
     a.feed("sites", msgspec.structs.replace(sp, t=100.0))
     rois, plan2, r2 = a.published["rois"][-1], a.published["stage2"][-1], a.published["route"][-1]

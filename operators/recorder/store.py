@@ -34,7 +34,6 @@ import queue
 import re
 import sqlite3
 import threading
-import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Union
 

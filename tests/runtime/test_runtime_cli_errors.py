@@ -1,6 +1,7 @@
 """No traceback reaches a user: every `oboat` command, on each bad input, ends
 with one `error:` line and its exit code (2 a bad argument, 1 the work failed)."""
 
+import signal
 import socket
 import subprocess
 import sys
@@ -8,7 +9,7 @@ import textwrap
 
 import pytest
 
-from oboat.testing import Collector, wait_until
+from oboat import cli
 from tests.viz.synth_mission import write_store
 
 
@@ -130,10 +131,6 @@ def test_check_into_head_ends_quietly(tmp_path):
 def test_main_called_in_a_process_leaves_its_sigpipe_alone(tmp_path):
     # Only the `oboat` command itself dies quietly on a closed pipe: a test runner
     # (or any program) that calls main() must not be killed by a later broken pipe.
-    import signal
-
-    from oboat import cli
-
     before = signal.getsignal(signal.SIGPIPE)
     path = tmp_path / "f.yaml"
     path.write_text('mission: {name: t}\nhosts: {shore: {listen: ["tcp/127.0.0.1:0"]}}\n'

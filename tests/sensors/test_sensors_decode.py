@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import pytest
 
 from oboat.cli import main
+from oboat.testing import wait_until
 from operators.sensors.nmea import nmea_checksum
 from operators.sim.devices import NmeaGpsEmulator
 from operators.sim.serial_server import SerialServer
@@ -90,9 +90,7 @@ def test_decode_reads_a_port_url(capsys):
     emu = NmeaGpsEmulator()
     with SerialServer() as srv:
         def feed():
-            deadline = time.monotonic() + 10
-            while srv.connections < 1 and time.monotonic() < deadline:
-                time.sleep(0.01)
+            wait_until(lambda: srv.connections >= 1, what="decode connected")
             for k in range(3):
                 srv.write(emu.sentences(1.7e9 + k, 10.0, 20.0, 1.0, 45.0))
         th = threading.Thread(target=feed)
@@ -123,9 +121,8 @@ def test_decode_reads_a_ping2_port(capsys):
     amp = [-80.0] * 40 + [-10.0] * 2 + [-80.0] * 108
     with SerialServer(emu.handle) as srv:
         def feed():
-            deadline = time.monotonic() + 10
-            while not emu.streaming and time.monotonic() < deadline:
-                time.sleep(0.01)  # decode's continuous_start has not arrived yet
+            # Until decode's continuous_start arrives the sounder sends nothing.
+            wait_until(lambda: emu.streaming, what="the sounder streaming")
             for _ in range(3):
                 srv.write(emu.sentences(4.05, ping=(0.1, amp)))
         th = threading.Thread(target=feed)

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from oboat.harness import Harness
 from oboat.messages import Depth, EchoPing
 from oboat.operator import MissionContext
+from oboat.testing import wait_until
 from operators.habitat.detect import DetectParams, FishDetector
 from operators.sensors import ping1d, ping2
 from operators.sim.devices import Ping2Emulator
@@ -101,9 +102,7 @@ def test_driver_publishes_depth_and_pings_over_a_socket():
     with SerialServer(emu.handle) as srv:
         h = Harness(ping2.Ping2, {"port": srv.url, "min_confidence_pct": 50}).start()
         try:
-            deadline = time.monotonic() + 10
-            while not emu.streaming and time.monotonic() < deadline:
-                time.sleep(0.01)
+            wait_until(lambda: emu.streaming, what="the sounder streaming")
             amp = [-80.0] * 40 + [-10.0] * 2 + [-80.0] * 108
             srv.write(emu.sentences(4.05, ping=(0.1, amp)) + emu.sentences(None, ping=(0.1, amp)))
             got = h.wait_published("sonar", 3, timeout_s=10)
@@ -150,9 +149,7 @@ def test_fish_are_detected_from_ping2_profiles_on_the_small_lake():
         drv = Harness(ping2.Ping2, {"port": url, "transducer_depth_m": 0.1}).start()
         try:
             dev = world.op.devices["b1"].sonar
-            deadline = time.monotonic() + 10
-            while not dev.streaming and time.monotonic() < deadline:
-                time.sleep(0.01)
+            wait_until(lambda: dev.streaming, what="the sounder streaming")
             # Drive over the schools the lake has: 12 m transects at 1 m/s through
             # each school's centre, 5 pings a second.
             n_pings, truth = 0, []

@@ -36,10 +36,10 @@ import msgspec
 from oboat.messages import (Battery, Event, GpsFix, Heading, MissionCommand, NavState, Route,
                             ThrusterCommand, ThrusterStatus)
 from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
+from operators.declared import area_of, boat_of
 from operators.domain.area import Area
-from operators.domain.boat import Boat, BoatError, load_boat
+from operators.domain.boat import Boat
 from operators.geodesy import LocalFrame
-from operators.mission_area import area_of
 
 from .failsafe import Geofence
 from .pilot import Pilot, PilotParams
@@ -85,10 +85,7 @@ def geofence_of(area: Area, params: PilotParams) -> Geofence:
 
 def _load_description(params: PilotOpParams, mission: MissionContext) -> Boat:
     """The mission's boat (its thrusters and hull), checked against ``pilot.active_thrusters``."""
-    try:
-        boat = load_boat(mission.boat)
-    except BoatError as exc:
-        raise ParamError("mission.boat", str(exc)) from None
+    boat = boat_of(mission)
     if max(params.pilot.active_thrusters) >= len(boat.thrusters):
         raise ParamError("pilot.active_thrusters",
                          f"{params.pilot.active_thrusters}: boat {boat.name} has "

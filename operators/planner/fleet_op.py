@@ -29,7 +29,7 @@ from __future__ import annotations
 from oboat.messages import (Battery, FleetPlan, MissionCommand, MissionStatus, NavState, RoiSet,
                             Route, SitePredictions, StagePlan)
 from oboat.operator import Input, MissionContext, Output, ParamError, timer
-from operators.mission_area import area_of
+from operators.declared import area_of
 
 from .fleet_mission import FleetMission, FleetParams, FleetState
 from .planner_op import MissionOperator

@@ -27,7 +27,7 @@ import msgspec
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, RoiSet, Route,
                             SitePredictions, StagePlan)
 from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
-from operators.mission_area import area_of
+from operators.declared import area_of
 
 from .mission import Mission, PlannerParams, PlannerState
 

@@ -24,8 +24,8 @@ import math
 from typing import Optional
 
 from oboat.messages import Battery, ThrusterCommand, ThrusterStatus
-from oboat.operator import Input, MissionContext, Output, ParamError
-from operators.domain.boat import BoatError, load_boat
+from oboat.operator import Input, MissionContext, Output
+from operators.declared import boat_of
 
 from .proprietary import BatteryTelemetry, EscTelemetry, build_pothr
 from .stream import NmeaPortOperator, NmeaPortParams
@@ -58,10 +58,7 @@ def _thrusters_of(params: ThrustersParams, mission: MissionContext) -> tuple[int
     """(thruster count, clamp N): the parameters, else the mission's boat."""
     if params.n_thrusters is not None and params.max_thrust_n is not None:
         return params.n_thrusters, params.max_thrust_n
-    try:
-        boat = load_boat(mission.boat)
-    except BoatError as exc:
-        raise ParamError("mission.boat", str(exc)) from None
+    boat = boat_of(mission)
     n = params.n_thrusters if params.n_thrusters is not None else len(boat.thrusters)
     limit = params.max_thrust_n if params.max_thrust_n is not None else max(
         max(t.max_thrust_n, -t.min_thrust_n) for t in boat.thrusters)

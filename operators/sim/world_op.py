@@ -58,8 +58,8 @@ import msgspec
 
 from oboat import messages as m
 from oboat.operator import Input, MissionContext, Operator, Output
-from operators.domain.boat import Boat, BoatError, load_boat
-from operators.mission_area import area_of
+from operators.declared import area_of, boat_of
+from operators.domain.boat import Boat
 
 from . import devices
 from .serial_server import SerialServer
@@ -180,11 +180,7 @@ class WorldOp(Operator):
         """The boat the simulator runs: ``boat`` if given, else the mission's."""
         from oboat.operator import ParamError
 
-        field, path = ("boat", params.boat) if params.boat else ("mission.boat", mission.boat)
-        try:
-            boat = load_boat(path)
-        except BoatError as exc:
-            raise ParamError(field, str(exc)) from None
+        boat = boat_of(mission, params.boat)
         n = len(boat.thrusters)
         for k, f in enumerate(params.world.failures):
             if f.thruster >= n:
@@ -208,7 +204,7 @@ class WorldOp(Operator):
         if p.boat:
             self.log.warning("world: simulating boat %s from %s, not the mission's %s: a "
                              "deliberate mismatch (the pilot keeps the mission's boat)",
-                             sim_boat.name, p.boat, load_boat(self.mission.boat).name)
+                             sim_boat.name, p.boat, boat_of(self.mission).name)
         if p.world.battery_wh is not None:
             self.log.info("world: battery %.0f Wh (world.battery_wh), the boat file says %.0f Wh",
                           p.world.battery_wh, sim_boat.battery.capacity_wh)

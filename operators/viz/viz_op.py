@@ -44,7 +44,7 @@ import rerun as rr
 from oboat import messages as m
 from oboat.operator import Input, MissionContext, Operator
 from operators.geodesy import LocalFrame
-from operators.mission_area import area_of
+from operators.declared import area_of
 
 from . import scene
 

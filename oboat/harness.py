@@ -8,6 +8,13 @@ from typing import Any, Callable, Optional, Sequence
 from .operator import Binding, MissionContext, Operator
 
 
+def seed_of(seed: Optional[int], mission: Optional[MissionContext]) -> int:
+    """The seed given, else the mission's (the operator refuses two that differ)."""
+    if seed is not None:
+        return seed
+    return mission.seed if mission is not None else 0
+
+
 class Harness(Binding):
     """An in-process binding for tests (no Zenoh).
 
@@ -17,7 +24,8 @@ class Harness(Binding):
     params : dict, optional
         The dataflow's ``with:`` mapping.
     boat, host, name : str
-    seed : int
+    seed : int, optional
+        The mission's seed; default ``mission.seed``, else 0.
     t0_s : float
         Mission time at start.
     mission : MissionContext, optional
@@ -26,7 +34,7 @@ class Harness(Binding):
 
     def __init__(self, cls: type[Operator], params: Optional[dict] = None, *,
                  boat: str = "b1", host: str = "test", name: str = "",
-                 seed: int = 0, t0_s: float = 0.0, placement: Sequence[str] = (),
+                 seed: Optional[int] = None, t0_s: float = 0.0, placement: Sequence[str] = (),
                  mission: Optional[MissionContext] = None):
         cls.check_declarations()
         self.cls = cls
@@ -37,7 +45,7 @@ class Harness(Binding):
         self.published: dict[str, list[Any]] = {k: [] for k in cls.outputs}
         self.states: list[Any] = []
         self.op = cls(name=name or cls.__name__.lower(), boat=boat, host=host,
-                      params=cls.decode_params(params), seed=seed, binding=self,
+                      params=cls.decode_params(params), seed=seed_of(seed, mission), binding=self,
                       placement=placement, mission=mission)
         self._next_fire = {m: self._t + p for m, p in cls.timers().items()}
 

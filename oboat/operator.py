@@ -214,9 +214,13 @@ class Operator:
         #: The hosts this operator is placed on, in preference order (this host alone if one).
         self.placement = list(placement) or [host]
         self.params = params
-        self.seed = seed
+        if mission is None:
+            mission = MissionContext(seed=seed)
+        elif seed != mission.seed:  # one seed: the lake's shape and the clustering agree
+            raise ValueError(f"seed {seed} is not the mission's seed {mission.seed}")
         #: The mission's declarations (area, boat, seed): :class:`MissionContext`.
-        self.mission = mission if mission is not None else MissionContext(seed=seed)
+        self.mission = mission
+        self.seed = mission.seed
         self.lock = threading.RLock()
         self.dropped: dict[str, int] = {}
         self.log = logging.getLogger(f"oboat.{name}")

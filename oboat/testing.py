@@ -13,6 +13,7 @@ import zenoh
 
 from . import codec
 from .clock import UtcClock
+from .harness import seed_of
 from .operator import MissionContext
 from .runtime import Node
 from .session import open_client, open_router, router_locators
@@ -57,12 +58,13 @@ class Router:
 
 @contextmanager
 def running(router: Router, cls, *, name: str = "", boat: str = "b1", host: str = "test",
-            params: Optional[dict] = None, clock=None, placement=None, seed: int = 0,
+            params: Optional[dict] = None, clock=None, placement=None, seed: Optional[int] = None,
             mission: Optional[MissionContext] = None) -> Iterator[Node]:
     """Run an operator on its own session against ``router`` for the ``with`` block."""
     session = open_client(router.endpoints)
     node = Node(session, cls, name=name or cls.__name__.lower(), boat=boat, host=host,
-                params=params, seed=seed, clock=clock or UtcClock(), placement=placement,
+                params=params, seed=seed_of(seed, mission), clock=clock or UtcClock(),
+                placement=placement,
                 mission=mission)
     try:
         node.start()

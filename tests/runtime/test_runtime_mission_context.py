@@ -47,3 +47,8 @@ def test_the_harness_and_lockstep_give_the_operator_the_mission():
         assert run.nodes[0].op.seed == 9
     finally:
         run.stop()
+
+
+def test_an_operator_has_one_seed_the_missions():
+    with pytest.raises(ValueError, match="not the mission's seed 9"):
+        Harness(Failing, {"fail_with": ""}, seed=4, mission=MissionContext(seed=9))

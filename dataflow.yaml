@@ -23,14 +23,12 @@ operators:
   # sensor rates are those of a low-cost boat (2 Hz GPS, 5 Hz compass, 2 Hz sounder), the
   # ground truth is kept once a second, and the hull is integrated in 0.1 s steps: what
   # lets 2 cores run the mission at 50x and more (docs/benchmarks-mission.md).
-  # battery_wh: a 250 Wh pack instead of the boat file's 100 Wh, so that the survey has
-  # the energy for its second stage (docs/boat.md, "Overrides").
   # The sounder is a Blue Robotics Ping2 (Ping1D binary protocol, 200-bin profiles):
   # fish come from its profiles through the habitat operator's detector.
   world:    {run: operators.sim.world_op, on: shore,
              with: {speedup: 60, echogram: true, sonar_device: ping2,
                     gps_period_s: 0.5, heading_period_s: 0.2, sonar_period_s: 0.5,
-                    truth_period_s: 1.0, world: {battery_wh: 250, physics_dt_s: 0.1}}}
+                    truth_period_s: 1.0, world: {physics_dt_s: 0.1}}}
 
   # Boat: drivers read the emulated devices through the same code as real serial ports.
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}

@@ -30,6 +30,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from operators.domain.boat import load_boat  # noqa: E402
 from operators.planner.coverage import plan_coverage  # noqa: E402
 from operators.planner.energy import EnergyModel, budget_wh  # noqa: E402
 from operators.planner.fine import plan_fine_survey  # noqa: E402
@@ -146,7 +147,7 @@ def bench_stage1(console: Console, repeats: int = 3) -> None:
     sites = sites[[water.contains_point(p) for p in sites]]
     hot = np.hypot(*(sites - sites[0]).T) < 200
     p_fish = np.where(hot | (rng.uniform(size=len(sites)) < 0.1), 0.8, 0.2)
-    model = EnergyModel()
+    model = EnergyModel(hotel_w=load_boat().power.hotel_load_w)  # the shipped boat's
     t2 = Table(title="Stage 2 on lake 'big' (k = 5, 8 strips)")
     for col in ("battery Wh", "budget Wh", "visited", "dropped", "energy Wh", "length m", "plan s"):
         t2.add_column(col, justify="right")

@@ -36,7 +36,7 @@ operators:
   # which) and one set of emulated devices per boat.
   world:  {run: operators.sim.world_op, on: shore, boat: b1,
            with: {speedup: 15, echogram: false, heading_period_s: 0.2, sonar_period_s: 0.5,
-                  boats: [b1, b2, b3], world: {battery_wh: 250},
+                  boats: [b1, b2, b3],
                   devices: {gps: 6601, heading: 6602, sonar: 6603, motor: 6604,
                             ph: 6610, do: 6611, ec: 6612, rtd: 6613, turbidity: 6614}}}
   # Fleet-wide shore store: every boat's messages (boat "*": oboat/*/...).

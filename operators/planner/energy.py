@@ -37,25 +37,31 @@ class EnergyModel(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Extra energy per degree of heading change at a turning point, Wh/deg
         (slowing, turning and accelerating again; a U-turn ~ 0.27 Wh, about
         25 m of cruising).
-    hotel_w : float
-        Electronics and sensors, W (the simulator's hotel load).
+    hotel_w : float or None
+        Electronics and sensors, W. None: the boat's (``power.hotel_load_w``
+        of the mission's boat description, docs/boat.md), which the planner
+        fills in (``Mission.energy_model``); a route's energy needs a figure.
     """
 
     speed_mps: float = 1.5
     wh_per_m: float = 0.009
     wh_per_turn_deg: float = 0.0015
-    hotel_w: float = 6.0
+    hotel_w: Optional[float] = None
 
     def __post_init__(self):
         if not self.speed_mps > 0:
             raise ValueError(f"speed_mps must be > 0, got {self.speed_mps}")
         for name in ("wh_per_m", "wh_per_turn_deg", "hotel_w"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
 
     @property
     def wh_per_m_total(self) -> float:
         """Energy per metre including the hotel load, Wh/m."""
+        if self.hotel_w is None:
+            raise ValueError("the energy model has no hotel load: give hotel_w, or take "
+                             "the boat's (Mission.energy_model)")
         return self.wh_per_m + self.hotel_w / (3600.0 * self.speed_mps)
 
 

@@ -45,6 +45,7 @@ from oboat.keys import FLEET, check_id
 from oboat.messages import (Battery, BoatShare, FleetPlan, MissionCommand, MissionStatus,
                             NavState, Roi, RoiSet, SitePredictions, Waypoint)
 from operators.domain.area import Area
+from operators.domain.boat import Boat
 
 from .fleet import BoatTask, assign_rois, assign_strips, share_lanes
 from .mission import HELD_MESSAGES, Mission, PlannerParams, PlannerState, stamp_published
@@ -120,10 +121,12 @@ class FleetMission:
     """
 
     def __init__(self, params: FleetParams, area: Area, seed: int = 0, rank: int = 0,
-                 n_instances: int = 1):
+                 n_instances: int = 1, description: Optional[Boat] = None):
         self.p = params
         self.seed = int(seed)
-        self.missions = {b: Mission(params.planner, b, area, seed, rank, n_instances)
+        # One boat description for the fleet (mission.boat): the boats are alike.
+        self.missions = {b: Mission(params.planner, b, area, seed, rank, n_instances,
+                                    description)
                          for b in params.boats}
         first = self.missions[params.boats[0]]
         # Every boat's mission has the same area: one frame, one water map.

@@ -29,7 +29,7 @@ from __future__ import annotations
 from oboat.messages import (Battery, FleetPlan, MissionCommand, MissionStatus, NavState, RoiSet,
                             Route, SitePredictions, StagePlan)
 from oboat.operator import Input, MissionContext, Output, ParamError, timer
-from operators.declared import area_of
+from operators.declared import area_of, boat_of
 
 from .fleet_mission import FleetMission, FleetParams, FleetState
 from .planner_op import MissionOperator
@@ -59,13 +59,15 @@ class FleetPlanner(MissionOperator):
     @classmethod
     def check(cls, params: FleetParams, mission: MissionContext) -> None:
         area = area_of(mission)
+        description = boat_of(mission)
         try:
-            FleetMission(params, area, mission.seed)
+            FleetMission(params, area, mission.seed, description=description)
         except ValueError as exc:
             raise ParamError("planner.area", str(exc)) from None
 
     def new_mission(self, rank: int, n_instances: int) -> FleetMission:
-        return FleetMission(self.params, self.area, self.seed, rank=rank, n_instances=n_instances)
+        return FleetMission(self.params, self.area, self.seed, rank=rank, n_instances=n_instances,
+                            description=boat_of(self.mission))
 
     @timer(period_s=LOST_CHECK_PERIOD_S)
     def tick(self) -> None:

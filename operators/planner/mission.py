@@ -35,6 +35,7 @@ from shapely.geometry import Polygon
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, Roi, RoiSet,
                             Route, SitePredictions, StagePlan, Waypoint)
 from operators.domain.area import Area
+from operators.domain.boat import Boat, load_boat
 from operators.geodesy import LocalFrame
 
 from .baseline import plan_lawnmower
@@ -69,7 +70,8 @@ class PlannerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_passes: int = 1  # passes a ROI may get from energy left over (docs/planner.md)
     energy: EnergyModel = EnergyModel()
     reserve_fraction: float = 0.2
-    assumed_energy_wh: float = 100.0  # until a Battery message arrives (the simulator's battery)
+    #: The energy until a Battery message arrives, Wh; None: the boat's full battery.
+    assumed_energy_wh: Optional[float] = None
     autostart_s: Optional[float] = 0.0  # start at this mission time; None = wait for "start"
     replan_drop_fraction: float = 0.1
     mode: str = "coarse_to_fine"  # or "lawnmower": the baseline (see the module docstring)
@@ -158,9 +160,12 @@ class Mission:
     """
 
     def __init__(self, params: PlannerParams, boat: str, area: Area, seed: int = 0,
-                 rank: int = 0, n_instances: int = 1):
+                 rank: int = 0, n_instances: int = 1, description: Optional[Boat] = None):
         self.p = params
         self.boat = boat
+        #: The boat's description (``mission.boat``; None: the shipped one, as
+        #: for the dataflow): its hotel load and battery, unless the params say.
+        self.description = description if description is not None else load_boat()
         self.seed = int(seed)
         if not 0 <= rank < n_instances:
             raise ValueError(f"rank {rank} not in 0..{n_instances - 1}")
@@ -215,7 +220,11 @@ class Mission:
         return self.to_local([(nav.lat_deg, nav.lon_deg)])[0]
 
     def _energy_wh(self) -> float:
-        return self.s.battery.energy_wh if self.s.battery is not None else self.p.assumed_energy_wh
+        if self.s.battery is not None:
+            return self.s.battery.energy_wh
+        if self.p.assumed_energy_wh is not None:
+            return self.p.assumed_energy_wh
+        return self.description.battery.capacity_wh
 
     def survey_budget_wh(self) -> float:
         """The battery's energy less the reserve (a fraction of its capacity), Wh."""
@@ -452,10 +461,11 @@ class Mission:
 
     # ------------------------------------------------------------ stage 2
     def energy_model(self) -> EnergyModel:
-        """The planning energy model of this boat's parameters."""
+        """The planning energy model of this boat's parameters (hotel load: the boat's, unless set)."""
         m = self.p.energy
+        hotel_w = m.hotel_w if m.hotel_w is not None else self.description.power.hotel_load_w
         return EnergyModel(speed_mps=self.p.speed_mps, wh_per_m=m.wh_per_m,
-                           wh_per_turn_deg=m.wh_per_turn_deg, hotel_w=m.hotel_w)
+                           wh_per_turn_deg=m.wh_per_turn_deg, hotel_w=hotel_w)
 
     def _rois_m(self) -> list[RegionOfInterest]:
         out = []

@@ -27,7 +27,7 @@ import msgspec
 from oboat.messages import (Battery, MissionCommand, MissionStatus, NavState, RoiSet, Route,
                             SitePredictions, StagePlan)
 from oboat.operator import Input, MissionContext, Operator, Output, ParamError, timer
-from operators.declared import area_of
+from operators.declared import area_of, boat_of
 
 from .mission import Mission, PlannerParams, PlannerState
 
@@ -147,14 +147,15 @@ class Planner(MissionOperator):
     def check(cls, params: PlannerParams, mission: MissionContext) -> None:
         # The water as the mission will load it, then the part of it to survey.
         area = area_of(mission)
+        description = boat_of(mission)
         try:
-            Mission(params, "b1", area, mission.seed)
+            Mission(params, "b1", area, mission.seed, description=description)
         except ValueError as exc:
             raise ParamError("area", str(exc)) from None
 
     def new_mission(self, rank: int, n_instances: int) -> Mission:
         return Mission(self.params, self.boat, self.area, self.seed, rank=rank,
-                       n_instances=n_instances)
+                       n_instances=n_instances, description=boat_of(self.mission))
 
 
 OPERATOR = Planner

@@ -15,7 +15,9 @@ From a mission store (``oboat import``'s or a mission's):
 5. ROIs (:func:`operators.planner.roi.extract_rois` on the samples' p_fish
    above ``--threshold``, default twice the prevalence) and a stage-2 plan
    (:func:`operators.planner.fine.plan_fine_survey`) from the area's dock,
-   or the survey's first fix, within the planner's default energy budget.
+   or the survey's first fix, within the energy budget of the boat
+   (``--boat``, a boat description as ``mission.boat``; default the shipped
+   one): its battery less the planner's reserve, at its hotel load.
 
 The area is ``--area`` (a GeoJSON Polygon, as the planner reads them) or,
 without it, the convex hull of the samples grown by twice the planner's
@@ -38,7 +40,6 @@ import numpy as np
 
 #: The planner's defaults the plan uses (operators/planner/mission.py).
 MARGIN_M = 5.0
-BUDGET_WH = 100.0
 RESERVE_FRACTION = 0.2
 
 
@@ -126,7 +127,7 @@ def _fig_map(grid, ds, rois, plan_ll, path: Path) -> None:
 
 def analyze(store_path: str, out_dir: str, *, area: str = "", features=(), quadratic=(),
             threshold=None, label_tolerance_s: float = 5.0, keep_implausible: bool = False,
-            cell_m: float = 0.0, seed: int = 0, say=print) -> dict:
+            cell_m: float = 0.0, seed: int = 0, boat: str = "", say=print) -> dict:
     """Run the analysis (module doc); returns the summary also written to summary.json.
 
     Raises ValueError with a sentence a user can act on when the store cannot
@@ -136,6 +137,7 @@ def analyze(store_path: str, out_dir: str, *, area: str = "", features=(), quadr
     from operators.habitat.validate import (block_size_m, classification_metrics,
                                             cv_predictions, reliability, spatial_blocks)
     from operators.habitat.features import features_matrix
+    from operators.domain.boat import load_boat
     from operators.planner.energy import EnergyModel, budget_wh
     from operators.planner.fine import plan_fine_survey
     from operators.planner.roi import extract_rois
@@ -219,8 +221,11 @@ def analyze(store_path: str, out_dir: str, *, area: str = "", features=(), quadr
     say(f"ROIs: {len(rois)} from sites with p_fish > {thr:.3f}"
         + (" (twice the prevalence)" if threshold is None else ""))
     start = dock if dock is not None else np.array([ds.track_e_m[0], ds.track_n_m[0]])
-    energy = EnergyModel()
-    budget = budget_wh(BUDGET_WH, RESERVE_FRACTION)
+    description = load_boat(boat or None)
+    energy = EnergyModel(hotel_w=description.power.hotel_load_w)
+    budget = budget_wh(description.battery.capacity_wh, RESERVE_FRACTION)
+    say(f"boat: {description.name} ({boat or 'the shipped description'}), "
+        f"{description.battery.capacity_wh:g} Wh less the {RESERVE_FRACTION:.0%} reserve")
     plan = plan_fine_survey(start, start, rois, water, energy, budget, seed=seed) if rois else None
     roi_feats, roi_rings = [], []
     for r in rois:
@@ -344,8 +349,9 @@ def analyze_main(args) -> int:
         analyze(args.store, args.out, area=args.area, features=split(args.features),
                 quadratic=split(args.quadratic), threshold=args.threshold,
                 label_tolerance_s=args.label_tolerance_s,
-                keep_implausible=args.keep_implausible, cell_m=args.cell_m, seed=args.seed)
-    except (FileNotFoundError, ValueError) as exc:
+                keep_implausible=args.keep_implausible, cell_m=args.cell_m, seed=args.seed,
+                boat=args.boat)
+    except (FileNotFoundError, ValueError) as exc:  # BoatError is a ValueError
         print(f"error: {exc}", file=sys.stderr)
         return 1
     return 0

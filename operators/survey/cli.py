@@ -133,6 +133,9 @@ def add_analyze_command(sub) -> None:
     p.add_argument("--cell-m", type=float, default=0.0,
                    help="map cell size, m (default: about 100 cells across the area)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--boat", default="", help="the boat to plan stage 2 for, a boat description "
+                                              "as a dataflow's mission.boat (default: the "
+                                              "shipped boats/oboat-round.yaml)")
     p.set_defaults(fn=cmd_analyze)
 
 

@@ -35,7 +35,7 @@ def test_the_shipped_boat_is_todays_round_hull():
     boat = default_boat()
     assert boat.name == "oboat-round" and load_boat(SHIPPED_BOAT) == boat
     assert boat.hull.mass_kg == 15.0 and boat.hull.inertia_kgm2 == 1.2
-    assert boat.battery.capacity_wh == 100.0
+    assert boat.battery.capacity_wh == 250.0
     # Three thrusters 0.35 m from the centre, pushing at 30 + 120 i deg, each 90 deg
     # ahead of its rim position: the thrust matrix of the former built-in layout, bit for bit.
     rim = []

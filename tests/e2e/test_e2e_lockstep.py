@@ -26,7 +26,7 @@ def _lockstep_mission(tmp: Path, name: str) -> Path:
     raw["mission"]["clock"] = "lockstep"
     # The default dataflow's rates (2 Hz GPS, 0.1 s physics): what the CI budget allows.
     raw["operators"]["world"]["with"].update(gps_period_s=0.5, truth_period_s=1.0)
-    raw["operators"]["world"]["with"]["world"]["physics_dt_s"] = 0.1
+    raw["operators"]["world"]["with"].setdefault("world", {})["physics_dt_s"] = 0.1
     m.path.write_text(yaml.safe_dump(raw, sort_keys=False))
     return m.path
 

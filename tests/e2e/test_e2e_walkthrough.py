@@ -51,9 +51,9 @@ def _on_free_ports(text: str) -> str:
     for dev, port in DEFAULT_PORTS.items():
         text = text.replace(f"socket://127.0.0.1:{port}", f"socket://127.0.0.1:{ports[dev]}")
     devices = ", ".join(f"{d}: {ports[d]}" for d in _DEVICES)
-    old = "world: {battery_wh: 250, physics_dt_s: 0.1}}}"
+    old = "world: {physics_dt_s: 0.1}}}"
     assert old in text
-    text = text.replace(old, f"world: {{battery_wh: 250, physics_dt_s: 0.1}}, devices: {{{devices}}}}}}}")
+    text = text.replace(old, f"world: {{physics_dt_s: 0.1}}, devices: {{{devices}}}}}}}")
     old = "water:    {run: operators.sensors.water,     on: boat-1}"
     assert old in text
     urls = ", ".join(f"{d}_url: 'socket://127.0.0.1:{ports[d]}'" for d in ("ph", "do", "ec", "rtd", "turbidity"))

@@ -14,7 +14,7 @@ from operators.planner.water import WaterMap
 from .lakes import convex_lake, island_lake, on_demo, star_lake
 
 
-MODEL = EnergyModel(wh_per_m=0.03)
+MODEL = EnergyModel(wh_per_m=0.03, hotel_w=6.0)
 SPACING_M = 10.0
 
 

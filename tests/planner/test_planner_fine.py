@@ -14,7 +14,7 @@ from operators.planner.water import WaterMap
 
 from .lakes import island_lake
 
-MODEL = EnergyModel()
+MODEL = EnergyModel(hotel_w=6.0)
 
 
 def test_energy_model_terms():

@@ -11,7 +11,7 @@ from operators.planner.water import WaterMap
 
 from .lakes import island_lake, star_lake
 
-MODEL = EnergyModel()
+MODEL = EnergyModel(hotel_w=6.0)
 
 
 @pytest.mark.parametrize("seed", range(4))

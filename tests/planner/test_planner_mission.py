@@ -299,3 +299,39 @@ def test_stage1_is_fitted_to_its_share_of_the_battery():
     m = Mission(params, "b1", make_lake("demo", 7), seed=7)
     m.on_battery(Battery(boat="b1", t=0.0, voltage_v=25.0, energy_wh=250.0, capacity_wh=250.0))
     assert dict(m.start(0.0))["stage1"].reason == ""
+
+
+def test_the_hotel_load_and_the_battery_before_a_reading_are_the_boats():
+    from msgspec.structs import replace
+
+    from operators.domain.boat import load_boat
+    from operators.planner.energy import EnergyModel
+    demo = make_lake("demo", 0)
+    shipped = load_boat()
+    big = replace(shipped, power=replace(shipped.power, hotel_load_w=14.0),
+                  battery=replace(shipped.battery, capacity_wh=900.0))
+    m = Mission(PlannerParams(), "b1", demo, seed=0, description=big)
+    assert m.energy_model().hotel_w == 14.0
+    assert m.survey_budget_wh() == pytest.approx(900.0 * 0.8)
+    # Without a description, the shipped boat's, as mission.boat's default.
+    d = Mission(PlannerParams(), "b1", demo, seed=0)
+    assert d.energy_model().hotel_w == shipped.power.hotel_load_w
+    assert d.survey_budget_wh() == pytest.approx(shipped.battery.capacity_wh * 0.8)
+    # Set in the params, they win over the boat's.
+    p = PlannerParams(energy=EnergyModel(hotel_w=3.0), assumed_energy_wh=50.0)
+    o = Mission(p, "b1", demo, seed=0, description=big)
+    assert o.energy_model().hotel_w == 3.0 and o.survey_budget_wh() == pytest.approx(40.0)
+    # A reading replaces the assumption.
+    m.on_battery(Battery(boat="b1", t=0.0, voltage_v=15.0, energy_wh=500.0, capacity_wh=900.0))
+    assert m.survey_budget_wh() == pytest.approx(500.0 - 0.2 * 900.0)
+
+
+def test_the_planner_operator_plans_for_the_missions_boat(tmp_path):
+    from operators.domain.boat import resolve_boat_path
+    shipped = resolve_boat_path(None).read_text()
+    boat_file = tmp_path / "light.yaml"
+    boat_file.write_text(shipped.replace("capacity_wh: 250.0", "capacity_wh: 40.0"))
+    mission = MissionContext(name="t", seed=0, area="demo", boat=str(boat_file))
+    h = Harness(Planner, params=PARAMS, mission=mission)
+    assert h.op.logic.description.battery.capacity_wh == 40.0
+    assert h.op.logic.survey_budget_wh() == pytest.approx(32.0)

@@ -87,9 +87,10 @@ def test_energy_drains_with_thrust_and_battery_voltage_follows():
     idle.step(60.0)
     busy.step(60.0, {"b1": [10.0, -10.0, 0.0]})
     e_idle, e_busy = idle.battery("b1")[1], busy.battery("b1")[1]
-    assert e_busy < e_idle < 100.0
+    full_wh = idle.description.battery.capacity_wh
+    assert e_busy < e_idle < full_wh
     hotel_w = idle.description.power.hotel_load_w
-    assert math.isclose(100.0 - e_idle, hotel_w * 60 / 3600, rel_tol=1e-6)
+    assert math.isclose(full_wh - e_idle, hotel_w * 60 / 3600, rel_tol=1e-6)
     assert busy.battery("b1")[0] < idle.battery("b1")[0]
 
 

@@ -11,6 +11,7 @@ from oboat import messages as m
 from oboat.harness import Harness
 from oboat.operator import MissionContext, ParamError
 from operators.domain.area import make_lake
+from operators.domain.boat import load_boat
 from operators.sensors.ezo import EzoFramer
 from operators.sensors.modbus import TurbidityProbe
 from operators.sensors.nmea import Dbt, Gga, Hdt, NmeaDecoder, Rmc, Rot
@@ -147,7 +148,8 @@ def test_zenoh_thruster_commands_truth_and_bad_input():
         h.op.run_for(20.0)
         truth = h.published["truth"]
         assert len(truth) == 41 and all(isinstance(t, m.TruePose) for t in truth)
-        assert truth[-1].speed_mps > 1.4 and truth[-1].energy_wh < 100.0
+        full_wh = load_boat().battery.capacity_wh
+        assert truth[-1].speed_mps > 1.4 and truth[-1].energy_wh < full_wh
         assert [round(t.t, 6) for t in truth[:3]] == [0.0, 0.5, 1.0]
         clock = h.published["clock"]
         assert clock[0].t == 0.0 and math.isclose(clock[-1].t, 20.0)

@@ -147,3 +147,25 @@ def test_features_quadratic_terms_and_clear_errors(walked, tmp_path, capsys):
     assert "not in the store" in capsys.readouterr().err
     assert cli.main(["analyze", str(tmp_path / "none.db"), "--out", str(out)]) == 1
     assert "no mission store" in capsys.readouterr().err
+
+
+def test_the_stage2_plan_is_for_the_given_boat(walked, tmp_path, capsys):
+    from operators.domain.boat import load_boat, resolve_boat_path
+
+    tmp, _, _ = walked
+    plan_of = lambda out: [f for f in json.loads((out / "track.geojson").read_text())["features"]  # noqa: E731
+                           if f["properties"]["kind"] == "stage2_plan"][0]["properties"]
+    # The documented run planned for the shipped boat: its battery less the 20 % reserve.
+    assert plan_of(tmp / "out")["budget_wh"] == pytest.approx(0.8 * load_boat().battery.capacity_wh)
+    small = tmp_path / "small.yaml"
+    small.write_text(resolve_boat_path(None).read_text().replace("capacity_wh: 250.0",
+                                                                 "capacity_wh: 30.0"))
+    out = tmp_path / "o"
+    capsys.readouterr()
+    assert cli.main(["analyze", str(tmp / "survey.db"), "--out", str(out),
+                     "--label-tolerance-s", "1", "--boat", str(small)]) == 0
+    assert "30 Wh less the 20% reserve" in capsys.readouterr().out
+    assert plan_of(out)["budget_wh"] == pytest.approx(24.0)
+    assert cli.main(["analyze", str(tmp / "survey.db"), "--out", str(out),
+                     "--boat", str(tmp_path / "nope.yaml")]) == 1
+    assert "nope.yaml" in capsys.readouterr().err

@@ -33,7 +33,9 @@ power:
   reverse_factor: 1.3
   hotel_load_w: 6.0
 
+# A 4S lithium pack of about 17 Ah (14.8 V nominal): the energy for the demo survey's
+# two stages with the planner's 20 % reserve (docs/boat.md).
 battery:
-  capacity_wh: 100.0
+  capacity_wh: 250.0
   cells: 4                     # 4S lithium
   resistance_ohm: 0.05

@@ -6,8 +6,10 @@ concerns live in parts it is composed of, one module each:
 :mod:`~oboat.node_inputs` (subscribers, queryables, the inbox),
 :mod:`~oboat.node_outputs` (publishers, blocked puts, clock holds),
 :mod:`~oboat.node_snapshots`, :mod:`~oboat.node_election` (who is active),
-:mod:`~oboat.node_timers` and :mod:`~oboat.node_stats`. This module holds
-the node's life: start, activation and hand-over of the operator, stop.
+:mod:`~oboat.node_timers`, :mod:`~oboat.node_stats` and
+:mod:`~oboat.node_activation` (an operator instance made, restored, started,
+handed over). This module holds the node's life: its parts made and
+declared, the services it gives the operator (time, sleep, threads), stop.
 """
 
 from __future__ import annotations
@@ -16,11 +18,11 @@ import logging
 import threading
 from typing import Any, Callable, Optional
 
-import msgspec
 import zenoh
 
-from . import codec, keys
+from . import keys
 from .clock import UtcClock
+from .node_activation import HANDOVER_WAIT_S, NodeActivation, undeclare_all
 from .node_election import ELECTION_GRACE_S, NodeElection
 from .node_inputs import NodeInputs
 from .node_outputs import HOLD_AFTER_S, PUT_BLOCKED_S, NodeOutputs
@@ -33,11 +35,9 @@ __all__ = ["ELECTION_GRACE_S", "HANDOVER_WAIT_S", "HOLD_AFTER_S", "PUT_BLOCKED_S
 
 log = logging.getLogger("oboat.runtime")
 
-#: How long a new active instance waits for the old one's final snapshot.
-HANDOVER_WAIT_S = 2.0
 
-
-class Node(NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers, NodeStats, Binding):
+class Node(NodeActivation, NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers,
+           NodeStats, Binding):
     """Run ``cls`` on ``session``.
 
     Parameters
@@ -83,7 +83,7 @@ class Node(NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers, Nod
         self._stop = threading.Event()
         self._lock = threading.RLock()  # guards role changes; op.lock guards callbacks
         self._op: Optional[Operator] = None
-        self._instance: Optional[_Instance] = None
+        self._instance = None  # the activation's Binding (node_activation._Instance)
         self._declared: list[Any] = []
         self._threads: list[threading.Thread] = []
         self._init_stats()
@@ -113,82 +113,6 @@ class Node(NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers, Nod
         self._first_election()
         return self
 
-    # ------------------------------------------------------------ activation
-    def _activate(self, snapshot_after: Optional[float]) -> None:
-        self.start_was_takeover = self.role == "standby"
-        if snapshot_after is not None and self.cls.State is not None:
-            with self._snapshot_cv:
-                self._snapshot_cv.wait_for(
-                    lambda: self._snapshot_arrival >= snapshot_after, HANDOVER_WAIT_S)
-        instance = _Instance(self)
-        try:
-            op = self.cls(name=self.name, boat=self.boat, host=self.host, params=self.params,
-                          seed=self.seed, binding=instance, placement=self.placement,
-                          mission=self.mission)
-        except Exception as exc:  # a constructor that fails is a start that fails
-            self._failed(exc)
-            return
-        with op.lock:
-            snap = self._latest_snapshot
-            if snap is not None and self.cls.State is not None:
-                try:
-                    op.restore(codec.decode(snap.state, self.cls.State))
-                    log.info("%s@%s: restored snapshot %d from %s", self.name, self.host,
-                             snap.seq, snap.host)
-                except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-                    log.error("%s: snapshot from %s unusable: %s", self.name, snap.host, exc)
-            self._op = op
-            self._instance = instance
-            # Subscribed before the role says active: whoever waits for the role
-            # may publish at once.
-            self._live = [self.session.declare_subscriber(key, cb) for key, cb in self._live_inputs]
-            self.role = "active"
-            self.activations += 1
-            log.info("%s@%s: active", self.name, self.host)
-            try:
-                op.start()
-            except Exception as exc:
-                # A half-started operator gets no input, timer, query or stop().
-                self._op = None
-                self._instance = None
-                instance.stop_event.set()
-                self._failed(exc)
-            else:
-                with self._held_lock:
-                    held, self._held = self._held, {}
-                for (iname, key), msg in sorted(held.items(), key=lambda kv: getattr(kv[1], "t", 0.0)):
-                    self._deliver(op, iname, key, msg)
-        if self.start_error is not None:
-            self._undeclare_live()  # not under op.lock: a callback in flight may wait for it
-            return
-        self._timer_wake.set()
-
-    def _failed(self, exc: BaseException) -> None:
-        """The operator could not start: the node stays failed and the worker exits."""
-        self.errors["start"] += 1
-        self.role = "failed"
-        self.start_error = exc
-
-    def _undeclare_live(self) -> None:
-        live, self._live = self._live, []
-        _undeclare(live)
-
-    def _deactivate(self) -> None:
-        op = self._op
-        self._undeclare_live()  # not under op.lock: a callback in flight may wait for it
-        with op.lock:
-            if self.cls.State is not None:
-                self.save_state(op.snapshot())
-            self._op = None
-            self._instance.stop_event.set()
-            try:
-                op.stop()
-            except Exception:
-                log.exception("%s: error in stop", self.name)
-        self.role = "standby"
-        log.info("%s@%s: standby (handed over)", self.name, self.host)
-
-    # -------------------------------------------------------------- Binding
     # -------------------------------------------------------------- Binding
     def now(self) -> float:
         return self.clock.now()
@@ -225,7 +149,6 @@ class Node(NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers, Nod
         return self._op
 
     # ------------------------------------------------------------------ stop
-    # ------------------------------------------------------------------ stop
     def close(self) -> None:
         """Stop the operator (``stop()`` callback) and undeclare everything."""
         if self._stop.is_set():
@@ -246,51 +169,5 @@ class Node(NodeInputs, NodeOutputs, NodeSnapshots, NodeElection, NodeTimers, Nod
         self._undeclare_live()
         for th in self._threads:
             th.join(timeout=0.5)
-        _undeclare(reversed(self._declared))
-        _undeclare([self._token])
-
-
-
-def _undeclare(entities) -> None:
-    """Undeclare each Zenoh entity; one already gone with the session is no error."""
-    for entity in entities:
-        try:
-            entity.undeclare()
-        except Exception:  # already gone with the session
-            pass
-
-
-class _Instance(Binding):
-    """One activation of an operator: the node's services plus its own stop flag,
-    so a stepped-down instance's background threads end while a new one runs."""
-
-    def __init__(self, node: Node):
-        self.node = node
-        self.stop_event = threading.Event()
-
-    def now(self) -> float:
-        return self.node.clock.now()
-
-    def sleep(self, dt_s: float) -> bool:
-        return self.node.sleep(dt_s, self.stop_event)
-
-    def publish(self, output: str, msg: Any) -> None:
-        if self.stop_event.is_set():
-            return  # a stepped-down instance must not publish beside the new active one
-        self.node.publish(output, msg)
-
-    def save_state(self, state: Any) -> None:
-        self.node.save_state(state)
-
-    def background(self, fn: Callable[[], None], name: str) -> None:
-        self.node.background(fn, name)
-
-    def query(self, key: str, params: dict, timeout_s: float) -> list:
-        return self.node.query(key, params, timeout_s)
-
-    def job(self, kind: str):
-        return self.node.job(kind)
-
-    @property
-    def stopping(self) -> bool:
-        return self.stop_event.is_set() or self.node._stop.is_set()
+        undeclare_all(reversed(self._declared))
+        undeclare_all([self._token])

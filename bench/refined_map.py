@@ -7,15 +7,18 @@ habitat inputs to the habitat logic once per refined-fit correction
 (``operators.habitat.replay``: the samples are the mission's own, the
 route does not depend on the refined model), and judges the stage-1 model
 and each refined model against the truth with ``operators.sim.evaluate``:
-RMSE of p_fish over the lake grid and inside the true hotspots (p > 0.5).
+RMSE of p_fish over the lake grid, inside the true hotspots (p > 0.5) and
+inside the ROIs the planner chose (the lake cells within the circles of the
+RoiSet the habitat logic held at the refined fit: what stage 2 surveyed).
 
 Printed: per seed and method, the ROIs visited, the samples, and the
 stage-1 and refined RMSEs (``--calibration prior``: both models refitted
 with the prior correction instead of the mission's calibration; the live
 models' figures stay those of the run); then per method the means over the
 seeds whose stage 2 visited ROIs (only there is the sampling preferential),
-and whether the target is met: refined no worse than stage 1 over the lake
-and better in the hotspots (on the means, and per seed).
+and whether the issue's target is met: refined no worse than stage 1 over
+the lake and better inside the ROIs (on the means, and per seed). The
+hotspot figures are printed beside them, not judged.
 
     python3 bench/refined_map.py [--seeds 7,3,4,5,6] [--dir /tmp/oboat-refined-map]
         [--calibration prior]   # both models refitted prior-calibrated
@@ -42,7 +45,7 @@ from operators.domain.boat import load_boat  # noqa: E402
 from operators.habitat.mission import HabitatParams  # noqa: E402
 from operators.habitat.replay import replay_store  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
-from operators.sim.evaluate import lake_rmse, model_rmse  # noqa: E402
+from operators.sim.evaluate import grid_rmse, lake_p, model_rmse  # noqa: E402
 from operators.sim.world import World, WorldParams  # noqa: E402
 from operators.sim.world_op import DEFAULT_PORTS  # noqa: E402
 
@@ -117,16 +120,24 @@ def judge(seed: int, flow: dict, db: Path, calibration: str) -> dict:
     finally:
         store.close()
     ds = mission.dataset()
-    rows = {"_": dict(rois=len(mission.rois.rois) if mission.rois is not None else 0,
+    # The ROIs the habitat logic held at the refined fit: the planner's, stage 2's circles.
+    rois = mission.rois.rois if mission.rois is not None else []
+    rows = {"_": dict(rois=len(rois),
                       n1=int((ds["stage"] == 1).sum()), n2=int((ds["stage"] == 2).sum()),
-                      live1=model_rmse(world, live[1]) if 1 in live else (np.nan,) * 2,
-                      live2=model_rmse(world, live[2]) if 2 in live else (np.nan,) * 2)}
-    s1 = model_rmse(world, mission.model1)
+                      live1=model_rmse(world, live[1], rois) if 1 in live else (np.nan,) * 3,
+                      live2=model_rmse(world, live[2], rois) if 2 in live else (np.nan,) * 3)}
+    s1 = model_rmse(world, mission.model1, rois)
     names = list(mission.model1.feature_names)
     for method in METHODS:
         fin = mission.fit_refined(method)
-        rows[method] = dict(s1=s1, fin=lake_rmse(world, fin, names))
+        rows[method] = dict(s1=s1, fin=grid_rmse(world, lake_p(world, fin, names), rois))
     return rows
+
+
+def met(s1, fin) -> bool:
+    """The issue's target: the refined map no worse than stage 1's over the lake and
+    better inside the ROIs (``(lake, hotspots, ROIs)`` RMSEs)."""
+    return bool(fin[0] <= s1[0] and fin[2] < s1[2])
 
 
 def main() -> None:
@@ -145,33 +156,36 @@ def main() -> None:
         r = results[seed]["_"]
         print(f"seed {seed}: mission {'reused' if wall != wall else f'{wall:.0f} s wall'}, "
               f"{r['rois']} ROIs, {r['n1']} stage-1 and {r['n2']} stage-2 samples; the live "
-              f"models' RMSE lake | hotspots: v1 {r['live1'][0]:.3f} | {r['live1'][1]:.3f}, "
-              f"v2 {r['live2'][0]:.3f} | {r['live2'][1]:.3f}", flush=True)
-    print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5), calibration "
-          f"{args.calibration or 'of the mission'}")
-    print(f"{'seed':>4} {'method':<15} {'stage 1 lake':>12} {'hot':>6} {'refined lake':>13} "
-          f"{'hot':>6} {'met':>4}")
+              f"models' RMSE lake | hotspots | ROIs: v1 {fmt3(r['live1'])}, "
+              f"v2 {fmt3(r['live2'])}", flush=True)
+    print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5 | ROIs the "
+          f"planner chose), calibration {args.calibration or 'of the mission'}; target: "
+          f"refined lake <= stage 1 lake and refined ROIs < stage 1 ROIs")
+    print(f"{'seed':>4} {'method':<15} {'stage 1 lake':>12} {'hot':>6} {'ROIs':>6} "
+          f"{'refined lake':>13} {'hot':>6} {'ROIs':>6} {'met':>4}")
     for seed in seeds:
         for method in METHODS:
             r = results[seed][method]
-            met = r["fin"][0] <= r["s1"][0] and r["fin"][1] < r["s1"][1]
             print(f"{seed:4d} {method:<15} {r['s1'][0]:12.3f} {r['s1'][1]:6.3f} "
-                  f"{r['fin'][0]:13.3f} {r['fin'][1]:6.3f} {'yes' if met else 'no':>4}")
+                  f"{r['s1'][2]:6.3f} {r['fin'][0]:13.3f} {r['fin'][1]:6.3f} "
+                  f"{r['fin'][2]:6.3f} {'yes' if met(r['s1'], r['fin']) else 'no':>4}")
     with_rois = [s for s in seeds if results[s]["_"]["rois"] > 0]
     print(f"\nmeans over the {len(with_rois)} seeds with ROIs visited {with_rois}:")
-    print(f"{'method':<15} {'stage 1 lake':>12} {'hot':>6} {'refined lake':>13} {'hot':>6} "
-          f"{'lake ratio':>10} {'hot ratio':>9} {'seeds met':>9}  target")
+    print(f"{'method':<15} {'stage 1 lake':>12} {'hot':>6} {'ROIs':>6} {'refined lake':>13} "
+          f"{'hot':>6} {'ROIs':>6} {'lake ratio':>10} {'hot ratio':>9} {'ROI ratio':>9} "
+          f"{'seeds met':>9}  target")
     for method in METHODS:
         s1 = np.mean([results[s][method]["s1"] for s in with_rois], axis=0)
         fin = np.mean([results[s][method]["fin"] for s in with_rois], axis=0)
-        n_met = sum(results[s][method]["fin"][0] <= results[s][method]["s1"][0]
-                    and results[s][method]["fin"][1] < results[s][method]["s1"][1]
-                    for s in with_rois)
-        met = fin[0] <= s1[0] and fin[1] < s1[1]
-        print(f"{method:<15} {s1[0]:12.3f} {s1[1]:6.3f} {fin[0]:13.3f} {fin[1]:6.3f} "
-              f"{fin[0] / s1[0]:10.2f} {fin[1] / s1[1]:9.2f} {n_met:5d}/{len(with_rois)}  "
-              + ("met" if met else "NOT met"))
+        n_met = sum(met(results[s][method]["s1"], results[s][method]["fin"]) for s in with_rois)
+        print(f"{method:<15} {s1[0]:12.3f} {s1[1]:6.3f} {s1[2]:6.3f} {fin[0]:13.3f} "
+              f"{fin[1]:6.3f} {fin[2]:6.3f} {fin[0] / s1[0]:10.2f} {fin[1] / s1[1]:9.2f} "
+              f"{fin[2] / s1[2]:9.2f} {n_met:5d}/{len(with_rois)}  "
+              + ("met" if met(s1, fin) else "NOT met"))
 
+
+def fmt3(v) -> str:
+    return " | ".join(f"{x:.3f}" for x in v)
 
 if __name__ == "__main__":
     main()

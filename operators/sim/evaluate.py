@@ -8,14 +8,15 @@ tolerance of a FishEvent), the habitat map's error against the truth at the
 mission's own samples, over the whole lake grid and inside the true hotspots
 (p > 0.5), and the regions of interest found, visited and dropped. Used by
 ``bench/mission.py`` and ``oboat sweep``. :func:`model_rmse` judges any one
-habitat model message the same way (the stage-1 model beside the refined
-one: ``bench/refined_map.py``).
+habitat model message the same way, and inside given ROI circles as well
+(:func:`grid_rmse`: the lake cells within the circles the planner chose);
+``bench/refined_map.py`` compares the stage-1 model with the refined one so.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 import msgspec
 import numpy as np
@@ -123,21 +124,98 @@ def truth_p(world: World, east_m, north_m) -> np.ndarray:
     return world.truth.probability(world.fields.sample(east_m, north_m, 0.0))
 
 
-def lake_rmse(world: World, model: HabitatClassifier, feature_names) -> tuple[float, float]:
-    """RMSE of the model over the truth's lake grid and over its hotspot cells
-    (truth p > HOTSPOT_P), fed the noise-free t = 0 water there; NaN for a model
-    with a feature the simulator does not make (a variable of WaterSample.extra)."""
+def lake_p(world: World, model: HabitatClassifier, feature_names) -> Optional[np.ndarray]:
+    """The model's p_fish on the truth's lake cells (``truth_grid`` where ``water``, in
+    that order), fed the noise-free t = 0 water there; None for a model with a feature
+    the simulator does not make (a variable of WaterSample.extra)."""
     g = world.truth_grid
     w = g["water"]
     vals = world.fields.sample(g["east_m"][w], g["north_m"][w], 0.0)
     if any(n.removesuffix(SQUARED) not in vals for n in feature_names):
-        return float("nan"), float("nan")
-    err = model.p_fish(features_matrix(vals, list(feature_names))) - g["p"][w]
+        return None
+    return model.p_fish(features_matrix(vals, list(feature_names)))
+
+
+def in_circles(east_m, north_m, centres_en, radii_m) -> np.ndarray:
+    """Which points lie in (or on the edge of) any of the circles.
+
+    Parameters
+    ----------
+    east_m, north_m : arrays (n,), the points, m.
+    centres_en : array (k, 2), the circles' centres (east, north), m.
+    radii_m : array (k,), their radii, m.
+
+    Returns
+    -------
+    inside : bool array (n,); all False when there is no circle.
+    """
+    e = np.asarray(east_m, float)
+    n = np.asarray(north_m, float)
+    c = np.asarray(centres_en, float).reshape(-1, 2)
+    r = np.asarray(radii_m, float).reshape(-1)
+    if c.shape[0] != r.size:
+        raise ValueError(f"{c.shape[0]} centres but {r.size} radii")
+    inside = np.zeros(e.shape, bool)
+    for (ce, cn), rad in zip(c, r):
+        inside |= np.hypot(e - ce, n - cn) <= rad
+    return inside
+
+
+def roi_circles(world: World, rois) -> tuple[np.ndarray, np.ndarray]:
+    """The ROIs (``Roi`` messages, degrees) as circles in the world's frame:
+    centres (k, 2) east/north, m, and radii (k,), m."""
+    rois = list(rois)
+    lat = np.array([r.lat_deg for r in rois], float)
+    lon = np.array([r.lon_deg for r in rois], float)
+    e, n = world.frame.to_local(lat, lon) if rois else (np.zeros(0), np.zeros(0))
+    return (np.column_stack([np.asarray(e, float), np.asarray(n, float)]),
+            np.array([r.radius_m for r in rois], float))
+
+
+def grid_rmse(world: World, p_fish, rois=()) -> tuple[float, float, float]:
+    """RMSE of a map against the truth over the lake cells, in the true hotspots
+    (truth p > HOTSPOT_P) and inside the ROIs (the lake cells within any of the
+    ``rois`` circles: ``Roi`` messages, those the planner chose).
+
+    ``p_fish`` is the map on the lake cells, in :func:`lake_p`'s order. A region
+    without cells (no hotspot, no ROI, ROIs off the lake) gives NaN.
+    """
+    g = world.truth_grid
+    w = g["water"]
+    p = np.asarray(p_fish, float)
+    if p.shape != (int(w.sum()),):
+        raise ValueError(f"p_fish has shape {p.shape}, the lake has {int(w.sum())} cells")
+    err = p - g["p"][w]
     hot = g["p"][w] > HOTSPOT_P
-    return (float(np.sqrt(np.mean(err ** 2))),
-            float(np.sqrt(np.mean(err[hot] ** 2))) if hot.any() else float("nan"))
+    centres, radii = roi_circles(world, rois)
+    roi = in_circles(g["east_m"][w], g["north_m"][w], centres, radii)
+
+    def rmse(sel) -> float:
+        return float(np.sqrt(np.mean(err[sel] ** 2))) if sel.any() else float("nan")
+
+    return rmse(np.ones(err.shape, bool)), rmse(hot), rmse(roi)
 
 
-def model_rmse(world: World, model_msg) -> tuple[float, float]:
-    """:func:`lake_rmse` of a ``HabitatModel`` message (over the lake, in the hotspots)."""
-    return lake_rmse(world, HabitatClassifier.from_message(model_msg), model_msg.feature_names)
+def lake_rmse(world: World, model: HabitatClassifier, feature_names) -> tuple[float, float]:
+    """RMSE of the model over the truth's lake grid and over its hotspot cells
+    (truth p > HOTSPOT_P), fed the noise-free t = 0 water there; NaN for a model
+    with a feature the simulator does not make (a variable of WaterSample.extra)."""
+    p = lake_p(world, model, feature_names)
+    if p is None:
+        return float("nan"), float("nan")
+    return grid_rmse(world, p)[:2]
+
+
+def roi_rmse(world: World, model: HabitatClassifier, feature_names, rois) -> float:
+    """RMSE of the model against the truth on the lake cells inside the ``rois``
+    circles (``Roi`` messages); NaN without such cells or for a model with a feature
+    the simulator does not make."""
+    p = lake_p(world, model, feature_names)
+    return float("nan") if p is None else grid_rmse(world, p, rois)[2]
+
+
+def model_rmse(world: World, model_msg, rois=()) -> tuple[float, float, float]:
+    """:func:`grid_rmse` of a ``HabitatModel`` message: over the lake, in the
+    hotspots, inside the ``rois`` (NaN without ROIs)."""
+    p = lake_p(world, HabitatClassifier.from_message(model_msg), model_msg.feature_names)
+    return (float("nan"),) * 3 if p is None else grid_rmse(world, p, rois)

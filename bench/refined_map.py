@@ -49,7 +49,8 @@ from operators.sim.evaluate import grid_rmse, lake_p, model_rmse  # noqa: E402
 from operators.sim.world import World, WorldParams  # noqa: E402
 from operators.sim.world_op import DEFAULT_PORTS  # noqa: E402
 
-METHODS = ("none", "density", "sqrt_density", "capped_density", "decluster")
+METHODS = ("none", "density", "sqrt_density", "capped_density", "decluster",
+           "stage2_capped_density")
 
 
 def make_flow(seed: int, out: Path) -> tuple[dict, Path]:
@@ -161,24 +162,24 @@ def main() -> None:
     print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5 | ROIs the "
           f"planner chose), calibration {args.calibration or 'of the mission'}; target: "
           f"refined lake <= stage 1 lake and refined ROIs < stage 1 ROIs")
-    print(f"{'seed':>4} {'method':<15} {'stage 1 lake':>12} {'hot':>6} {'ROIs':>6} "
+    print(f"{'seed':>4} {'method':<21} {'stage 1 lake':>12} {'hot':>6} {'ROIs':>6} "
           f"{'refined lake':>13} {'hot':>6} {'ROIs':>6} {'met':>4}")
     for seed in seeds:
         for method in METHODS:
             r = results[seed][method]
-            print(f"{seed:4d} {method:<15} {r['s1'][0]:12.3f} {r['s1'][1]:6.3f} "
+            print(f"{seed:4d} {method:<21} {r['s1'][0]:12.3f} {r['s1'][1]:6.3f} "
                   f"{r['s1'][2]:6.3f} {r['fin'][0]:13.3f} {r['fin'][1]:6.3f} "
                   f"{r['fin'][2]:6.3f} {'yes' if met(r['s1'], r['fin']) else 'no':>4}")
     with_rois = [s for s in seeds if results[s]["_"]["rois"] > 0]
     print(f"\nmeans over the {len(with_rois)} seeds with ROIs visited {with_rois}:")
-    print(f"{'method':<15} {'stage 1 lake':>12} {'hot':>6} {'ROIs':>6} {'refined lake':>13} "
+    print(f"{'method':<21} {'stage 1 lake':>12} {'hot':>6} {'ROIs':>6} {'refined lake':>13} "
           f"{'hot':>6} {'ROIs':>6} {'lake ratio':>10} {'hot ratio':>9} {'ROI ratio':>9} "
           f"{'seeds met':>9}  target")
     for method in METHODS:
         s1 = np.mean([results[s][method]["s1"] for s in with_rois], axis=0)
         fin = np.mean([results[s][method]["fin"] for s in with_rois], axis=0)
         n_met = sum(met(results[s][method]["s1"], results[s][method]["fin"]) for s in with_rois)
-        print(f"{method:<15} {s1[0]:12.3f} {s1[1]:6.3f} {s1[2]:6.3f} {fin[0]:13.3f} "
+        print(f"{method:<21} {s1[0]:12.3f} {s1[1]:6.3f} {s1[2]:6.3f} {fin[0]:13.3f} "
               f"{fin[1]:6.3f} {fin[2]:6.3f} {fin[0] / s1[0]:10.2f} {fin[1] / s1[1]:9.2f} "
               f"{fin[2] / s1[2]:9.2f} {n_met:5d}/{len(with_rois)}  "
               + ("met" if met(s1, fin) else "NOT met"))

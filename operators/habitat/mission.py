@@ -56,7 +56,8 @@ if TYPE_CHECKING:
 #: The WaterSample fields buffered (the model may use any of them).
 WATER_FIELDS = SAMPLE_FIELDS
 #: Corrections of the refined fit for preferential sampling (HabitatParams.refit_weights).
-RefitWeights = Literal["none", "density", "sqrt_density", "capped_density", "decluster"]
+RefitWeights = Literal["none", "density", "sqrt_density", "capped_density", "decluster",
+                       "stage2_capped_density"]
 REFIT_WEIGHTS = typing.get_args(RefitWeights)
 #: Event clock column values.
 SONAR_CLOCK, REFERENCE_CLOCK = 0.0, 1.0
@@ -568,14 +569,15 @@ class HabitatMission:
         """Sample weights of the refined fit (``refit_weights``), mean 1; None for "none".
 
         "capped_density" and "decluster" cap each ``density_cell_m`` square at the
-        stage-1 survey's own density (mean samples per occupied square).
+        stage-1 survey's own density (mean samples per occupied square);
+        "stage2_capped_density" caps only what the later stages added there.
         """
         if method not in REFIT_WEIGHTS:
             raise ValueError(f"unknown refit_weights {method!r}; choose from {REFIT_WEIGHTS}")
         if method == "none":
             return None
         from .validate import (capped_density_weights, decluster_weights, density_weights,
-                               stage_density)
+                               stage2_capped_weights, stage_density)
 
         e, n, cell = ds["east"][train], ds["north"][train], self.params.density_cell_m
         if method in ("density", "sqrt_density"):
@@ -588,6 +590,8 @@ class HabitatMission:
         cap = stage_density(e[s1], n[s1], cell) if s1.any() else 1.0
         if method == "capped_density":
             return capped_density_weights(e, n, cell, cap)
+        if method == "stage2_capped_density":
+            return stage2_capped_weights(e, n, ds["stage"][train], cell, cap)
         return decluster_weights(e, n, ds["t"][train], cell, max(1, int(round(cap))))
 
     def _map(self, model, frame, roi, ds, complete, now_s) -> Optional[ProbabilityMap]:

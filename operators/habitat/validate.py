@@ -236,6 +236,44 @@ def capped_density_weights(east_m, north_m, cell_m: float, cap: float) -> np.nda
     return _mean_one(np.divide(np.minimum(k, cap), k, out=np.zeros(k.shape), where=k > 0))
 
 
+def stage2_capped_weights(east_m, north_m, stage, cell_m: float, cap: float) -> np.ndarray:
+    """The survey at full weight, what later stages added down to its density; mean 1.
+
+    Each stage-1 sample weighs 1. The ``k`` samples of later stages (stage 2
+    in the ROIs, and any taken after it) in one ``cell_m`` square weigh
+    ``min(1, cap / k)`` each, so that together they count at most ``cap``
+    samples: with ``cap`` the survey's own density (:func:`stage_density` of
+    stage 1), a square stage 2 revisited counts as surveyed once more at the
+    lanes' density, however long the boat stayed there. Unlike
+    :func:`capped_density_weights`, the survey's samples are never
+    down-weighted, and stage 2 still adds to the squares it shares with the
+    lanes. A later-stage sample without a position (no square) weighs 0.
+
+    Parameters
+    ----------
+    east_m, north_m : arrays (n,), sample positions, m (NaN: none).
+    stage : array (n,), each sample's mission stage (1: the survey).
+    cell_m : float, the square's side, m.
+    cap : float, > 0: the most a square's later-stage samples weigh together.
+
+    Returns
+    -------
+    w : array (n,), >= 0, mean 1 over the samples with a weight.
+    """
+    if not cap > 0:
+        raise ValueError(f"cap must be > 0, got {cap}")
+    st = np.asarray(stage)
+    e = np.asarray(east_m, float)
+    if st.shape != e.shape:
+        raise ValueError(f"stage has shape {st.shape}, positions {e.shape}")
+    later = st != 1
+    w = np.ones(e.shape, float)
+    if later.any():
+        k = _cell_counts(e[later], np.asarray(north_m, float)[later], cell_m)
+        w[later] = np.divide(np.minimum(k, cap), k, out=np.zeros(k.shape), where=k > 0)
+    return _mean_one(w)
+
+
 def decluster_weights(east_m, north_m, t_s, cell_m: float, cap: int) -> np.ndarray:
     """Spatial thinning as 0/1 weights: the first ``cap`` samples in time of each cell.
 

@@ -10,6 +10,7 @@ from operators.habitat.model import HabitatClassifier
 from operators.habitat.validate import (block_size_m, calibration_line,
                                         capped_density_weights, cross_validate,
                                         decluster_weights, density_weights, reliability,
+                                        stage2_capped_weights,
                                         spatial_blocks, stage_density)
 
 NAMES = ["temp_c", "salinity_psu", "chlorophyll_ugl"]
@@ -151,6 +152,43 @@ def test_capped_and_declustered_weights_cap_each_cell_at_the_survey_density(seed
         kept = (g == c) & (d == 1)
         assert kept.sum() == min(k, int(round(cap)))
         assert t[kept].max() < t[(g == c) & (d == 0)].min() if (k > kept.sum()) else True
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_stage2_capped_weights_keep_the_survey_and_cap_what_stage2_added(seed):
+    rng = np.random.default_rng(seed)
+    e1, n1 = rng.uniform(0, 300, 300), rng.uniform(0, 200, 300)
+    centres = rng.uniform(20, 180, (3, 2))
+    e2 = np.concatenate([c[0] + rng.normal(0, 6, 200) for c in centres])
+    n2 = np.concatenate([c[1] + rng.normal(0, 6, 200) for c in centres])
+    e, n = np.concatenate([e1, e2]), np.concatenate([n1, n2])
+    stage = np.r_[np.ones(300, int), np.full(600, 2)]
+    cap = stage_density(e1, n1, 20.0)
+    w = stage2_capped_weights(e, n, stage, 20.0, cap)
+    assert w.mean() == pytest.approx(1.0) and np.all(w > 0)
+    s1 = stage == 1
+    # The survey keeps one weight, the unit; no stage-2 sample weighs more than it.
+    unit = w[0]
+    np.testing.assert_allclose(w[s1], unit)
+    assert np.all(w[~s1] <= unit * (1 + 1e-12))
+    g = spatial_blocks(e, n, 20.0)
+    for c in np.unique(g[~s1]):
+        k = int(((g == c) & ~s1).sum())
+        total = w[(g == c) & ~s1].sum() / unit
+        assert total == pytest.approx(min(k, cap))
+    # The dense ROIs weigh far less than unweighted, far more than decluster's nothing.
+    assert cap * 3 < w[~s1].sum() / unit < 600
+    # A stage-2 sample without a position weighs nothing; the order does not matter.
+    e[-1] = np.nan
+    w = stage2_capped_weights(e, n, stage, 20.0, cap)
+    assert w[-1] == 0.0
+    perm = rng.permutation(e.size)
+    np.testing.assert_allclose(stage2_capped_weights(e[perm], n[perm], stage[perm], 20.0, cap),
+                               w[perm])
+    with pytest.raises(ValueError, match="cap must be > 0"):
+        stage2_capped_weights(e, n, stage, 20.0, 0.0)
+    with pytest.raises(ValueError, match="stage has shape"):
+        stage2_capped_weights(e, n, stage[:-1], 20.0, cap)
 
 
 def test_sample_columns_carry_fields_and_extras():

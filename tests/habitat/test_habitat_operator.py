@@ -123,7 +123,8 @@ def test_full_mission_outputs(mission):
     h.stop()
 
 
-@pytest.mark.parametrize("weights", ["density", "sqrt_density", "capped_density", "decluster"])
+@pytest.mark.parametrize("weights", ["density", "sqrt_density", "capped_density", "decluster",
+                                     "stage2_capped_density"])
 def test_refit_weights_down_weight_the_dense_rois(mission, weights):
     def refined(params):
         h = Harness(OPERATOR, params).start()

@@ -45,7 +45,8 @@ from operators.domain.boat import load_boat  # noqa: E402
 from operators.habitat.mission import HabitatParams  # noqa: E402
 from operators.habitat.replay import replay_store  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
-from operators.sim.evaluate import grid_rmse, lake_p, model_rmse  # noqa: E402
+from operators.habitat.model import HabitatClassifier  # noqa: E402
+from operators.sim.evaluate import grid_bias, grid_rmse, lake_p, model_rmse  # noqa: E402
 from operators.sim.world import World, WorldParams  # noqa: E402
 from operators.sim.world_op import DEFAULT_PORTS  # noqa: E402
 
@@ -123,15 +124,19 @@ def judge(seed: int, flow: dict, db: Path, calibration: str) -> dict:
     ds = mission.dataset()
     # The ROIs the habitat logic held at the refined fit: the planner's, stage 2's circles.
     rois = mission.rois.rois if mission.rois is not None else []
-    rows = {"_": dict(rois=len(rois),
+    fish = {k: float(ds["label"][ds["stage"] == k].mean()) if (ds["stage"] == k).any()
+            else float("nan") for k in (1, 2)}
+    rows = {"_": dict(rois=len(rois), fish1=fish[1], fish2=fish[2],
                       n1=int((ds["stage"] == 1).sum()), n2=int((ds["stage"] == 2).sum()),
                       live1=model_rmse(world, live[1], rois) if 1 in live else (np.nan,) * 3,
                       live2=model_rmse(world, live[2], rois) if 2 in live else (np.nan,) * 3)}
-    s1 = model_rmse(world, mission.model1, rois)
     names = list(mission.model1.feature_names)
+    p1 = lake_p(world, HabitatClassifier.from_message(mission.model1), names)
+    s1, bias1 = grid_rmse(world, p1, rois), grid_bias(world, p1, rois)
     for method in METHODS:
-        fin = mission.fit_refined(method)
-        rows[method] = dict(s1=s1, fin=grid_rmse(world, lake_p(world, fin, names), rois))
+        p = lake_p(world, mission.fit_refined(method), names)
+        rows[method] = dict(s1=s1, fin=grid_rmse(world, p, rois), bias1=bias1,
+                            bias=grid_bias(world, p, rois))
     return rows
 
 
@@ -156,7 +161,8 @@ def main() -> None:
         results[seed] = judge(seed, flow, db, args.calibration)
         r = results[seed]["_"]
         print(f"seed {seed}: mission {'reused' if wall != wall else f'{wall:.0f} s wall'}, "
-              f"{r['rois']} ROIs, {r['n1']} stage-1 and {r['n2']} stage-2 samples; the live "
+              f"{r['rois']} ROIs, {r['n1']} stage-1 and {r['n2']} stage-2 samples (with "
+              f"fish: {r['fish1']:.3f}, {r['fish2']:.3f}); the live "
               f"models' RMSE lake | hotspots | ROIs: v1 {fmt3(r['live1'])}, "
               f"v2 {fmt3(r['live2'])}", flush=True)
     print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5 | ROIs the "
@@ -183,10 +189,17 @@ def main() -> None:
               f"{fin[1]:6.3f} {fin[2]:6.3f} {fin[0] / s1[0]:10.2f} {fin[1] / s1[1]:9.2f} "
               f"{fin[2] / s1[2]:9.2f} {n_met:5d}/{len(with_rois)}  "
               + ("met" if met(s1, fin) else "NOT met"))
+    # Which way the maps are off: the correction moves the refit's level, mostly.
+    print(f"\nmean signed error (map - truth) lake | hotspots | ROIs, means over {with_rois}:")
+    bias1 = np.mean([results[s][METHODS[0]]["bias1"] for s in with_rois], axis=0)
+    print(f"{'stage 1':<21} {fmt3(bias1, '+.3f')}")
+    for method in METHODS:
+        bias = np.mean([results[s][method]["bias"] for s in with_rois], axis=0)
+        print(f"{method:<21} {fmt3(bias, '+.3f')}")
 
 
-def fmt3(v) -> str:
-    return " | ".join(f"{x:.3f}" for x in v)
+def fmt3(v, spec: str = ".3f") -> str:
+    return " | ".join(f"{x:{spec}}" for x in v)
 
 if __name__ == "__main__":
     main()

@@ -180,6 +180,16 @@ def grid_rmse(world: World, p_fish, rois=()) -> tuple[float, float, float]:
     ``p_fish`` is the map on the lake cells, in :func:`lake_p`'s order. A region
     without cells (no hotspot, no ROI, ROIs off the lake) gives NaN.
     """
+    return _by_region(world, p_fish, rois, lambda err: float(np.sqrt(np.mean(err ** 2))))
+
+
+def grid_bias(world: World, p_fish, rois=()) -> tuple[float, float, float]:
+    """Mean signed error (map minus truth) over the regions of :func:`grid_rmse`:
+    > 0 where the map says more fish than the truth."""
+    return _by_region(world, p_fish, rois, lambda err: float(np.mean(err)))
+
+
+def _by_region(world: World, p_fish, rois, stat) -> tuple[float, float, float]:
     g = world.truth_grid
     w = g["water"]
     p = np.asarray(p_fish, float)
@@ -189,11 +199,8 @@ def grid_rmse(world: World, p_fish, rois=()) -> tuple[float, float, float]:
     hot = g["p"][w] > HOTSPOT_P
     centres, radii = roi_circles(world, rois)
     roi = in_circles(g["east_m"][w], g["north_m"][w], centres, radii)
-
-    def rmse(sel) -> float:
-        return float(np.sqrt(np.mean(err[sel] ** 2))) if sel.any() else float("nan")
-
-    return rmse(np.ones(err.shape, bool)), rmse(hot), rmse(roi)
+    return tuple(stat(err[sel]) if sel.any() else float("nan")
+                 for sel in (np.ones(err.shape, bool), hot, roi))
 
 
 def lake_rmse(world: World, model: HabitatClassifier, feature_names) -> tuple[float, float]:

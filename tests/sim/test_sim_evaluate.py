@@ -6,7 +6,7 @@ import pytest
 from oboat.messages import HabitatModel, Roi
 from operators.domain.area import make_lake
 from operators.habitat.model import HabitatClassifier
-from operators.sim.evaluate import (grid_rmse, in_circles, lake_p, lake_rmse, model_rmse,
+from operators.sim.evaluate import (grid_bias, grid_rmse, in_circles, lake_p, lake_rmse, model_rmse,
                                     roi_circles, roi_rmse)
 from operators.sim.world import World
 
@@ -47,6 +47,13 @@ def test_the_truth_itself_has_no_error_anywhere(world):
     rois = [roi_at(world, e[0], n[0], 30.0), roi_at(world, e[-1], n[-1], 20.0, 2)]
     lake, hot, roi = model_rmse(world, truth_model(world), rois)
     assert lake < 1e-9 and hot < 1e-9 and roi < 1e-9
+    p = lake_p(world, HabitatClassifier.from_message(truth_model(world)),
+               truth_model(world).feature_names)
+    assert np.allclose(grid_bias(world, p, rois), 0.0, atol=1e-9)
+    # A model with more fish everywhere is above the truth in every region.
+    more = lake_p(world, HabitatClassifier.from_message(truth_model(world, 1.0)),
+                  truth_model(world).feature_names)
+    assert all(b > 0 for b in grid_bias(world, more, rois))
 
 
 def test_roi_rmse_is_the_rmse_over_the_lake_cells_inside_the_circles(world):

@@ -44,6 +44,7 @@ from operators.domain.area import load_area  # noqa: E402
 from operators.domain.boat import load_boat  # noqa: E402
 from operators.habitat.mission import HabitatParams  # noqa: E402
 from operators.habitat.replay import replay_store  # noqa: E402
+from operators.habitat.validate import stage_density  # noqa: E402
 from operators.recorder.store import MissionStore  # noqa: E402
 from operators.habitat.model import HabitatClassifier  # noqa: E402
 from operators.sim.evaluate import grid_bias, grid_rmse, lake_p, model_rmse  # noqa: E402
@@ -126,7 +127,10 @@ def judge(seed: int, flow: dict, db: Path, calibration: str) -> dict:
     rois = mission.rois.rois if mission.rois is not None else []
     fish = {k: float(ds["label"][ds["stage"] == k].mean()) if (ds["stage"] == k).any()
             else float("nan") for k in (1, 2)}
-    rows = {"_": dict(rois=len(rois), fish1=fish[1], fish2=fish[2],
+    survey = ds["stage"] == 1
+    rows = {"_": dict(rois=len(rois), fish1=fish[1], fish2=fish[2], cell=params.density_cell_m,
+                      density=stage_density(ds["east"][survey], ds["north"][survey],
+                                            params.density_cell_m),
                       n1=int((ds["stage"] == 1).sum()), n2=int((ds["stage"] == 2).sum()),
                       live1=model_rmse(world, live[1], rois) if 1 in live else (np.nan,) * 3,
                       live2=model_rmse(world, live[2], rois) if 2 in live else (np.nan,) * 3)}
@@ -162,7 +166,8 @@ def main() -> None:
         r = results[seed]["_"]
         print(f"seed {seed}: mission {'reused' if wall != wall else f'{wall:.0f} s wall'}, "
               f"{r['rois']} ROIs, {r['n1']} stage-1 and {r['n2']} stage-2 samples (with "
-              f"fish: {r['fish1']:.3f}, {r['fish2']:.3f}); the live "
+              f"fish: {r['fish1']:.3f}, {r['fish2']:.3f}; the survey's density "
+              f"{r['density']:.1f} per {r['cell']:.0f} m square); the live "
               f"models' RMSE lake | hotspots | ROIs: v1 {fmt3(r['live1'])}, "
               f"v2 {fmt3(r['live2'])}", flush=True)
     print(f"\nRMSE of p_fish against the truth (lake grid | hotspots p > 0.5 | ROIs the "

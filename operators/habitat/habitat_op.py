@@ -18,8 +18,8 @@ Parameters: HabitatParams (features: WaterSample fields or variables of its
     detect, cv_folds, block_m, min_train, save_every, marks_csv: a CSV of
     manual marks loaded at start; marks may also arrive as
     FishEvent(source="manual") on sensor/sonar; calibration; refit_weights
-    (default "decluster": the refined fit's correction for stage 2's
-    preferential sampling) and density_cell_m)
+    (default "stage2_capped_density": the refined fit's correction for stage
+    2's preferential sampling) and density_cell_m)
 State: operators.habitat.mission.State (raw buffers and models), saved every
     ``save_every`` water samples and on each stage change.
 

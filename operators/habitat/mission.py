@@ -109,12 +109,14 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: on which the default mission's planner threshold (0.5) was tuned.
     calibration: Literal["prior", "none"] = "none"
     #: Correction of the refined (all-stages) fit for stage 2's preferential
-    #: sampling: "decluster" (the default: each density_cell_m square keeps its
-    #: first samples up to the stage-1 survey's density, the rest weigh 0),
-    #: "capped_density" (down-weighted to that density instead), "density" (each
-    #: square weighs the same), "sqrt_density" (their square root) or "none".
-    #: bench/refined_map.py measured them on simulated missions (docs/habitat.md).
-    refit_weights: RefitWeights = "decluster"
+    #: sampling: "stage2_capped_density" (the default: the stage-1 samples weigh 1,
+    #: each density_cell_m square's later-stage samples together at most the
+    #: survey's density), "decluster" (each square keeps its first samples up to
+    #: that density, the rest weigh 0), "capped_density" (every square down-weighted
+    #: to it), "density" (each square weighs the same), "sqrt_density" (their
+    #: square root) or "none". bench/refined_map.py measured them on simulated
+    #: missions against the issue's target (docs/habitat.md).
+    refit_weights: RefitWeights = "stage2_capped_density"
     density_cell_m: float = 20.0
 
     def __post_init__(self):

@@ -11,14 +11,17 @@ RMSE of p_fish over the lake grid, inside the true hotspots (p > 0.5) and
 inside the ROIs the planner chose (the lake cells within the circles of the
 RoiSet the habitat logic held at the refined fit: what stage 2 surveyed).
 
-Printed: per seed and method, the ROIs visited, the samples, and the
-stage-1 and refined RMSEs (``--calibration prior``: both models refitted
+Printed: per seed, the ROIs visited, the samples and their fish-positive
+fraction per stage, the survey's sampling density (the cap of the capped
+corrections), the live models' RMSEs; per seed and method the stage-1 and
+refined RMSEs (``--calibration prior``: both models refitted
 with the prior correction instead of the mission's calibration; the live
 models' figures stay those of the run); then per method the means over the
 seeds whose stage 2 visited ROIs (only there is the sampling preferential),
 and whether the issue's target is met: refined no worse than stage 1 over
 the lake and better inside the ROIs (on the means, and per seed). The
-hotspot figures are printed beside them, not judged.
+hotspot figures are printed beside them, not judged. Last, per method, the
+mean signed error (map minus truth) per region: which way the maps are off.
 
     python3 bench/refined_map.py [--seeds 7,3,4,5,6] [--dir /tmp/oboat-refined-map]
         [--calibration prior]   # both models refitted prior-calibrated

@@ -56,7 +56,8 @@ if TYPE_CHECKING:
 #: The WaterSample fields buffered (the model may use any of them).
 WATER_FIELDS = SAMPLE_FIELDS
 #: Corrections of the refined fit for preferential sampling (HabitatParams.refit_weights).
-RefitWeights = Literal["none", "density", "sqrt_density", "capped_density", "decluster"]
+RefitWeights = Literal["none", "density", "sqrt_density", "capped_density", "decluster",
+                       "stage2_capped_density"]
 REFIT_WEIGHTS = typing.get_args(RefitWeights)
 #: Event clock column values.
 SONAR_CLOCK, REFERENCE_CLOCK = 0.0, 1.0
@@ -108,12 +109,14 @@ class HabitatParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     #: on which the default mission's planner threshold (0.5) was tuned.
     calibration: Literal["prior", "none"] = "none"
     #: Correction of the refined (all-stages) fit for stage 2's preferential
-    #: sampling: "decluster" (the default: each density_cell_m square keeps its
-    #: first samples up to the stage-1 survey's density, the rest weigh 0),
-    #: "capped_density" (down-weighted to that density instead), "density" (each
-    #: square weighs the same), "sqrt_density" (their square root) or "none".
-    #: bench/refined_map.py measured them on simulated missions (docs/habitat.md).
-    refit_weights: RefitWeights = "decluster"
+    #: sampling: "stage2_capped_density" (the default: the stage-1 samples weigh 1,
+    #: each density_cell_m square's later-stage samples together at most the
+    #: survey's density), "decluster" (each square keeps its first samples up to
+    #: that density, the rest weigh 0), "capped_density" (every square down-weighted
+    #: to it), "density" (each square weighs the same), "sqrt_density" (their
+    #: square root) or "none". bench/refined_map.py measured them on simulated
+    #: missions against the issue's target (docs/habitat.md).
+    refit_weights: RefitWeights = "stage2_capped_density"
     density_cell_m: float = 20.0
 
     def __post_init__(self):
@@ -568,14 +571,15 @@ class HabitatMission:
         """Sample weights of the refined fit (``refit_weights``), mean 1; None for "none".
 
         "capped_density" and "decluster" cap each ``density_cell_m`` square at the
-        stage-1 survey's own density (mean samples per occupied square).
+        stage-1 survey's own density (mean samples per occupied square);
+        "stage2_capped_density" caps only what the later stages added there.
         """
         if method not in REFIT_WEIGHTS:
             raise ValueError(f"unknown refit_weights {method!r}; choose from {REFIT_WEIGHTS}")
         if method == "none":
             return None
         from .validate import (capped_density_weights, decluster_weights, density_weights,
-                               stage_density)
+                               stage2_capped_weights, stage_density)
 
         e, n, cell = ds["east"][train], ds["north"][train], self.params.density_cell_m
         if method in ("density", "sqrt_density"):
@@ -588,6 +592,8 @@ class HabitatMission:
         cap = stage_density(e[s1], n[s1], cell) if s1.any() else 1.0
         if method == "capped_density":
             return capped_density_weights(e, n, cell, cap)
+        if method == "stage2_capped_density":
+            return stage2_capped_weights(e, n, ds["stage"][train], cell, cap)
         return decluster_weights(e, n, ds["t"][train], cell, max(1, int(round(cap))))
 
     def _map(self, model, frame, roi, ds, complete, now_s) -> Optional[ProbabilityMap]:

@@ -132,6 +132,23 @@ class Scheduler:
         fn(*args)
         return True
 
+    def drain(self, keep: Callable[[Callable], bool]) -> int:
+        """Run what is due now, then every scheduled ``fn`` for which ``keep(fn)``
+        holds, in time order (time moves on to each), dropping the rest; what
+        they schedule in turn is judged the same way. Returns how many ran."""
+        ran = 0
+        while self._ready or self._heap:
+            if self._ready:
+                fn, args = self._ready.popleft()
+            else:
+                t, _, fn, args = heapq.heappop(self._heap)
+                if not keep(fn):
+                    continue
+                self.t = max(self.t, t)
+            fn(*args)
+            ran += 1
+        return ran
+
     # ----------------------------------------------------------------- tasks
     def _resume(self, task: _Task, wait_id: int) -> None:
         if task.done or wait_id != task.wait_id:
@@ -527,18 +544,23 @@ class LockstepRun:
         if not self._started:
             return
         self._started = False
-        # What is due now is delivered first: nothing published is lost at the end.
+        # Nothing published is lost at the end: every message sent reaches its
+        # subscribers, also one stamped later than now (a busy operator's, sent
+        # as its charged job ends, which the mission watch has already seen),
+        # and one a busy subscriber deferred. Timers do not fire any more.
         sched = self.sched
-        while sched._ready:
-            sched.step()
+        sched.drain(_is_delivery)
         sched.stop_tasks()
         # Sinks (stores, the viewer) last, so they keep what the others send as they stop.
         ordered = sorted(self.nodes, key=lambda n: not n.cls.outputs)
         for node in ordered:
             node.stop()
-            while sched._ready:
-                sched.step()
+            sched.drain(_is_delivery)
         memports.install(None)
+
+
+def _is_delivery(fn: Callable) -> bool:
+    return getattr(fn, "__func__", None) is LockstepNode.deliver
 
 
 # ------------------------------------------------------------------ dataflows

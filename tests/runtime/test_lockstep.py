@@ -183,6 +183,19 @@ def test_a_charged_job_delays_what_follows_by_the_modelled_cost():
                          "wall_s": run.jobs[0]["wall_s"], "charged_s": 1.5}]
 
 
+def test_what_a_charged_job_sends_as_the_run_ends_still_reaches_every_subscriber():
+    # The mission watch observes a message when it is sent; its subscribers get it
+    # at the end of the publisher's charged job (t = 4.5), after the run has ended.
+    costs = {"plan": df.ComputeCost(job_s=1.0, per_sample_s=0.05), "default": df.ComputeCost()}
+    run = LockstepRun(_specs(Pinger, Listener), seed=1, costs=costs).start()
+    seen = []
+    run.bus.observe("oboat/b1/sensor/heading", Heading, seen.append)
+    assert run.run(until=lambda: any(m.heading_deg == 3.0 for m in seen)) == "done"
+    assert run.sched.t < 4.5
+    run.stop()
+    assert [h[1] for h in run.nodes[1].op.heard] == [1.0, 2.0, 3.0]
+
+
 def test_free_compute_charges_nothing():
     run = _run(_specs(Pinger, Listener), charge="free")
     assert [h[0] for h in run.nodes[1].op.heard[:4]] == [1.0, 2.0, 3.0, 4.0]

@@ -34,7 +34,7 @@ operators:
   gps:      {run: operators.sensors.gps,       on: boat-1, with: {port: "socket://127.0.0.1:5601"}}
   heading:  {run: operators.sensors.heading,   on: boat-1, with: {port: "socket://127.0.0.1:5602"}}
   sonar:    {run: operators.sensors.ping2,     on: boat-1,
-             with: {port: "socket://127.0.0.1:5603", transducer_depth_m: 0.1}}
+             with: {port: "socket://127.0.0.1:5603"}}
   # ESC telemetry twice a second (the controller answers every command, 5 a second).
   motors:   {run: operators.sensors.thrusters, on: boat-1,
              with: {port: "socket://127.0.0.1:5604", status_period_s: 0.5}}

@@ -123,7 +123,8 @@ class Pilot:
         Local east/north frame for routes, the geofence and the dock.
     description : Boat
         The boat description (``operators.domain.boat``): its thrusters give
-        the thrust matrix and limits, its hull the motion test's model.
+        the thrust matrix and limits, its hull the motion test's model, its
+        GPS antenna's mount the lever arm from the fix to the hull centre.
     boat : str
     fence : Geofence, optional
     dock_en : (east_m, north_m), optional
@@ -138,7 +139,9 @@ class Pilot:
         self.events = Events()
         self.thrusters = ThrusterSet(description, params.active_thrusters, params.esc,
                                      params.motion, params.retry_after_s, self.events)
-        self.pose = Pose(frame, params.motion.heading_baseline_s, params.motion.max_gap_s)
+        antenna = description.sensors.gps_antenna
+        self.pose = Pose(frame, params.motion.heading_baseline_s, params.motion.max_gap_s,
+                         antenna_xy_m=(antenna.x_m, antenna.y_m))
         self.gps_wd = Watchdog(params.gps_hold_after_s, params.gps_stop_after_s)
         self.heading_wd = Watchdog(params.heading_hold_after_s, params.heading_stop_after_s)
         self.command_wd = Watchdog(params.command_stop_after_s, params.command_stop_after_s)

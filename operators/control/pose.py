@@ -15,6 +15,7 @@ from typing import Optional
 import numpy as np
 
 from oboat.messages import GpsFix, Heading
+from operators.domain.boat import mount_offset_en
 from operators.geodesy import LocalFrame
 
 from .pid import wrap_pi
@@ -31,13 +32,18 @@ class Pose:
         Without a rate of turn from the compass, the rate is the mean over at
         least ``heading_baseline_s`` of headings, given only when the span is
         at most ``heading_baseline_s + max_gap_s`` (s; ``MotionParams``).
+    antenna_xy_m : (x_m, y_m)
+        Where the GPS antenna sits, forward and starboard of the hull centre, m
+        (the boat's ``sensors.gps_antenna``): a fix is moved to the hull centre
+        with the latest heading (as received while no heading is known), and
+        its velocity with the latest rate of turn.
 
     Attributes
     ----------
     pos_en : array (2,) or None
         East/north position, m.
     lat_deg, lon_deg : float
-        The position as received (NaN before the first fix).
+        The position of the hull centre (NaN before the first fix).
     speed_mps : float
         Speed over ground, m/s.
     cog_rad, heading_rad, rate_radps : float or None
@@ -49,8 +55,10 @@ class Pose:
         The yaw rate the last accepted heading gave the motion test.
     """
 
-    def __init__(self, frame: LocalFrame, heading_baseline_s: float, max_gap_s: float):
+    def __init__(self, frame: LocalFrame, heading_baseline_s: float, max_gap_s: float,
+                 antenna_xy_m: tuple[float, float] = (0.0, 0.0)):
         self.frame = frame
+        self.antenna_xy_m = (float(antenna_xy_m[0]), float(antenna_xy_m[1]))
         self.heading_baseline_s = heading_baseline_s
         self.max_gap_s = max_gap_s
         self.pos_en: Optional[np.ndarray] = None
@@ -73,6 +81,10 @@ class Pose:
             return False
         e, n = self.frame.to_local(fix.lat_deg, fix.lon_deg)
         p = np.array([float(e), float(n)])
+        lever = self.antenna_xy_m != (0.0, 0.0) and self.heading_rad is not None
+        if lever:
+            de, dn = mount_offset_en(*self.antenna_xy_m, self.heading_rad)
+            p -= (de, dn)
         if fix.speed_mps is not None and math.isfinite(fix.speed_mps):
             self.speed_mps = float(fix.speed_mps)
         elif self._last_fix is not None and t > self._last_fix[0]:
@@ -82,11 +94,18 @@ class Pose:
         self.velocity_en = None
         if self.cog_rad is not None and fix.speed_mps is not None and math.isfinite(fix.speed_mps):
             # SOG/COG (Doppler) for the motion test: differenced fixes are far too noisy.
-            self.velocity_en = (fix.speed_mps * math.sin(self.cog_rad),
-                                fix.speed_mps * math.cos(self.cog_rad))
+            ve, vn = (fix.speed_mps * math.sin(self.cog_rad),
+                      fix.speed_mps * math.cos(self.cog_rad))
+            if lever and self.rate_radps is not None:
+                ve, vn = ve - self.rate_radps * dn, vn + self.rate_radps * de  # less r x offset
+            self.velocity_en = (ve, vn)
         self._last_fix = (t, p)
         self.pos_en = p
-        self.lat_deg, self.lon_deg = float(fix.lat_deg), float(fix.lon_deg)
+        if lever:
+            lat, lon = self.frame.to_geodetic(p[0], p[1])
+            self.lat_deg, self.lon_deg = float(lat), float(lon)
+        else:
+            self.lat_deg, self.lon_deg = float(fix.lat_deg), float(fix.lon_deg)
         return True
 
     def update_heading(self, msg: Heading, t: float) -> bool:

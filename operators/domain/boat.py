@@ -1,17 +1,20 @@
-"""The boat description: hull, thrusters, power and battery, read once from a YAML file.
+"""The boat description: hull, thrusters, power, battery and sensor mounts, from a YAML file.
 
 One file describes the boat (docs/boat.md); the dataflow names it once,
 ``mission: {boat: boats/oboat-round.yaml}``, and every operator that needs
 it reads it from ``self.mission.boat`` with :func:`load_boat`: the
 simulator's dynamics and battery, the pilot's thrust allocation and its
-motion-failure detector's hull model, the motor driver's thruster count.
+motion-failure detector's hull model, the motor driver's thruster count,
+the sounder driver's transducer depth and the pilot's GPS lever arm.
 
 Frames and signs (those of ``operators.sim.dynamics``): body ``x`` forward
 (bow), ``y`` starboard; angles in degrees clockwise from the bow; a yaw
 moment > 0 turns to starboard (clockwise seen from above).
 
-No sensor offsets (GPS antenna, sounder, water probe) are described: no
-code uses them yet, every sensor is taken to sit at the hull centre.
+Sensor mounts: where the GPS antenna and the sounder's transducer sit
+(body frame) and how deep the transducer is. The water probes are not
+placed: the simulated water is a surface field, and a probe's few
+decimetres from the centre change nothing a survey resolves.
 """
 
 from __future__ import annotations
@@ -172,6 +175,34 @@ class BatteryPack(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"resistance_ohm must be >= 0, got {self.resistance_ohm}")
 
 
+class GpsAntenna(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where the GPS antenna sits: ``x_m`` forward, ``y_m`` starboard of the hull centre, m."""
+
+    x_m: float
+    y_m: float
+
+
+class Sounder(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The sounder's transducer: ``x_m``, ``y_m`` from the hull centre (m) and
+    ``depth_m`` below the waterline (m), what a depth below the transducer
+    lacks to be a depth below the surface."""
+
+    x_m: float
+    y_m: float
+    depth_m: float
+
+    def __post_init__(self):
+        if not (0 <= self.depth_m <= 5 and math.isfinite(self.depth_m)):
+            raise ValueError(f"depth_m must be in [0, 5] m, got {self.depth_m}")
+
+
+class Sensors(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where the sensors are mounted."""
+
+    gps_antenna: GpsAntenna
+    sounder: Sounder
+
+
 class Boat(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One boat: what the simulator, the pilot and the drivers share (docs/boat.md)."""
 
@@ -180,6 +211,7 @@ class Boat(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     thrusters: list[Thruster]
     power: Power
     battery: BatteryPack
+    sensors: Sensors
 
     def __post_init__(self):
         if not self.thrusters:
@@ -188,10 +220,23 @@ class Boat(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             if math.hypot(th.x_m, th.y_m) > 0.5 * self.hull.diameter_m:
                 raise ValueError(f"thrusters[{k}] at {math.hypot(th.x_m, th.y_m):.3f} m from "
                                  f"the centre is outside the hull ({self.hull.diameter_m} m wide)")
+        for what, m in (("sensors.gps_antenna", self.sensors.gps_antenna),
+                        ("sensors.sounder", self.sensors.sounder)):
+            r = math.hypot(m.x_m, m.y_m)
+            if not r <= 0.5 * self.hull.diameter_m:
+                raise ValueError(f"{what} at {r:.3f} m from the centre is off the hull "
+                                 f"({self.hull.diameter_m} m wide)")
         b = thrust_matrix(self.thrusters)
         if not np.any(np.abs(b[2]) > 1e-9):
             raise ValueError("thrusters: every thrust line passes through the hull centre "
                              "(collinear): the boat could not turn")
+
+
+def mount_offset_en(x_m: float, y_m: float, heading_rad: float) -> tuple[float, float]:
+    """A point ``x_m`` forward and ``y_m`` starboard of the hull centre, as (east, north) m
+    from it when the bow points ``heading_rad`` (clockwise from north)."""
+    sin_h, cos_h = math.sin(heading_rad), math.cos(heading_rad)
+    return x_m * sin_h + y_m * cos_h, x_m * cos_h - y_m * sin_h
 
 
 def thrust_matrix(thrusters: Sequence[Thruster]) -> np.ndarray:

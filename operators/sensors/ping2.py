@@ -8,7 +8,9 @@ Outputs: sensor/sonar (Depth | EchoPing): per profile, the distance (m below
          removed; operators.sensors.ping1d). Fish are detected from these
          pings by the habitat operator's detector (operators.habitat.detect).
 Parameters: Ping2Params (port URL, baud, min_confidence_pct, db_per_count,
-            transducer_depth_m, bin_m, restart_s, read_timeout_s, reconnect_s)
+            transducer_depth_m, bin_m, restart_s, read_timeout_s, reconnect_s);
+            the transducer's depth is the mission's boat's (``mission.boat``,
+            ``sensors.sounder.depth_m``) unless ``transducer_depth_m`` says.
 
 On connect the driver sends ``continuous_start`` for ``profile`` (1300);
 when no profile came for ``restart_s`` of mission time it sends it again
@@ -18,12 +20,13 @@ counted (``framer.dropped``).
 
 from __future__ import annotations
 
-from typing import Union
+from typing import Optional, Union
 
 import msgspec
 
 from oboat.messages import Depth, EchoPing
-from oboat.operator import Operator, Output
+from oboat.operator import MissionContext, Operator, Output
+from operators.declared import boat_of
 
 from . import ping1d
 from .serialport import open_serial
@@ -35,7 +38,9 @@ class Ping2Params(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     baud: int = 115200
     min_confidence_pct: float = 50.0
     db_per_count: float = ping1d.DB_PER_COUNT
-    transducer_depth_m: float = 0.0
+    #: The transducer's depth below the waterline, m; None: the mission's boat's
+    #: (``sensors.sounder.depth_m``, docs/boat.md).
+    transducer_depth_m: Optional[float] = None
     #: Echogram bins of the published pings, m (each profile is resampled onto them:
     #: its own bins change with the range).
     bin_m: float = 0.1
@@ -54,7 +59,7 @@ class Ping2Params(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"db_per_count must be > 0, got {self.db_per_count}")
         if not self.bin_m > 0:
             raise ValueError(f"bin_m must be > 0, got {self.bin_m}")
-        if self.transducer_depth_m < 0:
+        if self.transducer_depth_m is not None and self.transducer_depth_m < 0:
             raise ValueError("transducer_depth_m must be >= 0")
         if not (self.restart_s > 0 and self.reconnect_s > 0):
             raise ValueError("restart_s and reconnect_s must be > 0")
@@ -108,11 +113,18 @@ class Ping2(PortOwner, Operator):
     Params = Ping2Params
     outputs = {"sonar": Output("sensor/sonar", Union[Depth, EchoPing])}
 
+    @classmethod
+    def check(cls, params: Ping2Params, mission: MissionContext) -> None:
+        if params.transducer_depth_m is None:
+            boat_of(mission)  # the boat file gives the depth: it must load
+
     def start(self) -> None:
         p = self.params
         self.framer = ping1d.Ping1dFramer()
-        self.reader = Ping2Reader(p.min_confidence_pct, p.db_per_count, p.transducer_depth_m,
-                                  p.bin_m)
+        depth_m = p.transducer_depth_m
+        if depth_m is None:
+            depth_m = boat_of(self.mission).sensors.sounder.depth_m
+        self.reader = Ping2Reader(p.min_confidence_pct, p.db_per_count, depth_m, p.bin_m)
         self.counts = {"reconnects": 0, "restarts": 0}
         self.port = None
         self._last_profile_s = self.now()

@@ -34,8 +34,6 @@ class SonarParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ----------
     beam_deg : float
         Full cone angle, degrees.
-    transducer_depth_m : float
-        Transducer below the waterline, metres (DBT is below it; DPT offset).
     p_detect : float
         Probability that a school in the beam is reported per ping.
     ts_fish_db : float
@@ -51,7 +49,6 @@ class SonarParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """
 
     beam_deg: float = 20.0
-    transducer_depth_m: float = 0.1
     p_detect: float = 0.9
     ts_fish_db: float = -42.0
     max_range_m: float = 15.0
@@ -68,8 +65,8 @@ class SonarParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"p_detect must be in [0, 1], got {self.p_detect}")
         if not (0 < self.bin_m < self.max_range_m):
             raise ValueError("need 0 < bin_m < max_range_m")
-        if self.transducer_depth_m < 0 or self.noise_sd_db < 0 or self.depth_noise_m < 0:
-            raise ValueError("transducer_depth_m, noise_sd_db and depth_noise_m must be >= 0")
+        if self.noise_sd_db < 0 or self.depth_noise_m < 0:
+            raise ValueError("noise_sd_db and depth_noise_m must be >= 0")
 
 
 class Detection(msgspec.Struct, frozen=True):
@@ -83,10 +80,13 @@ class Detection(msgspec.Struct, frozen=True):
 
 def schools_in_beam(east_m: float, north_m: float, t_s: float, schools: FishSchools,
                     bathy: Bathymetry, params: SonarParams = SonarParams(),
-                    bottom_m: Optional[float] = None) -> list[Detection]:
-    """Every school inside the beam at the boat's position (no detection misses).
+                    bottom_m: Optional[float] = None,
+                    transducer_depth_m: float = 0.0) -> list[Detection]:
+    """Every school inside the beam of a transducer at ``east_m``, ``north_m`` (no misses).
 
-    ``bottom_m`` is the depth under the boat when the caller already has it.
+    ``bottom_m`` is the depth under it when the caller already has it;
+    ``transducer_depth_m`` is its depth below the waterline, m (the boat's
+    ``sensors.sounder.depth_m``): a school above it is not seen.
     """
     if not len(schools):
         return []
@@ -95,7 +95,7 @@ def schools_in_beam(east_m: float, north_m: float, t_s: float, schools: FishScho
     half = math.radians(params.beam_deg / 2)
     bottom = float(bathy.depth_m(east_m, north_m)) if bottom_m is None else bottom_m
     d = np.minimum(schools.depth_m, max(bottom - 0.1, 0.0))
-    hit = (rho < d * math.tan(half) + schools.radius_m) & (d > params.transducer_depth_m)
+    hit = (rho < d * math.tan(half) + schools.radius_m) & (d > transducer_depth_m)
     out = []
     for i in np.flatnonzero(hit):
         theta = math.atan2(max(rho[i] - schools.radius_m[i], 0.0), d[i])
@@ -109,13 +109,15 @@ def schools_in_beam(east_m: float, north_m: float, t_s: float, schools: FishScho
 def detect_fish(east_m: float, north_m: float, t_s: float, schools: FishSchools,
                 bathy: Bathymetry, rng: np.random.Generator,
                 params: SonarParams = SonarParams(),
-                hits: Optional[list[Detection]] = None) -> list[Detection]:
+                hits: Optional[list[Detection]] = None,
+                transducer_depth_m: float = 0.0) -> list[Detection]:
     """Schools the sonar reports on one ping (each in-beam school with ``p_detect``).
 
     ``hits`` are the in-beam schools when the caller already has them.
     """
     if hits is None:
-        hits = schools_in_beam(east_m, north_m, t_s, schools, bathy, params)
+        hits = schools_in_beam(east_m, north_m, t_s, schools, bathy, params,
+                               transducer_depth_m=transducer_depth_m)
     return [h for h in hits if rng.random() < params.p_detect]
 
 
@@ -127,20 +129,23 @@ def echogram_ping(east_m: float, north_m: float, t_s: float, schools: FishSchool
                   bathy: Bathymetry, rng: np.random.Generator,
                   params: SonarParams = SonarParams(),
                   hits: Optional[list[Detection]] = None,
-                  bottom_m: Optional[float] = None) -> np.ndarray:
+                  bottom_m: Optional[float] = None,
+                  transducer_depth_m: float = 0.0) -> np.ndarray:
     """One echogram column (dB per bin from the surface; bin ``k`` covers ``[k, k+1) * bin_m``).
 
-    ``hits`` (in-beam schools) and ``bottom_m`` may be passed when already known.
+    ``hits`` (in-beam schools) and ``bottom_m`` may be passed when already known;
+    the transducer's ring-down starts ``transducer_depth_m`` below the surface.
     """
     nb = int(round(params.max_range_m / params.bin_m))
     z = (np.arange(nb) + 0.5) * params.bin_m
     amp = params.noise_floor_db + rng.normal(0.0, params.noise_sd_db, nb)
-    below_tx = z - params.transducer_depth_m
+    below_tx = z - transducer_depth_m
     ring = np.where(below_tx >= 0, -30.0 - 60.0 * below_tx, params.noise_floor_db)
     amp = _db_add(amp, ring)
     bottom = float(bathy.depth_m(east_m, north_m)) if bottom_m is None else bottom_m
     if hits is None:
-        hits = schools_in_beam(east_m, north_m, t_s, schools, bathy, params, bottom)
+        hits = schools_in_beam(east_m, north_m, t_s, schools, bathy, params, bottom,
+                               transducer_depth_m)
     for det in hits:
         sigma = max(schools.thickness_m[det.school] / 2.0, params.bin_m)
         echo = det.strength_db - 0.5 * ((z - det.depth_m) / sigma) ** 2 * (10 / math.log(10))

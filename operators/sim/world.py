@@ -22,7 +22,7 @@ import msgspec
 import numpy as np
 
 from operators.domain.area import Area
-from operators.domain.boat import Boat, default_boat
+from operators.domain.boat import Boat, default_boat, mount_offset_en
 
 from .bathymetry import Bathymetry, BathymetryParams
 from .disturbances import Current, CurrentParams, Wind, WindParams
@@ -176,6 +176,9 @@ class World:
         self.params = params
         self.seed = int(seed)
         self.description = boat if boat is not None else default_boat()
+        #: Where the GPS antenna and the sounder sit on this boat (its description).
+        self.antenna = self.description.sensors.gps_antenna
+        self.sounder = self.description.sensors.sounder
         n = len(self.description.thrusters)
         for f in params.failures:
             if f.thruster >= n:
@@ -323,8 +326,11 @@ class World:
         if err is None:
             return None
         s = b.state
-        lat, lon = self.frame.to_geodetic(s.east_m + err[0], s.north_m + err[1])
+        de, dn = mount_offset_en(self.antenna.x_m, self.antenna.y_m, s.heading_rad)
+        lat, lon = self.frame.to_geodetic(s.east_m + de + err[0], s.north_m + dn + err[1])
+        # The antenna's velocity: the hull's plus its swing as the boat turns (r x offset).
         vn, ve = ground_velocity_ne(s)
+        vn, ve = vn - s.r_radps * de, ve + s.r_radps * dn
         vn += b.rng.normal(0, 0.05)
         ve += b.rng.normal(0, 0.05)
         speed = math.hypot(vn, ve)
@@ -353,16 +359,21 @@ class World:
             out[k] = max(0.0, w[k] * (1.0 + b.rng.normal(0.0, 0.02)))
         return out
 
-    def bottom_depth_m(self, boat: str) -> float:
-        """True water depth under the boat, metres from the surface."""
+    def sounder_en(self, boat: str) -> tuple[float, float]:
+        """Where the boat's sounder transducer is now, (east, north) m."""
         s = self._boat(boat).state
-        return self.bathymetry.depth_at_m(s.east_m, s.north_m)
+        de, dn = mount_offset_en(self.sounder.x_m, self.sounder.y_m, s.heading_rad)
+        return s.east_m + de, s.north_m + dn
+
+    def bottom_depth_m(self, boat: str) -> float:
+        """True water depth under the sounder, metres from the surface."""
+        return self.bathymetry.depth_at_m(*self.sounder_en(boat))
 
     def depth_below_transducer_m(self, boat: str) -> float:
         """What the sounder reports (DBT), metres: depth minus transducer depth, with noise."""
         b = self._boat(boat)
-        sp = self.params.sonar
-        d = self.bottom_depth_m(boat) - sp.transducer_depth_m + b.rng.normal(0, sp.depth_noise_m)
+        d = (self.bottom_depth_m(boat) - self.sounder.depth_m
+             + b.rng.normal(0, self.params.sonar.depth_noise_m))
         return max(0.0, d)
 
     def sonar_ping(self, boat: str, echogram: bool = True) -> SonarPing:
@@ -372,15 +383,14 @@ class World:
         :meth:`echogram` apart: the beam and the bottom are computed once.
         """
         b = self._boat(boat)
-        s, sp = b.state, self.params.sonar
-        bottom = self.bathymetry.depth_at_m(s.east_m, s.north_m)
-        hits = schools_in_beam(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, sp,
-                               bottom)
-        fish = detect_fish(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, b.rng,
-                           sp, hits)
-        amp = (echogram_ping(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, b.rng,
-                             sp, hits, bottom) if echogram else None)
-        depth = max(0.0, bottom - sp.transducer_depth_m + b.rng.normal(0, sp.depth_noise_m))
+        sp, tx = self.params.sonar, self.sounder.depth_m
+        e, n = self.sounder_en(boat)
+        bottom = self.bathymetry.depth_at_m(e, n)
+        hits = schools_in_beam(e, n, self.t_s, self.schools, self.bathymetry, sp, bottom, tx)
+        fish = detect_fish(e, n, self.t_s, self.schools, self.bathymetry, b.rng, sp, hits, tx)
+        amp = (echogram_ping(e, n, self.t_s, self.schools, self.bathymetry, b.rng, sp, hits,
+                             bottom, tx) if echogram else None)
+        depth = max(0.0, bottom - tx + b.rng.normal(0, sp.depth_noise_m))
         return SonarPing(depth_m=depth, fish=fish, amplitude_db=amp)
 
     def heading(self, boat: str) -> tuple[float, float]:
@@ -391,16 +401,14 @@ class World:
     def fish(self, boat: str) -> list[Detection]:
         """Schools the sonar reports on a ping now."""
         b = self._boat(boat)
-        s = b.state
-        return detect_fish(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, b.rng,
-                           self.params.sonar)
+        return detect_fish(*self.sounder_en(boat), self.t_s, self.schools, self.bathymetry, b.rng,
+                           self.params.sonar, transducer_depth_m=self.sounder.depth_m)
 
     def echogram(self, boat: str) -> np.ndarray:
-        """One echogram column under the boat (dB per ``sonar.bin_m`` bin from the surface)."""
+        """One echogram column under the sounder (dB per ``sonar.bin_m`` bin from the surface)."""
         b = self._boat(boat)
-        s = b.state
-        return echogram_ping(s.east_m, s.north_m, self.t_s, self.schools, self.bathymetry, b.rng,
-                             self.params.sonar)
+        return echogram_ping(*self.sounder_en(boat), self.t_s, self.schools, self.bathymetry,
+                             b.rng, self.params.sonar, transducer_depth_m=self.sounder.depth_m)
 
     def battery(self, boat: str) -> tuple[float, float, float]:
         """(voltage_v under the present load, energy_wh left, capacity_wh)."""

@@ -259,10 +259,10 @@ class WorldOp(Operator):
         serve("gps", None)
         serve("heading", None)
         if self.params.sonar_device == "ping2":
-            dev.sonar = devices.Ping2Emulator(offset_m=world.params.sonar.transducer_depth_m)
+            dev.sonar = devices.Ping2Emulator(offset_m=world.sounder.depth_m)
             serve("sonar", locked(dev.sonar.handle))
         else:
-            dev.sonar = devices.SonarEmulator(offset_m=world.params.sonar.transducer_depth_m)
+            dev.sonar = devices.SonarEmulator(offset_m=world.sounder.depth_m)
             serve("sonar", None)
         reading = locked(lambda key: world.water_reading(boat)[key])
         for kind, key in (("ph", "ph"), ("do", "do_mgl"), ("ec", "ec_us_cm"), ("rtd", "temp_c")):

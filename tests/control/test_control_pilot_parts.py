@@ -88,3 +88,21 @@ def test_navigator_refuses_a_route_off_the_water_and_pauses_where_it_is():
     assert nav.mode == "paused" and nav.hold_en == pytest.approx([0.0, 0.0], abs=1e-6)
     nav.on_mission("resume")
     assert nav.mode == "follow"
+
+
+def test_pose_moves_a_fix_from_the_gps_antenna_to_the_hull_centre():
+    # Antenna 0.3 m forward and 0.2 m to starboard; the bow points east.
+    pose = Pose(FRAME, 0.2, 0.5, antenna_xy_m=(0.3, 0.2))
+    assert pose.update_gps(fix(0.0, 10.3, 19.8), 0.0)  # no heading yet: as received
+    assert pose.pos_en == pytest.approx([10.3, 19.8], abs=1e-6)
+    pose.update_heading(Heading(boat="b1", t=0.1, heading_deg=90.0, rate_dps=10.0), 0.1)
+    # Turning at 10 deg/s, the antenna swings r x offset: its SOG/COG is the hull's plus that.
+    r = math.radians(10.0)
+    swing_en = (r * -0.2, -r * 0.3)  # (r * dn, -r * de) with (de, dn) = (0.3, -0.2)
+    ve, vn = 1.0 + swing_en[0], 0.0 + swing_en[1]
+    assert pose.update_gps(fix(0.2, 10.3, 19.8, speed_mps=math.hypot(ve, vn),
+                               course_deg=math.degrees(math.atan2(ve, vn))), 0.2)
+    assert pose.pos_en == pytest.approx([10.0, 20.0], abs=1e-6)
+    assert pose.velocity_en == pytest.approx((1.0, 0.0), abs=1e-9)
+    lat, lon = FRAME.to_geodetic(10.0, 20.0)
+    assert (pose.lat_deg, pose.lon_deg) == pytest.approx((lat, lon), abs=1e-9)

@@ -74,6 +74,10 @@ def test_a_relative_path_is_looked_up_in_the_working_directory_then_beside_the_m
                                     "min_thrust_n": -10.0} for x in (-0.3, 0.3)]),
      "collinear"),
     (lambda d: d["thrusters"][0].update(x_m=0.9), "thrusters[0] at 0.9"),
+    (lambda d: d.pop("sensors"), "missing required field `sensors`"),
+    (lambda d: d["sensors"]["gps_antenna"].update(x_m=0.5), "sensors.gps_antenna at 0.500 m"),
+    (lambda d: d["sensors"]["sounder"].update(depth_m=-0.1),
+     "depth_m must be in [0, 5] m, got -0.1 - at `$.sensors.sounder`"),
 ])
 def test_a_bad_file_names_the_file_and_the_field(tmp_path, edit, message):
     path = write_boat(tmp_path, edit=edit)

@@ -146,7 +146,9 @@ def test_fish_are_detected_from_ping2_profiles_on_the_small_lake():
     w = world.op.world
     try:
         url = world.op.device_urls["b1"]["sonar"]
-        drv = Harness(ping2.Ping2, {"port": url, "transducer_depth_m": 0.1}).start()
+        # The transducer's depth is the (shipped) boat's, as the world's.
+        drv = Harness(ping2.Ping2, {"port": url}).start()
+        assert drv.op.reader.transducer_depth_m == w.sounder.depth_m
         try:
             dev = world.op.devices["b1"].sonar
             wait_until(lambda: dev.streaming, what="the sounder streaming")
@@ -161,8 +163,8 @@ def test_fish_are_detected_from_ping2_profiles_on_the_small_lake():
                     world.op.run_for(0.2)
                     boat = w._boat("b1").state
                     n_pings += 1
-                    hits = schools_in_beam(boat.east_m, boat.north_m, w.t_s, w.schools,
-                                           w.bathymetry, w.params.sonar)
+                    hits = schools_in_beam(*w.sounder_en("b1"), w.t_s, w.schools, w.bathymetry,
+                                           w.params.sonar, transducer_depth_m=w.sounder.depth_m)
                     truth += [(w.t_s, h.depth_m) for h in hits]
             deadline = time.monotonic() + 60
             while (sum(isinstance(m, EchoPing) for m in drv.published["sonar"]) < n_pings
@@ -199,3 +201,21 @@ def test_a_corrupted_payload_or_checksum_is_dropped_and_counted(at, flip, chunk)
     out = [m for i in range(0, len(data), chunk) for m in f.feed(data[i:i + chunk])]
     assert [m.name for m in out] == ["profile"] and out[0].fields["profile_data"] == bytes(range(200))
     assert f.dropped == {"bad_checksum": 1, "too_long": 0, "unknown_id": 0, "malformed": 0}
+
+
+def test_the_transducer_depth_is_the_missions_boats_unless_given(tmp_path):
+    from operators.domain.boat import resolve_boat_path
+
+    deep = tmp_path / "deep.yaml"
+    deep.write_text(resolve_boat_path(None).read_text().replace("depth_m: 0.1", "depth_m: 0.45"))
+    mission = MissionContext(boat=str(deep))
+    drv = Harness(ping2.Ping2, {"port": "loop://"}, mission=mission).start()
+    try:
+        assert drv.op.reader.transducer_depth_m == 0.45
+    finally:
+        drv.stop()
+    drv = Harness(ping2.Ping2, {"port": "loop://", "transducer_depth_m": 0.2}, mission=mission).start()
+    try:
+        assert drv.op.reader.transducer_depth_m == 0.2
+    finally:
+        drv.stop()

@@ -143,7 +143,7 @@ def test_battery_energy_decreases_with_thrust_and_voltage_with_charge():
         hard.drain(thrust_power_w([10, -10, 0], HULL), 1.0)
         soft.drain(thrust_power_w([2, -2, 0], HULL), 1.0)
     assert hard.energy_wh < soft.energy_wh < PACK.capacity_wh
-    assert math.isclose(hard.energy_wh + hard.drawn_wh, 100.0)
+    assert math.isclose(hard.energy_wh + hard.drawn_wh, PACK.capacity_wh)
     assert hard.open_circuit_v() < soft.open_circuit_v() <= 16.8
     assert hard.voltage_v(200.0) < hard.voltage_v(0.0)
     empty = Battery.full(PACK, capacity_wh=1.0)

@@ -124,7 +124,7 @@ def test_device_queries_are_plausible():
     truth, read = w.water("b1"), w.water_reading("b1")
     assert abs(truth["ph"] - read["ph"]) < 0.1 and abs(truth["temp_c"] - read["temp_c"]) < 0.5
     d = w.depth_below_transducer_m("b1")
-    assert abs(d - (w.bottom_depth_m("b1") - w.params.sonar.transducer_depth_m)) < 0.2
+    assert abs(d - (w.bottom_depth_m("b1") - w.sounder.depth_m)) < 0.2
     assert w.echogram("b1").shape == (150,)
 
 
@@ -159,3 +159,28 @@ def test_current_field_is_divergence_free_and_wind_gusts_are_bounded():
     w = Wind(WindParams(mean_ne_mps=(3.0, 0.0), gust_sd_mps=1.0), 0)
     v = np.array([w.at(t) for t in np.arange(0, 3600, 1.0)])
     assert abs(v[:, 0].mean() - 3.0) < 0.6 and 0.5 < v[:, 1].std() < 1.5
+
+
+def test_the_gps_antenna_and_the_sounder_sit_where_the_boat_file_says():
+    from msgspec.structs import replace
+
+    from operators.domain.boat import GpsAntenna, Sounder, default_boat
+    shipped = default_boat()
+    moved = replace(shipped, sensors=replace(shipped.sensors, gps_antenna=GpsAntenna(0.3, 0.0),
+                                             sounder=Sounder(-0.2, 0.0, 0.4)))
+    exact = dict(gps=GpsNoiseParams(bias_sd_m=0.0, white_sd_m=0.0, dropouts_per_h=0.0))
+    plain = World(make_lake("small", 4), WorldParams(**exact), seed=4)
+    w = World(make_lake("small", 4), WorldParams(**exact), seed=4, boat=moved)
+    for world in (plain, w):
+        world.step(20.0, {"b1": [10.0, -10.0, 0.0]})
+    s = w.state("b1")
+    e, n = w.frame.to_local(w.gnss_fix("b1").lat_deg, w.gnss_fix("b1").lon_deg)
+    h = s.heading_rad
+    assert (e, n) == pytest.approx((s.east_m + 0.3 * math.sin(h), s.north_m + 0.3 * math.cos(h)),
+                                   abs=1e-6)
+    pe, pn = plain.frame.to_local(plain.gnss_fix("b1").lat_deg, plain.gnss_fix("b1").lon_deg)
+    assert (pe, pn) == pytest.approx((s.east_m, s.north_m), abs=1e-6)
+    assert w.sounder_en("b1") == pytest.approx((s.east_m - 0.2 * math.sin(h),
+                                                s.north_m - 0.2 * math.cos(h)))
+    assert w.bottom_depth_m("b1") == pytest.approx(w.bathymetry.depth_at_m(*w.sounder_en("b1")))
+    assert w.sounder.depth_m == 0.4 and plain.sounder.depth_m == 0.1

@@ -39,3 +39,9 @@ battery:
   capacity_wh: 250.0
   cells: 4                     # 4S lithium
   resistance_ohm: 0.05
+
+# Where the sensors are mounted: the GPS antenna on the mast at the hull centre, the
+# sounder's transducer through the hull beside it, 0.1 m below the waterline.
+sensors:
+  gps_antenna: {x_m: 0.0, y_m: 0.0}
+  sounder: {x_m: 0.0, y_m: 0.0, depth_m: 0.1}

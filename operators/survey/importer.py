@@ -26,6 +26,8 @@ one store (``insert_many``) with the mission row.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 from pathlib import Path
 from typing import Mapping, Optional
@@ -67,10 +69,31 @@ def sniff_kind(path: str, head: bytes) -> str:
     return "table"
 
 
+@contextlib.contextmanager
+def _gc_paused():
+    """The cyclic garbage collector off for a bulk step, back as it was after.
+
+    A 100k-row file makes millions of cells, rows and messages, none in a
+    cycle; the collector's passes over them were half of the read's time.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def read_survey_file(path: str, *, boat: str = "b1", mapping: Mapping[str, str] = {},
                      units: Mapping[str, str] = {}, tz: str = "", time_format: str = "",
                      delimiter: Optional[str] = None) -> FileResult:
     """Read one survey file into messages (see the module doc)."""
+    with _gc_paused():
+        return _read_survey_file(path, boat, mapping, units, tz, time_format, delimiter)
+
+
+def _read_survey_file(path, boat, mapping, units, tz, time_format, delimiter) -> FileResult:
     with open(path, "rb") as fh:
         data = fh.read()
     kind = sniff_kind(path, data[:4096])
@@ -174,7 +197,8 @@ def write_store(results: list[FileResult], out: str, *, name: str, boat: str,
         store.db.execute("PRAGMA cache_size=-262144")
         first_t = min((m.t for m, _ in items), default=0.0)
         store.set_mission(name=name, seed=0, started_t=first_t, boat=boat)
-        new = store.insert_many(items)
+        with _gc_paused():
+            new = store.insert_many(items)
         store.commit()
     finally:
         store.close()

@@ -18,7 +18,9 @@ Layout (see docs/store-and-report.md)
 Durability: ``PRAGMA journal_mode=WAL`` and ``synchronous=NORMAL``; a
 :class:`StoreWriter` commits in small batches (every ``flush_s`` of wall time
 or ``max_rows`` rows), so a crash loses at most the last batch and the file
-always opens cleanly.
+always opens cleanly. :func:`write_new` writes a whole new store at once
+without a journal, under a temporary name renamed when complete: a crash
+leaves no store rather than half of one.
 
 Pure: stdlib ``sqlite3`` + msgspec (pyarrow only for Parquet export). No
 Zenoh, no operator API.
@@ -30,9 +32,11 @@ import base64
 import csv
 import hashlib
 import operator
+import os
 import queue
 import re
 import sqlite3
+import tempfile
 import threading
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Union
@@ -106,11 +110,21 @@ def message_uid(key: str, payload: bytes) -> bytes:
     The payload holds boat, t, type and every field, so this is the
     (key, boat, t, type, content) identity in 16 bytes.
     """
+    h = _uid_hasher(key)
+    h.update(payload)
+    return h.digest()
+
+
+def _uid_hasher(key: str):
+    """The uid's hash fed with the key and its separator (copied per payload in bulk)."""
     h = hashlib.blake2b(digest_size=16)
     h.update(key.encode())
     h.update(b"\0")
-    h.update(payload)
-    return h.digest()
+    return h
+
+
+#: The catalogue's classes: a message of any other is refused.
+_CATALOGUE = frozenset(BY_NAME.values())
 
 
 class Record(msgspec.Struct, frozen=True):
@@ -144,11 +158,26 @@ class MissionStore:
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.db = sqlite3.connect(self.path, timeout=5.0)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=NORMAL")
-            self._create_schema()
+            self._open(("journal_mode=WAL", "synchronous=NORMAL"))
         self._typed_sql: dict[type, str] = {}
         self.pending = 0  # rows inserted since the last commit
+
+    def _open(self, pragmas) -> None:
+        for pragma in pragmas:
+            self.db.execute(f"PRAGMA {pragma}")
+        self._create_schema()
+
+    @classmethod
+    def _unjournaled(cls, path: Path) -> "MissionStore":
+        """A new file opened for :func:`write_new` alone: no journal, no sync, no sharing."""
+        self = cls.__new__(cls)
+        self.path = path
+        self.db = sqlite3.connect(path)
+        self._open(("locking_mode=EXCLUSIVE", "journal_mode=OFF", "synchronous=OFF",
+                    "cache_size=-262144"))  # the whole load in the page cache
+        self._typed_sql = {}
+        self.pending = 0
+        return self
 
     # ----------------------------------------------------------------- schema
     def _create_schema(self) -> None:
@@ -264,13 +293,19 @@ class MissionStore:
         return added
 
     def _insert_chunk(self, batch, seen: set, check: bool) -> int:
+        encode = codec.encode
+        hashers: dict[str, Any] = {}  # key -> _uid_hasher(key)
         rows = []
         for msg, key in batch:
-            cls = type(msg)
-            if BY_NAME.get(cls.__name__) is not cls:
-                raise TypeError(f"not a catalogue message: {cls.__name__}")
-            data = codec.encode(msg)
-            uid = message_uid(key, data)
+            if type(msg) not in _CATALOGUE:
+                raise TypeError(f"not a catalogue message: {type(msg).__name__}")
+            data = encode(msg)
+            h = hashers.get(key)
+            if h is None:
+                h = hashers[key] = _uid_hasher(key)
+            h = h.copy()
+            h.update(data)
+            uid = h.digest()  # = message_uid(key, data)
             if uid not in seen:
                 seen.add(uid)
                 rows.append((uid, key, msg, data))
@@ -287,29 +322,38 @@ class MissionStore:
             "INSERT INTO messages (id, uid, key, type, boat, t, payload) VALUES (?, ?, ?, ?, ?, ?, ?)",
             [(next_id + i, uid, key, type(msg).__name__, msg.boat, float(msg.t), data)
              for i, (uid, key, msg, data) in enumerate(rows)])
-        typed: dict[type, list] = {}
-        getters: dict[type, tuple] = {}
-        for i, (_, key, msg, _) in enumerate(rows):
-            cls = type(msg)
-            g = getters.get(cls)
-            if g is None:
-                cols = columns_of(cls)
-                g = getters[cls] = (operator.attrgetter(*[c.name for c in cols]) if cols else None,
-                                    [j for j, c in enumerate(cols) if c.json], len(cols))
-            get, json_idx, ncols = g
-            vals = get(msg) if get is not None else ()
-            vals = [vals] if ncols == 1 else list(vals)
-            for j in json_idx:
-                vals[j] = _JSON.encode(vals[j]).decode()
-            typed.setdefault(cls, []).append([next_id + i, key, msg.boat, float(msg.t)] + vals)
-        for cls, values in typed.items():
-            cols = columns_of(cls)
-            names = ", ".join(["id", "key", "boat", "t"] + [_q(c.name) for c in cols])
-            marks = ", ".join("?" * (4 + len(cols)))
-            self.db.executemany(f"INSERT INTO {table_name(cls.__name__)} ({names}) VALUES ({marks})",
-                                values)
+        groups: dict[type, list] = {}
+        for i, (_, key, msg, _) in enumerate(rows, next_id):
+            groups.setdefault(type(msg), []).append((i, key, msg))
+        for cls, group in groups.items():
+            self._insert_typed(cls, group)
         self.pending += len(rows)
         return len(rows)
+
+    def _insert_typed(self, cls: type, group: list) -> None:
+        """A type's typed rows, ``(id, key, message)`` triples, in one ``executemany``.
+
+        Built column by column: a column that is None in every row is left
+        out of the statement (NULL all the same), and a bool column is bound
+        as 0/1 (what SQLite stores for it), because sqlite3 binds None and
+        bool through its adapter lookup, several times slower than a number.
+        """
+        cols = columns_of(cls)
+        ids, keys, msgs = zip(*group)
+        fields = list(zip(*map(operator.attrgetter("boat", "t", *[c.name for c in cols]), msgs)))
+        names = ["id", "key", "boat", "t"]
+        values = [ids, keys, fields[0], list(map(float, fields[1]))]
+        for c, col in zip(cols, fields[2:]):
+            if c.json:
+                col = [_JSON.encode(v).decode() for v in col]
+            elif not any(v is not None for v in col):
+                continue
+            elif c.sql_type == "INTEGER" and all(v.__class__ is bool for v in col):
+                col = list(map(int, col))
+            names.append(_q(c.name))
+            values.append(col)
+        self.db.executemany(f"INSERT INTO {table_name(cls.__name__)} ({', '.join(names)}) "
+                            f"VALUES ({', '.join('?' * len(names))})", zip(*values))
 
     def commit(self) -> None:
         self.db.commit()
@@ -391,6 +435,57 @@ class MissionStore:
             raise KeyError(f"unknown message type {type_name!r}")
         cur = self.db.execute(f"SELECT * FROM {table_name(type_name)} ORDER BY id")
         return [d[0] for d in cur.description], cur.fetchall()
+
+
+def write_new(path: Union[str, Path], items, *, mission: dict, chunk: int = 20_000) -> int:
+    """A new store at ``path`` with the mission row and ``items``; returns how many were stored.
+
+    The rows :meth:`MissionStore.insert_many` writes (repeats within
+    ``items`` skipped), in about half the time: the file is written under a
+    temporary name beside ``path`` (``<name>.<random>.part``) without a
+    journal or a sync per commit, so that each page is written once; then
+    it is switched to WAL like any store, synced, and renamed to ``path``.
+    A crash or an error leaves no store at ``path``, never part of one (an
+    interrupted run may leave its ``.part`` file, which nothing reads).
+
+    Parameters
+    ----------
+    path : str or Path
+        Must not exist (FileExistsError).
+    items : iterable of (Message, str)
+        Messages and their keys.
+    mission : dict
+        :meth:`MissionStore.set_mission` arguments (name, seed, started_t, boat).
+    """
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
+    os.close(fd)  # an empty file is a new database
+    tmp = Path(name)
+    try:
+        store = MissionStore._unjournaled(tmp)
+        try:
+            store.set_mission(**mission)
+            added = store.insert_many(items, chunk)
+            store.db.execute("PRAGMA journal_mode=WAL")
+        finally:
+            store.db.close()
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        if path.exists():  # made while this one was written: not replaced
+            raise FileExistsError(f"{path} exists")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # the rename itself on disk
+    finally:
+        os.close(dir_fd)
+    return added
 
 
 # ------------------------------------------------------------------- writer

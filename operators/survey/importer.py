@@ -183,20 +183,27 @@ def write_store(results: list[FileResult], out: str, *, name: str, boat: str,
     """Write every file's messages into the store ``out``; returns counts (new, repeated).
 
     Raises FileExistsError when ``out`` exists and ``append`` is False (an
-    import never mixes into an earlier store by accident).
+    import never mixes into an earlier store by accident). A new store is
+    written whole and renamed into place (:func:`write_new`: a failed import
+    leaves none); an append goes into the existing one in one transaction.
     """
-    from operators.recorder.store import MissionStore
+    from operators.recorder.store import MissionStore, write_new
 
     path = Path(out)
     if path.exists() and not append:
         raise FileExistsError(f"{out} exists: give --append to add to it, or another --out")
     items = [m for r in results for m in r.messages]
+    first_t = min((m.t for m, _ in items), default=0.0)
+    mission = dict(name=name, seed=0, started_t=first_t, boat=boat)
+    if not path.exists():
+        with _gc_paused():
+            new = write_new(path, items, mission=mission)
+        return {"messages": len(items), "new": new, "already_stored": len(items) - new}
     store = MissionStore(path)
     try:
         # A bulk load: a big page cache keeps the uid index in memory.
         store.db.execute("PRAGMA cache_size=-262144")
-        first_t = min((m.t for m, _ in items), default=0.0)
-        store.set_mission(name=name, seed=0, started_t=first_t, boat=boat)
+        store.set_mission(**mission)
         with _gc_paused():
             new = store.insert_many(items)
         store.commit()

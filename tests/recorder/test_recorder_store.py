@@ -12,7 +12,7 @@ import pytest
 from oboat.messages import ALL_TYPES, GpsFix, Metrics, Ping, WaterSample
 from operators.recorder.keyfilter import KeyFilter, key_matches
 from operators.recorder.store import (
-    MissionStore, StoreWriter, export_csv, export_parquet, row_to_message, table_name)
+    MissionStore, StoreWriter, export_csv, export_parquet, row_to_message, table_name, write_new)
 from tests.recorder.synth_messages import key_for, random_message
 
 
@@ -124,6 +124,95 @@ def test_insert_rejects_a_non_catalogue_struct(tmp_path):
 
     with pytest.raises(TypeError, match="not a catalogue message"):
         MissionStore(tmp_path / "m.db").insert(GpsFix(), "k")
+
+
+def _content(path):
+    """Every row of every table and the schema, as SQLite holds them."""
+    db = sqlite3.connect(path)
+    schema = db.execute("SELECT type, name, tbl_name, sql FROM sqlite_master ORDER BY name").fetchall()
+    rows = {name: db.execute(f"SELECT * FROM {name} ORDER BY rowid").fetchall()
+            for kind, name, _, _ in schema if kind == "table"}
+    db.close()
+    return schema, rows
+
+
+MISSION = dict(name="m", seed=0, started_t=0.0, boat="b1")
+
+
+@pytest.mark.parametrize("seed,chunk", [(0, 5), (1, 5), (2, 1000)])
+def test_bulk_writes_store_what_insert_stores(tmp_path, seed, chunk):
+    """insert_many and write_new against insert one by one, every type with random
+    fields: a small chunk holds one or two rows a type, so that a column is None in
+    every row of it (left out of the statement), a large one mixes None and values."""
+    rng = np.random.default_rng(seed)
+    msgs = [random_message(rng, ALL_TYPES[i % len(ALL_TYPES)]) for i in range(8 * len(ALL_TYPES))]
+    items = [(m, key_for(m)) for m in msgs]
+    items += items[::7] + [(msgs[0], "oboat/b1/other/key")]  # repeats, and one on another key
+    ref = MissionStore(tmp_path / "ref.db")
+    ref.set_mission(**MISSION)
+    assert sum(ref.insert(m, k) for m, k in items) == len(msgs) + 1
+    ref.close()
+    many = MissionStore(tmp_path / "many.db")
+    many.set_mission(**MISSION)
+    assert many.insert_many(items, chunk=chunk) == len(msgs) + 1
+    assert many.insert_many(items[:9], chunk=chunk) == 0  # all stored already
+    many.close()
+    assert write_new(tmp_path / "new.db", items, mission=MISSION, chunk=chunk) == len(msgs) + 1
+    want = _content(tmp_path / "ref.db")
+    assert _content(tmp_path / "many.db") == want
+    assert _content(tmp_path / "new.db") == want
+    new = MissionStore(tmp_path / "new.db", readonly=True)
+    assert new.journal_mode == "wal" and new.mission()["name"] == "m"
+    assert new.db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    new.close()
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_write_new_leaves_no_store_when_it_fails(tmp_path):
+    import msgspec
+
+    class GpsFix(msgspec.Struct):  # same name, not the catalogue's
+        boat: str = "b1"
+        t: float = 0.0
+
+    good = (Ping(boat="b1", t=0.0, seq=0, sent_ns=0), "oboat/b1/test/ping")
+    with pytest.raises(TypeError, match="not a catalogue message"):
+        write_new(tmp_path / "m.db", [good] * 3 + [(GpsFix(), "k")], mission=MISSION, chunk=2)
+    assert list(tmp_path.iterdir()) == []  # no store, no temporary file
+    (tmp_path / "m.db").write_bytes(b"")
+    with pytest.raises(FileExistsError):
+        write_new(tmp_path / "m.db", [good], mission=MISSION)
+    assert (tmp_path / "m.db").read_bytes() == b""
+
+
+_LOADER = textwrap.dedent("""
+    import sys
+    from oboat.messages import Ping
+    from operators.recorder.store import write_new
+
+    def items():
+        for i in range(10**9):
+            if i == 5000:
+                print("ready", flush=True)  # the load is under way: kill it here
+            yield Ping(boat="b1", t=float(i), seq=i, sent_ns=0), "oboat/b1/test/ping"
+
+    write_new(sys.argv[1], items(), mission=dict(name="m", seed=0, started_t=0.0), chunk=1000)
+""")
+
+
+def test_a_load_killed_midway_leaves_no_store(tmp_path):
+    path = tmp_path / "m.db"
+    proc = subprocess.Popen([sys.executable, "-c", _LOADER, str(path)], stdout=subprocess.PIPE,
+                            text=True, cwd=str(__import__("pathlib").Path(__file__).parents[2]))
+    try:
+        assert proc.stdout.readline().strip() == "ready"  # blocks until the child is loading
+        proc.kill()
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not path.exists()
+    assert [p.suffix for p in tmp_path.iterdir()] == [".part"]  # what it had written so far
 
 
 @pytest.mark.parametrize("seed", [3, 4])

@@ -38,6 +38,7 @@ import re
 import sqlite3
 import tempfile
 import threading
+from itertools import compress
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Union
 
@@ -115,6 +116,20 @@ def message_uid(key: str, payload: bytes) -> bytes:
     return h.digest()
 
 
+def message_uids(keys, payloads) -> list[bytes]:
+    """:func:`message_uid` of each key and payload, each key's part hashed once."""
+    hashers: dict[str, Any] = {}
+    out = []
+    for key, payload in zip(keys, payloads):
+        h = hashers.get(key)
+        if h is None:
+            h = hashers[key] = _uid_hasher(key)
+        h = h.copy()
+        h.update(payload)
+        out.append(h.digest())
+    return out
+
+
 def _uid_hasher(key: str):
     """The uid's hash fed with the key and its separator (copied per payload in bulk)."""
     h = hashlib.blake2b(digest_size=16)
@@ -125,6 +140,8 @@ def _uid_hasher(key: str):
 
 #: The catalogue's classes: a message of any other is refused.
 _CATALOGUE = frozenset(BY_NAME.values())
+_BOAT = operator.attrgetter("boat")
+_T = operator.attrgetter("t")
 
 
 class Record(msgspec.Struct, frozen=True):
@@ -293,45 +310,53 @@ class MissionStore:
         return added
 
     def _insert_chunk(self, batch, seen: set, check: bool) -> int:
-        encode = codec.encode
-        hashers: dict[str, Any] = {}  # key -> _uid_hasher(key)
-        rows = []
-        for msg, key in batch:
-            if type(msg) not in _CATALOGUE:
-                raise TypeError(f"not a catalogue message: {type(msg).__name__}")
-            data = encode(msg)
-            h = hashers.get(key)
-            if h is None:
-                h = hashers[key] = _uid_hasher(key)
-            h = h.copy()
-            h.update(data)
-            uid = h.digest()  # = message_uid(key, data)
-            if uid not in seen:
-                seen.add(uid)
-                rows.append((uid, key, msg, data))
+        # Column by column, each a comprehension or a map: one Python step per
+        # message less than a loop over rows.
+        msgs, keys = zip(*batch)
+        types = list(map(type, msgs))
+        if not _CATALOGUE.issuperset(types):
+            bad = next(t for t in types if t not in _CATALOGUE)
+            raise TypeError(f"not a catalogue message: {bad.__name__}")
+        datas = list(map(codec.encode, msgs))
+        uids = message_uids(keys, datas)
+        fresh = set(uids)
+        if len(fresh) == len(uids) and fresh.isdisjoint(seen):
+            seen.update(fresh)
+            keep: Any = range(len(uids))  # every one
+        else:
+            keep = []
+            for i, uid in enumerate(uids):
+                if uid not in seen:
+                    seen.add(uid)
+                    keep.append(i)
         if check:
             stored = set()
-            uids = [r[0] for r in rows]
-            for i in range(0, len(uids), 500):  # SQLite's limit on bound parameters
-                part = uids[i:i + 500]
+            new = [uids[i] for i in keep]
+            for i in range(0, len(new), 500):  # SQLite's limit on bound parameters
+                part = new[i:i + 500]
                 stored.update(u for (u,) in self.db.execute(
                     f"SELECT uid FROM messages WHERE uid IN ({','.join('?' * len(part))})", part))
-            rows = [r for r in rows if r[0] not in stored]
+            keep = [i for i in keep if uids[i] not in stored]
+        if len(keep) != len(uids):
+            msgs, keys, types, datas, uids = ([c[i] for i in keep]
+                                              for c in (msgs, keys, types, datas, uids))
         next_id = self.db.execute("SELECT COALESCE(MAX(id), 0) FROM messages").fetchone()[0] + 1
+        ids = range(next_id, next_id + len(uids))
         self.db.executemany(
             "INSERT INTO messages (id, uid, key, type, boat, t, payload) VALUES (?, ?, ?, ?, ?, ?, ?)",
-            [(next_id + i, uid, key, type(msg).__name__, msg.boat, float(msg.t), data)
-             for i, (uid, key, msg, data) in enumerate(rows)])
-        groups: dict[type, list] = {}
-        for i, (_, key, msg, _) in enumerate(rows, next_id):
-            groups.setdefault(type(msg), []).append((i, key, msg))
-        for cls, group in groups.items():
-            self._insert_typed(cls, group)
-        self.pending += len(rows)
-        return len(rows)
+            zip(ids, uids, keys, [t.__name__ for t in types], map(_BOAT, msgs),
+                map(float, map(_T, msgs)), datas))
+        for cls in dict.fromkeys(types):  # in order of first appearance
+            if len(types) > 1 and types.count(cls) != len(types):
+                mask = [t is cls for t in types]
+                self._insert_typed(cls, *(list(compress(c, mask)) for c in (ids, keys, msgs)))
+            else:
+                self._insert_typed(cls, ids, keys, msgs)
+        self.pending += len(uids)
+        return len(uids)
 
-    def _insert_typed(self, cls: type, group: list) -> None:
-        """A type's typed rows, ``(id, key, message)`` triples, in one ``executemany``.
+    def _insert_typed(self, cls: type, ids, keys, msgs) -> None:
+        """One ``executemany`` of a type's typed rows.
 
         Built column by column: a column that is None in every row is left
         out of the statement (NULL all the same), and a bool column is bound
@@ -339,7 +364,6 @@ class MissionStore:
         bool through its adapter lookup, several times slower than a number.
         """
         cols = columns_of(cls)
-        ids, keys, msgs = zip(*group)
         fields = list(zip(*map(operator.attrgetter("boat", "t", *[c.name for c in cols]), msgs)))
         names = ["id", "key", "boat", "t"]
         values = [ids, keys, fields[0], list(map(float, fields[1]))]

@@ -34,6 +34,7 @@ reason. Nothing here raises on a bad row.
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 from typing import Mapping, Optional
 
@@ -150,29 +151,35 @@ def read_table(path: str, text: str, *, mapping: Mapping[str, str] = {},
     zone = parse_zone(tz)
     decimal_comma = d == ";"
     width = len(next(csv.reader([lines[h]], delimiter=d)))
-    rows = []
+    linenos, rows = [], []
     seen: set = set()
+    n_rows = n_duplicates = 0
     body = lines[h + 1:]
     # One line is one row (a cell with a line break in it is not read).
-    for k, (line, row) in enumerate(zip(body, csv.reader(body, delimiter=d))):
-        lineno = h + 2 + k
-        if not row or (not row[0].strip() and not "".join(row).strip()) \
-                or row[0].lstrip().startswith("#"):
+    for lineno, line, row in zip(itertools.count(h + 2), body, csv.reader(body, delimiter=d)):
+        if not row:
             continue
-        tab.n_rows += 1
+        first = row[0].lstrip()
+        if first.startswith("#") or (not first and not "".join(row).strip()):
+            continue
+        n_rows += 1
         if line in seen:  # an exact duplicate of an earlier line
-            tab.n_duplicates += 1
+            n_duplicates += 1
             continue
         seen.add(line)
         if len(row) != width:
             tab.issues.append(Issue(path, lineno, f"{len(row)} cells, the header has {width}"))
             continue
-        rows.append((lineno, row))
+        linenos.append(lineno)
+        rows.append(row)
+    tab.n_rows, tab.n_duplicates = n_rows, n_duplicates
+    # From here column by column: one list comprehension (or numpy call) a column.
+    columns = list(zip(*rows)) if rows else [() for _ in range(width)]
     time_text = _time_texts(by_role)
+    texts = time_text(columns) if time_text is not None else []
     parser = None
     if time_text is not None:
-        samples = [time_text(r) for _, r in rows[:200]]
-        samples = [s for s in samples if s.strip().lower() not in MISSING]
+        samples = [s for s in texts[:200] if s.strip().lower() not in MISSING]
         fmt = time_format or _header_format(by_role)
         try:
             parser = TimeParser(samples, fmt, zone)
@@ -184,32 +191,38 @@ def read_table(path: str, text: str, *, mapping: Mapping[str, str] = {},
     elif kind != "stations":
         tab.warnings.append("no time column: every row is dropped (give --map COLUMN=time)")
     frac = by_role.get("frac")
-    keep = []  # (lineno, row, t) of the rows with a time (or stations)
+    keep = None  # the indexes of the rows kept (with a time, or stations); None: all
+    t_s = [math.nan] * len(rows)
     if parser is not None:
-        texts = [time_text(r) for _, r in rows]
         given = [k for k, txt in enumerate(texts) if txt.strip().lower() not in MISSING]
-        times, errors = parser.parse_many([texts[k] for k in given])
-        failed = {given[i]: reason for i, reason in errors}
-        t_of = dict(zip(given, times.tolist()))
-        for k, (lineno, row) in enumerate(rows):
-            if k in failed:
-                tab.issues.append(Issue(path, lineno, failed[k]))
-            elif k in t_of:
-                keep.append((lineno, row, t_of[k]))
-            elif kind != "stations":
-                tab.issues.append(Issue(path, lineno, "no time"))
-            else:
-                keep.append((lineno, row, math.nan))
+        times, errors = parser.parse_many(texts if len(given) == len(texts)
+                                          else [texts[k] for k in given])
+        if errors or len(given) != len(texts):
+            failed = {given[i]: reason for i, reason in errors}
+            t_of = dict(zip(given, times.tolist()))
+            keep = []
+            for k, lineno in enumerate(linenos):
+                if k in failed:
+                    tab.issues.append(Issue(path, lineno, failed[k]))
+                elif k in t_of or kind == "stations":
+                    keep.append(k)
+                else:
+                    tab.issues.append(Issue(path, lineno, "no time"))
+            t_s = [t_of.get(k, math.nan) for k in keep]
+        else:
+            t_s = times.tolist()
     elif kind != "stations":
-        tab.issues.extend(Issue(path, lineno, "no time") for lineno, _ in rows)
+        tab.issues.extend(Issue(path, lineno, "no time") for lineno in linenos)
+        keep, t_s = [], []
+    if keep is None:
+        tab.lines, cells = linenos, columns
     else:
-        keep = [(lineno, row, math.nan) for lineno, row in rows]
-    tab.lines = [k[0] for k in keep]
-    tab.t_s = [k[2] for k in keep]
-    cells = list(zip(*[k[1] for k in keep])) if keep else [() for _ in range(width)]
+        tab.lines = [linenos[k] for k in keep]
+        cells = list(zip(*[rows[k] for k in keep])) if keep else [() for _ in range(width)]
+    tab.t_s = t_s
     if frac is not None:
         f = _floats(path, tab.lines, cells[frac.index], frac.header, decimal_comma, tab.issues)
-        tab.t_s = [t + (0.0 if v != v else v) for t, v in zip(tab.t_s, f)]
+        tab.t_s = (np.asarray(tab.t_s, float) + np.where(np.isnan(f), 0.0, f)).tolist()
     for c in var_cols:
         tab.values[c.variable] = _floats(path, tab.lines, cells[c.index], c.header,
                                          decimal_comma, tab.issues)
@@ -218,7 +231,7 @@ def read_table(path: str, text: str, *, mapping: Mapping[str, str] = {},
     tab.presence, tab.count = _fish(path, tab.lines, cells, by_role, decimal_comma, tab.issues)
     note_col = by_role.get("note") or by_role.get("station")
     tab.note = [v.strip() for v in cells[note_col.index]] if note_col is not None \
-        else [""] * len(keep)
+        else [""] * len(tab.lines)
     if parser is not None and parser.naive and zone is None:
         tab.warnings.append("times have no zone: read as UTC (give --tz)")
     _fix_times(tab)
@@ -236,27 +249,32 @@ def _header_format(by_role) -> str:
 
 
 def _time_texts(by_role):
+    """The function of the columns giving each row's time text; None without a time column."""
     if "time" in by_role:
         i = by_role["time"].index
         if "date" in by_role and "tod" not in by_role:
             j = by_role["date"].index  # "date" and "time": a date and a time of day
-            return lambda r: (r[j].strip() + " " + r[i].strip()).strip()
-        return lambda r: r[i]
+            return lambda cols: _joined(cols[j], cols[i])
+        return lambda cols: list(cols[i])
     if "date" in by_role:
         j = by_role["date"].index
         if "tod" in by_role:
             i = by_role["tod"].index
-            return lambda r: (r[j].strip() + " " + r[i].strip()).strip()
-        return lambda r: r[j]
+            return lambda cols: _joined(cols[j], cols[i])
+        return lambda cols: list(cols[j])
     return None
 
 
-def _floats(path, lines, cells, header, decimal_comma, issues) -> list[float]:
+def _joined(dates, tods) -> list[str]:
+    return [(d.strip() + " " + t.strip()).strip() for d, t in zip(dates, tods)]
+
+
+def _floats(path, lines, cells, header, decimal_comma, issues) -> np.ndarray:
     """A column of cells as floats, NaN where missing; a cell that is no number is reported."""
     if decimal_comma:
         cells = [c.replace(",", ".") for c in cells]
     try:  # the whole column at C speed when every cell is a number
-        return np.asarray(cells, dtype=float).tolist()
+        return np.asarray(cells, dtype=float)
     except ValueError:
         pass
     out = []
@@ -269,17 +287,17 @@ def _floats(path, lines, cells, header, decimal_comma, issues) -> list[float]:
                 issues.append(Issue(path, lineno, f"{header!r}: {cell!r} is not a number "
                                     "(left missing)"))
         out.append(v)
-    return out
+    return np.asarray(out, dtype=float)
 
 
 def _positions(path, lines, cells, by_role, decimal_comma, issues):
     n = len(lines)
     if "lat" not in by_role or "lon" not in by_role:
         return [math.nan] * n, [math.nan] * n
-    lat = np.asarray(_floats(path, lines, cells[by_role["lat"].index], by_role["lat"].header,
-                             decimal_comma, issues))
-    lon = np.asarray(_floats(path, lines, cells[by_role["lon"].index], by_role["lon"].header,
-                             decimal_comma, issues))
+    lat = _floats(path, lines, cells[by_role["lat"].index], by_role["lat"].header,
+                  decimal_comma, issues)
+    lon = _floats(path, lines, cells[by_role["lon"].index], by_role["lon"].header,
+                  decimal_comma, issues)
     with np.errstate(invalid="ignore"):
         bad = ~((np.abs(lat) <= 90) & (np.abs(lon) <= 180)) | ((lat == 0) & (lon == 0))
     bad &= np.isfinite(lat) & np.isfinite(lon)
@@ -302,7 +320,7 @@ def _fish(path, lines, cells, by_role, decimal_comma, issues) -> tuple[list[int]
     cnt = [math.nan] * n
     if "count" in by_role:
         cnt = _floats(path, lines, cells[by_role["count"].index], by_role["count"].header,
-                      decimal_comma, issues)
+                      decimal_comma, issues).tolist()
         pres = [-1 if v != v else int(v > 0) for v in cnt]
     if "presence" in by_role:
         for i, (lineno, raw) in enumerate(zip(lines, cells[by_role["presence"].index])):

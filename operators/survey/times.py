@@ -140,18 +140,20 @@ class TimeParser:
         """Fill ``out`` where a text is "<date> HH:MM:SS" with a known date; the other indexes."""
         parts = [s.strip().partition(" ") for s in texts]
         tods = [p[2].strip() for p in parts]
-        days = np.full(len(texts), -1, np.int64)
-        for i, p in enumerate(parts):
-            day = self._days.get(p[0])
+        dates = [p[0] for p in parts]
+        day_of = {}  # each date text once: its day, or -1 when it is no date
+        for date in dict.fromkeys(dates):
+            day = self._days.get(date)
             if day is None:
-                dt = _strptime(p[0], self._date_fmts)
-                if dt is None:
-                    continue
-                day = self._days[p[0]] = dt.toordinal() - _EPOCH_ORDINAL
-            days[i] = day
+                dt = _strptime(date, self._date_fmts)
+                if dt is not None:
+                    day = self._days[date] = dt.toordinal() - _EPOCH_ORDINAL
+            day_of[date] = -1 if day is None else day
+        days = np.fromiter(map(day_of.__getitem__, dates), np.int64, len(dates))
         # Fixed-width "HH:MM:SS" as bytes -> digits; anything else goes one by one.
-        fixed = np.array([len(t) == 8 and t.isascii() for t in tods])
-        raw = np.frombuffer("".join(t for t, f in zip(tods, fixed) if f).encode("ascii"),
+        fixed = np.array([len(t) == 8 and t.isascii() for t in tods], bool)
+        some = tods if fixed.all() else [t for t, f in zip(tods, fixed.tolist()) if f]
+        raw = np.frombuffer("".join(some).encode("ascii"),
                             np.uint8).reshape(-1, 8).astype(np.int64) - ord("0")
         idx = np.flatnonzero(fixed)
         digits = raw[:, [0, 1, 3, 4, 6, 7]]

@@ -120,53 +120,60 @@ def _table_messages(tab: Table, boat: str, water: str, gps: str, sonar: str) -> 
     res.implausible = count_flags(flag_implausible(tab.values))
     out = res.messages
     n = len(tab.t_s)
-    names = sorted(tab.values)
-    fnames = [k for k in names if k in SAMPLE_FIELDS]
-    xnames = [k for k in names if k not in SAMPLE_FIELDS]
-    # Rows as plain lists (indexing numpy arrays element by element costs more than
-    # the rest); a row with every value is a dict(zip()), the others drop their NaNs.
-    F = np.column_stack([np.asarray(tab.values[k], float) for k in fnames]) if fnames \
-        else np.zeros((n, 0))
+    kind, lines, lat, lon = tab.kind, tab.lines, tab.lat_deg, tab.lon_deg
+    # Column lists, indexed per row (a numpy element costs more than the rest): the
+    # named fields with None where missing (their default, so every one is given and
+    # no dict is made per row), the other variables as one dict per row without NaNs.
+    named = {}
+    any_value = np.zeros(n, bool)
+    for k in SAMPLE_FIELDS:
+        a = np.asarray(tab.values[k], float) if k in tab.values else np.full(n, np.nan)
+        missing = np.isnan(a)
+        any_value |= ~missing
+        named[k] = [None if v != v else v for v in a.tolist()] if missing.any() else a.tolist()
+    xnames = sorted(k for k in tab.values if k not in SAMPLE_FIELDS)
     E = np.column_stack([np.asarray(tab.values[k], float) for k in xnames]) if xnames \
         else np.zeros((n, 0))
-    f_full = (~np.isnan(F)).all(axis=1).tolist()
+    any_value |= (~np.isnan(E)).any(axis=1)
     x_full = (~np.isnan(E)).all(axis=1).tolist()
-    F, E = F.tolist(), E.tolist()
+    extras = [dict(zip(xnames, x)) if full else {k: v for k, v in zip(xnames, x) if v == v}
+              for x, full in zip(E.tolist(), x_full)]
+    ph, temp_c, do_mgl, turbidity_ntu, tds_ppm, ec_us_cm = (named[k] for k in SAMPLE_FIELDS)
+    any_value = any_value.tolist()
     t_s = np.asarray(tab.t_s, float).tolist()
-    no_pos = np.isnan(np.asarray(tab.lat_deg, float)).tolist()
+    no_pos = np.isnan(np.asarray(lat, float)).tolist()
     n_water = n_fix = n_fish = 0
     for i in range(n):
         t = t_s[i]
         if t != t:  # NaN
-            res.issues.append(Issue(tab.path, tab.lines[i], "no time"))
+            res.issues.append(Issue(tab.path, lines[i], "no time"))
             continue
         if not no_pos[i]:
-            out.append((GpsFix(boat=boat, t=t, lat_deg=tab.lat_deg[i], lon_deg=tab.lon_deg[i],
+            out.append((GpsFix(boat=boat, t=t, lat_deg=lat[i], lon_deg=lon[i],
                                fix_quality=1, mode=2, utc_s=t), gps))
             n_fix += 1
-        if tab.kind == "marks":
+        if kind == "marks":
             if tab.presence[i] != 0:
                 out.append((FishEvent(boat=boat, t=t, source="manual", note=tab.note[i]), sonar))
                 n_fish += 1
             continue
-        if tab.kind == "stations" and no_pos[i]:
+        if kind == "stations" and no_pos[i]:
             # Between stations a position interpolated in time means nothing.
-            res.issues.append(Issue(tab.path, tab.lines[i],
+            res.issues.append(Issue(tab.path, lines[i],
                                     "no position: station not used for the model"))
             continue
-        if tab.kind == "stations" and tab.presence[i] < 0:
-            res.issues.append(Issue(tab.path, tab.lines[i],
+        if kind == "stations" and tab.presence[i] < 0:
+            res.issues.append(Issue(tab.path, lines[i],
                                     "presence not given: station not used for the model"))
             continue
-        f, x = F[i], E[i]
-        kw = dict(zip(fnames, f)) if f_full[i] else {k: v for k, v in zip(fnames, f) if v == v}
-        extra = dict(zip(xnames, x)) if x_full[i] else {k: v for k, v in zip(xnames, x) if v == v}
-        if kw or extra:
-            out.append((WaterSample(boat=boat, t=t, extra=extra, **kw), water))
+        if any_value[i]:
+            out.append((WaterSample(boat=boat, t=t, ph=ph[i], temp_c=temp_c[i], do_mgl=do_mgl[i],
+                                    turbidity_ntu=turbidity_ntu[i], tds_ppm=tds_ppm[i],
+                                    ec_us_cm=ec_us_cm[i], extra=extras[i]), water))
             n_water += 1
-        elif tab.kind == "sonde":
-            res.issues.append(Issue(tab.path, tab.lines[i], "no value in any variable column"))
-        if tab.kind == "stations" and tab.presence[i] == 1:
+        elif kind == "sonde":
+            res.issues.append(Issue(tab.path, lines[i], "no value in any variable column"))
+        if kind == "stations" and tab.presence[i] == 1:
             c = tab.count[i]
             note = " ".join(s for s in (tab.note[i], "" if math.isnan(c) else f"count {c:g}") if s)
             out.append((FishEvent(boat=boat, t=t, source="station", note=note), sonar))

@@ -153,6 +153,13 @@ def test_cli_import_writes_the_store_and_refuses_to_mix(tmp_path, capsys):
     assert "2 already there" in capsys.readouterr().out
 
 
+def test_the_named_sample_fields_are_water_samples_own():
+    # The import gives each of them to WaterSample by name (the rest go in extra).
+    from operators.survey.units import SAMPLE_FIELDS
+
+    assert set(WaterSample.__struct_fields__) == {"boat", "t", "extra", *SAMPLE_FIELDS}
+
+
 def test_insert_many_stores_what_insert_stores(tmp_path):
     msgs = [(WaterSample(boat="b1", t=float(i), ph=7.0, extra={"depth_m": i / 10}),
              "oboat/b1/sensor/water") for i in range(50)]

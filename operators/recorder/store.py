@@ -190,8 +190,10 @@ class MissionStore:
         self = cls.__new__(cls)
         self.path = path
         self.db = sqlite3.connect(path)
-        self._open(("locking_mode=EXCLUSIVE", "journal_mode=OFF", "synchronous=OFF",
-                    "cache_size=-262144"))  # the whole load in the page cache
+        # 16 KiB pages (SQLite's default is 4): fewer page splits in the uid index
+        # and the tables, some 10 % of the load's time.
+        self._open(("page_size=16384", "locking_mode=EXCLUSIVE", "journal_mode=OFF",
+                    "synchronous=OFF", "cache_size=-262144"))  # the whole load in the page cache
         self._typed_sql = {}
         self.pending = 0
         return self

@@ -344,10 +344,12 @@ class MissionStore:
                                               for c in (msgs, keys, types, datas, uids))
         next_id = self.db.execute("SELECT COALESCE(MAX(id), 0) FROM messages").fetchone()[0] + 1
         ids = range(next_id, next_id + len(uids))
+        # The blobs as bytearrays: the same BLOBs, but sqlite3 binds bytes through its
+        # adapter lookup and a bytearray directly, and the copy costs less.
         self.db.executemany(
             "INSERT INTO messages (id, uid, key, type, boat, t, payload) VALUES (?, ?, ?, ?, ?, ?, ?)",
-            zip(ids, uids, keys, [t.__name__ for t in types], map(_BOAT, msgs),
-                map(float, map(_T, msgs)), datas))
+            zip(ids, map(bytearray, uids), keys, [t.__name__ for t in types], map(_BOAT, msgs),
+                map(float, map(_T, msgs)), map(bytearray, datas)))
         for cls in dict.fromkeys(types):  # in order of first appearance
             if len(types) > 1 and types.count(cls) != len(types):
                 mask = [t is cls for t in types]

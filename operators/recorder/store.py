@@ -312,8 +312,8 @@ class MissionStore:
         return added
 
     def _insert_chunk(self, batch, seen: set, check: bool) -> int:
-        # Column by column, each a comprehension or a map: one Python step per
-        # message less than a loop over rows.
+        # Column by column (a map or a comprehension a column), not a Python loop
+        # over the rows: an import writes 200k messages at once.
         msgs, keys = zip(*batch)
         types = list(map(type, msgs))
         if not _CATALOGUE.issuperset(types):
@@ -469,12 +469,13 @@ def write_new(path: Union[str, Path], items, *, mission: dict, chunk: int = 20_0
     """A new store at ``path`` with the mission row and ``items``; returns how many were stored.
 
     The rows :meth:`MissionStore.insert_many` writes (repeats within
-    ``items`` skipped), in about half the time: the file is written under a
-    temporary name beside ``path`` (``<name>.<random>.part``) without a
-    journal or a sync per commit, so that each page is written once; then
-    it is switched to WAL like any store, synced, and renamed to ``path``.
-    A crash or an error leaves no store at ``path``, never part of one (an
-    interrupted run may leave its ``.part`` file, which nothing reads).
+    ``items`` skipped), with a fifth less CPU and less disk: the file is
+    written under a temporary name beside ``path`` (``<name>.<random>.part``)
+    without a journal or a sync per commit, so that each page is written
+    once (not into the WAL and again at its checkpoint); then it is
+    switched to WAL like any store, synced, and renamed to ``path``. A crash
+    or an error leaves no store at ``path``, never part of one (a killed run
+    may leave its ``.part`` file, which nothing reads; an error removes it).
 
     Parameters
     ----------

@@ -469,7 +469,7 @@ def write_new(path: Union[str, Path], items, *, mission: dict, chunk: int = 20_0
     """A new store at ``path`` with the mission row and ``items``; returns how many were stored.
 
     The rows :meth:`MissionStore.insert_many` writes (repeats within
-    ``items`` skipped), with a fifth less CPU and less disk: the file is
+    ``items`` skipped), with a sixth less CPU and less disk: the file is
     written under a temporary name beside ``path`` (``<name>.<random>.part``)
     without a journal or a sync per commit, so that each page is written
     once (not into the WAL and again at its checkpoint); then it is

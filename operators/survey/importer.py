@@ -21,7 +21,8 @@ their mission keys:
 Times are UTC epoch seconds: ``t`` is the field clock's. Values are stored
 as measured, in canonical units; implausible ones are counted here and left
 out of fits by ``oboat analyze``. :func:`write_store` writes everything into
-one store (``insert_many``) with the mission row.
+one store with the mission row (a new store whole with ``write_new``, an
+existing one with ``insert_many``).
 """
 
 from __future__ import annotations

@@ -18,7 +18,9 @@ Layout (see docs/store-and-report.md)
 Durability: ``PRAGMA journal_mode=WAL`` and ``synchronous=NORMAL``; a
 :class:`StoreWriter` commits in small batches (every ``flush_s`` of wall time
 or ``max_rows`` rows), so a crash loses at most the last batch and the file
-always opens cleanly.
+always opens cleanly. :func:`write_new` writes a whole new store at once
+without a journal, under a temporary name renamed when complete: a crash
+leaves no store rather than half of one.
 
 Pure: stdlib ``sqlite3`` + msgspec (pyarrow only for Parquet export). No
 Zenoh, no operator API.
@@ -30,10 +32,13 @@ import base64
 import csv
 import hashlib
 import operator
+import os
 import queue
 import re
 import sqlite3
+import tempfile
 import threading
+from itertools import compress
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Union
 
@@ -106,11 +111,37 @@ def message_uid(key: str, payload: bytes) -> bytes:
     The payload holds boat, t, type and every field, so this is the
     (key, boat, t, type, content) identity in 16 bytes.
     """
+    h = _uid_hasher(key)
+    h.update(payload)
+    return h.digest()
+
+
+def message_uids(keys, payloads) -> list[bytes]:
+    """:func:`message_uid` of each key and payload, each key's part hashed once."""
+    hashers: dict[str, Any] = {}
+    out = []
+    for key, payload in zip(keys, payloads):
+        h = hashers.get(key)
+        if h is None:
+            h = hashers[key] = _uid_hasher(key)
+        h = h.copy()
+        h.update(payload)
+        out.append(h.digest())
+    return out
+
+
+def _uid_hasher(key: str):
+    """The uid's hash fed with the key and its separator (copied per payload in bulk)."""
     h = hashlib.blake2b(digest_size=16)
     h.update(key.encode())
     h.update(b"\0")
-    h.update(payload)
-    return h.digest()
+    return h
+
+
+#: The catalogue's classes: a message of any other is refused.
+_CATALOGUE = frozenset(BY_NAME.values())
+_BOAT = operator.attrgetter("boat")
+_T = operator.attrgetter("t")
 
 
 class Record(msgspec.Struct, frozen=True):
@@ -144,11 +175,28 @@ class MissionStore:
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.db = sqlite3.connect(self.path, timeout=5.0)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=NORMAL")
-            self._create_schema()
+            self._open(("journal_mode=WAL", "synchronous=NORMAL"))
         self._typed_sql: dict[type, str] = {}
         self.pending = 0  # rows inserted since the last commit
+
+    def _open(self, pragmas) -> None:
+        for pragma in pragmas:
+            self.db.execute(f"PRAGMA {pragma}")
+        self._create_schema()
+
+    @classmethod
+    def _unjournaled(cls, path: Path) -> "MissionStore":
+        """A new file opened for :func:`write_new` alone: no journal, no sync, no sharing."""
+        self = cls.__new__(cls)
+        self.path = path
+        self.db = sqlite3.connect(path)
+        # 16 KiB pages (SQLite's default is 4): fewer page splits in the uid index
+        # and the tables, some 10 % of the load's time.
+        self._open(("page_size=16384", "locking_mode=EXCLUSIVE", "journal_mode=OFF",
+                    "synchronous=OFF", "cache_size=-262144"))  # the whole load in the page cache
+        self._typed_sql = {}
+        self.pending = 0
+        return self
 
     # ----------------------------------------------------------------- schema
     def _create_schema(self) -> None:
@@ -264,52 +312,76 @@ class MissionStore:
         return added
 
     def _insert_chunk(self, batch, seen: set, check: bool) -> int:
-        rows = []
-        for msg, key in batch:
-            cls = type(msg)
-            if BY_NAME.get(cls.__name__) is not cls:
-                raise TypeError(f"not a catalogue message: {cls.__name__}")
-            data = codec.encode(msg)
-            uid = message_uid(key, data)
-            if uid not in seen:
-                seen.add(uid)
-                rows.append((uid, key, msg, data))
+        # Column by column (a map or a comprehension a column), not a Python loop
+        # over the rows: an import writes 200k messages at once.
+        msgs, keys = zip(*batch)
+        types = list(map(type, msgs))
+        if not _CATALOGUE.issuperset(types):
+            bad = next(t for t in types if t not in _CATALOGUE)
+            raise TypeError(f"not a catalogue message: {bad.__name__}")
+        datas = list(map(codec.encode, msgs))
+        uids = message_uids(keys, datas)
+        fresh = set(uids)
+        if len(fresh) == len(uids) and fresh.isdisjoint(seen):
+            seen.update(fresh)
+            keep: Any = range(len(uids))  # every one
+        else:
+            keep = []
+            for i, uid in enumerate(uids):
+                if uid not in seen:
+                    seen.add(uid)
+                    keep.append(i)
         if check:
             stored = set()
-            uids = [r[0] for r in rows]
-            for i in range(0, len(uids), 500):  # SQLite's limit on bound parameters
-                part = uids[i:i + 500]
+            new = [uids[i] for i in keep]
+            for i in range(0, len(new), 500):  # SQLite's limit on bound parameters
+                part = new[i:i + 500]
                 stored.update(u for (u,) in self.db.execute(
                     f"SELECT uid FROM messages WHERE uid IN ({','.join('?' * len(part))})", part))
-            rows = [r for r in rows if r[0] not in stored]
+            keep = [i for i in keep if uids[i] not in stored]
+        if len(keep) != len(uids):
+            msgs, keys, types, datas, uids = ([c[i] for i in keep]
+                                              for c in (msgs, keys, types, datas, uids))
         next_id = self.db.execute("SELECT COALESCE(MAX(id), 0) FROM messages").fetchone()[0] + 1
+        ids = range(next_id, next_id + len(uids))
+        # The blobs as bytearrays: the same BLOBs, but sqlite3 binds bytes through its
+        # adapter lookup and a bytearray directly, and the copy costs less.
         self.db.executemany(
             "INSERT INTO messages (id, uid, key, type, boat, t, payload) VALUES (?, ?, ?, ?, ?, ?, ?)",
-            [(next_id + i, uid, key, type(msg).__name__, msg.boat, float(msg.t), data)
-             for i, (uid, key, msg, data) in enumerate(rows)])
-        typed: dict[type, list] = {}
-        getters: dict[type, tuple] = {}
-        for i, (_, key, msg, _) in enumerate(rows):
-            cls = type(msg)
-            g = getters.get(cls)
-            if g is None:
-                cols = columns_of(cls)
-                g = getters[cls] = (operator.attrgetter(*[c.name for c in cols]) if cols else None,
-                                    [j for j, c in enumerate(cols) if c.json], len(cols))
-            get, json_idx, ncols = g
-            vals = get(msg) if get is not None else ()
-            vals = [vals] if ncols == 1 else list(vals)
-            for j in json_idx:
-                vals[j] = _JSON.encode(vals[j]).decode()
-            typed.setdefault(cls, []).append([next_id + i, key, msg.boat, float(msg.t)] + vals)
-        for cls, values in typed.items():
-            cols = columns_of(cls)
-            names = ", ".join(["id", "key", "boat", "t"] + [_q(c.name) for c in cols])
-            marks = ", ".join("?" * (4 + len(cols)))
-            self.db.executemany(f"INSERT INTO {table_name(cls.__name__)} ({names}) VALUES ({marks})",
-                                values)
-        self.pending += len(rows)
-        return len(rows)
+            zip(ids, map(bytearray, uids), keys, [t.__name__ for t in types], map(_BOAT, msgs),
+                map(float, map(_T, msgs)), map(bytearray, datas)))
+        for cls in dict.fromkeys(types):  # in order of first appearance
+            if len(types) > 1 and types.count(cls) != len(types):
+                mask = [t is cls for t in types]
+                self._insert_typed(cls, *(list(compress(c, mask)) for c in (ids, keys, msgs)))
+            else:
+                self._insert_typed(cls, ids, keys, msgs)
+        self.pending += len(uids)
+        return len(uids)
+
+    def _insert_typed(self, cls: type, ids, keys, msgs) -> None:
+        """One ``executemany`` of a type's typed rows.
+
+        Built column by column: a column that is None in every row is left
+        out of the statement (NULL all the same), and a bool column is bound
+        as 0/1 (what SQLite stores for it), because sqlite3 binds None and
+        bool through its adapter lookup, several times slower than a number.
+        """
+        cols = columns_of(cls)
+        fields = list(zip(*map(operator.attrgetter("boat", "t", *[c.name for c in cols]), msgs)))
+        names = ["id", "key", "boat", "t"]
+        values = [ids, keys, fields[0], list(map(float, fields[1]))]
+        for c, col in zip(cols, fields[2:]):
+            if c.json:
+                col = [_JSON.encode(v).decode() for v in col]
+            elif not any(v is not None for v in col):
+                continue
+            elif c.sql_type == "INTEGER" and all(v.__class__ is bool for v in col):
+                col = list(map(int, col))
+            names.append(_q(c.name))
+            values.append(col)
+        self.db.executemany(f"INSERT INTO {table_name(cls.__name__)} ({', '.join(names)}) "
+                            f"VALUES ({', '.join('?' * len(names))})", zip(*values))
 
     def commit(self) -> None:
         self.db.commit()
@@ -391,6 +463,58 @@ class MissionStore:
             raise KeyError(f"unknown message type {type_name!r}")
         cur = self.db.execute(f"SELECT * FROM {table_name(type_name)} ORDER BY id")
         return [d[0] for d in cur.description], cur.fetchall()
+
+
+def write_new(path: Union[str, Path], items, *, mission: dict, chunk: int = 20_000) -> int:
+    """A new store at ``path`` with the mission row and ``items``; returns how many were stored.
+
+    The rows :meth:`MissionStore.insert_many` writes (repeats within
+    ``items`` skipped), with a sixth less CPU and less disk: the file is
+    written under a temporary name beside ``path`` (``<name>.<random>.part``)
+    without a journal or a sync per commit, so that each page is written
+    once (not into the WAL and again at its checkpoint); then it is
+    switched to WAL like any store, synced, and renamed to ``path``. A crash
+    or an error leaves no store at ``path``, never part of one (a killed run
+    may leave its ``.part`` file, which nothing reads; an error removes it).
+
+    Parameters
+    ----------
+    path : str or Path
+        Must not exist (FileExistsError).
+    items : iterable of (Message, str)
+        Messages and their keys.
+    mission : dict
+        :meth:`MissionStore.set_mission` arguments (name, seed, started_t, boat).
+    """
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
+    os.close(fd)  # an empty file is a new database
+    tmp = Path(name)
+    try:
+        store = MissionStore._unjournaled(tmp)
+        try:
+            store.set_mission(**mission)
+            added = store.insert_many(items, chunk)
+            store.db.execute("PRAGMA journal_mode=WAL")
+        finally:
+            store.db.close()
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        if path.exists():  # made while this one was written: not replaced
+            raise FileExistsError(f"{path} exists")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # the rename itself on disk
+    finally:
+        os.close(dir_fd)
+    return added
 
 
 # ------------------------------------------------------------------- writer

@@ -234,13 +234,14 @@ class MotionFailureDetector:
         self.yaw_damp_lin_nms = hull.damp_lin_yaw_nms
         self.yaw_damp_quad_nms2 = hull.damp_quad_yaw_nms2
         n = self.B.shape[1]
+        self._bx, self._by, self._bz = (self.B[k].tolist() for k in range(3))
         self.score_s = np.zeros(n)
         #: Current estimate (east, north) m/s: the point the damping is linearised around.
         self.current_en = np.zeros(2)
         #: Last fit per thruster: loss of its single-fault hypothesis and its evidence.
         self.loss = np.zeros(n)
         self.evidence = np.zeros(n)
-        self._cmds: deque = deque()  # (t_s, thrust (N,), heading_rad), each held until the next
+        self._cmds: deque = deque()  # (t_s, thrust [N floats], heading_rad), each held until the next
         self._rate: Optional[tuple[float, float]] = None
         self._vel: Optional[tuple[float, np.ndarray]] = None
         self._yaw_rows: deque = deque()  # (t_end_s, dt_s, r_a, r_b, yaw impulse per thruster)
@@ -264,7 +265,7 @@ class MotionFailureDetector:
         thrust[: c.size] = np.where(np.isfinite(c), c, 0.0)
         while self._cmds and self._cmds[-1][0] >= t_s:
             self._cmds.pop()  # a second step at the same time replaces the first
-        self._cmds.append((t_s, thrust, float(heading_rad)))
+        self._cmds.append((t_s, thrust.tolist(), float(heading_rad)))
         # Keep the command in force where the next interval can start: no
         # earlier than one max_gap_s before now (older samples make no interval).
         keep_from = t_s - self.params.max_gap_s - self.params.actuator_lag_s
@@ -303,17 +304,26 @@ class MotionFailureDetector:
         b -= self.params.actuator_lag_s
         if not self._cmds or self._cmds[0][0] > a + 1e-9:
             return None  # the command at the start of the interval is not known
-        ts = np.array([c[0] for c in self._cmds])
-        ends = np.append(ts[1:], np.inf)
-        overlap = np.clip(np.minimum(ends, b) - np.maximum(ts, a), 0.0, None)
-        w = overlap[:, None] * np.array([c[1] for c in self._cmds])  # N·s per segment
-        hd = np.array([c[2] for c in self._cmds])[:, None]
-        s, c = np.sin(hd), np.cos(hd)
-        bx, by = self.B[0][None, :], self.B[1][None, :]
-        # Body (bow, starboard) to the lake's (east, north) at each segment's heading.
-        east = ((bx * s + by * c) * w).sum(axis=0)
-        north = ((bx * c - by * s) * w).sum(axis=0)
-        return self.B[2] * w.sum(axis=0), np.stack([east, north], axis=1)
+        # Plain floats: a few segments of a few thrusters, 7 times a second; numpy's
+        # per-call overhead cost more than the arithmetic. Same operations in the
+        # same order as the array form (segments summed first to last).
+        # Sums start at +0.0, as numpy's do (the sign of a zero impulse included).
+        bx, by = self._bx, self._by
+        cmds = self._cmds
+        last = len(cmds) - 1
+        yaw = [0.0] * len(bx)
+        force_e, force_n = yaw[:], yaw[:]
+        for i, (t0, thrust, heading) in enumerate(cmds):
+            t1 = cmds[i + 1][0] if i < last else math.inf
+            overlap = max(min(t1, b) - max(t0, a), 0.0)
+            s, c = math.sin(heading), math.cos(heading)
+            w = [overlap * x for x in thrust]  # N·s per thruster
+            yaw = [u + v for u, v in zip(yaw, w)]
+            # Body (bow, starboard) to the lake's (east, north) at the segment's heading.
+            force_e = [u + (bxj * s + byj * c) * wj for u, bxj, byj, wj in zip(force_e, bx, by, w)]
+            force_n = [u + (bxj * c - byj * s) * wj for u, bxj, byj, wj in zip(force_n, bx, by, w)]
+        return (np.array([bz * x for bz, x in zip(self._bz, yaw)]),
+                np.array([force_e, force_n]).T.copy())
 
     def _prune(self, t_s: float) -> None:
         start = t_s - self.params.window_s

@@ -92,8 +92,21 @@ class Ping1dFramer:
     def feed(self, data: bytes) -> list[Ping1dMessage]:
         out: list[Ping1dMessage] = []
         p = self.parser
-        for b in data:
+        i, end = 0, len(data)
+        while i < end:
             state = p.state
+            if state == PingParser.WAIT_PAYLOAD:
+                # The payload in one slice: what the package's byte-by-byte
+                # wait_payload does, without a Python call per byte (a profile is 200).
+                take = data[i:i + p.payload_length]
+                p.buf += take
+                p.payload_length -= len(take)
+                if p.payload_length == 0:
+                    p.state += 1
+                i += len(take)
+                continue
+            b = data[i]
+            i += 1
             if state == PingParser.WAIT_CHECKSUM_H:
                 # Judge the frame before the package does: it prints on unknown ids
                 # and on payloads that do not unpack.

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import base64
 import math
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional, Sequence, Union
 
 from operators.sensors.modbus import (
     READ_FUNCTIONS, check_crc, with_crc,
@@ -252,7 +252,9 @@ class Ping2Emulator:
         self._auto_range_mm = 0
         self.streaming: set[int] = set()
         self.ping_number = 0
-        self._latest: dict[int, bytes] = {}
+        #: The latest of each streamed message: its frame, or its fields until
+        #: someone reads it (a ping makes three; most are never asked for).
+        self._latest: dict[int, Union[bytes, dict]] = {}
 
     # ----------------------------------------------------------- the port
     def handle(self, data: bytes) -> bytes:
@@ -298,6 +300,12 @@ class Ping2Emulator:
     def _msg(self, mid: int, **fields) -> bytes:
         return self._p.build_message(mid, src_device_id=self.device_id, **fields)
 
+    def _frame(self, mid: int) -> bytes:
+        m = self._latest[mid]
+        if isinstance(m, dict):
+            m = self._latest[mid] = self._msg(mid, **m)
+        return m
+
     def _ack(self, mid: int) -> bytes:
         from brping import definitions as d
 
@@ -312,7 +320,7 @@ class Ping2Emulator:
         from brping import definitions as d
 
         if rid in self._latest:
-            return self._latest[rid]
+            return self._frame(rid)
         if rid == d.PING1D_GAIN_SETTING:
             return self._msg(rid, gain_setting=self.gain_setting)
         if rid == d.PING1D_RANGE:
@@ -351,9 +359,8 @@ class Ping2Emulator:
         common = dict(distance=dist_mm, confidence=conf, transmit_duration=50,
                       ping_number=self.ping_number % 2**32, scan_start=self.scan_start_mm,
                       scan_length=self.scan_length_mm, gain_setting=self.gain_setting)
-        self._latest[p.DISTANCE] = self._msg(p.DISTANCE, **common)
-        self._latest[p.DISTANCE_SIMPLE] = self._msg(p.DISTANCE_SIMPLE, distance=dist_mm,
-                                                    confidence=conf)
+        self._latest[p.DISTANCE] = dict(common)
+        self._latest[p.DISTANCE_SIMPLE] = dict(distance=dist_mm, confidence=conf)
         if ping is not None:
             bin_m, amp = ping
             z = (self.scan_start_mm / 1000.0 + self.offset_m
@@ -361,14 +368,15 @@ class Ping2Emulator:
             zw = (np.arange(len(amp)) + 0.5) * bin_m
             a = np.interp(z, zw, np.asarray(amp, float))
             if self.auto:
+                peak_db = a.max()
                 fits = [k for k in range(len(p.GAIN_FACTORS))
-                        if a.max() - self.full_scale_db + p.gain_db(k) <= 0.0]
+                        if peak_db - self.full_scale_db + p.gain_db(k) <= 0.0]
                 self.gain_setting = fits[-1] if fits else 0
                 common["gain_setting"] = self.gain_setting
             counts = 255 + (a - self.full_scale_db + p.gain_db(self.gain_setting)) / p.DB_PER_COUNT
             data = np.clip(np.round(counts), 0, 255).astype(np.uint8).tobytes()
-            self._latest[p.PROFILE] = self._msg(p.PROFILE, **common, profile_data=data)
-        return b"".join(self._latest[i] for i in sorted(self.streaming) if i in self._latest)
+            self._latest[p.PROFILE] = dict(common, profile_data=data)
+        return b"".join(self._frame(i) for i in sorted(self.streaming) if i in self._latest)
 
 
 # ------------------------------------------------------------------ EZO

@@ -9,12 +9,14 @@ and only the ESC's idle current while it is commanded.
 
 from __future__ import annotations
 
+import math
+
 import msgspec
 import numpy as np
 
 from operators.domain.boat import BatteryPack, Boat
 
-from .dynamics import effective_thrust_n, thruster_power_w
+from .dynamics import effective_thrust_n
 
 #: Cell open-circuit voltage (V) at these states of charge (LiPo, typical curve).
 _SOC = np.array([0.0, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 0.9, 1.0])
@@ -129,8 +131,13 @@ def esc_telemetry(thrust_cmd_n, boat: Boat, failed, voltage_v: float,
     -------
     rpm, current_a : ndarray
     """
-    t = effective_thrust_n(thrust_cmd_n, boat, failed)
-    rpm = esc.rpm_per_sqrt_n * np.sign(t) * np.sqrt(np.abs(t))
-    p = thruster_power_w(t, boat)
-    amps = np.array([current_a(pw, voltage_v) for pw in p]) + esc.idle_current_a
-    return rpm, amps
+    # Plain floats: a few thrusters, every ESC report (numpy's per-call overhead
+    # dominated); the same operations as thruster_power_w and the array form.
+    t = effective_thrust_n(thrust_cmd_n, boat, failed).tolist()
+    k_fwd = boat.power.coeff_w_per_n15
+    k_rev = k_fwd * boat.power.reverse_factor
+    rpm = [esc.rpm_per_sqrt_n * (1.0 if x > 0 else -1.0 if x < 0 else 0.0) * math.sqrt(abs(x))
+           for x in t]
+    amps = [current_a((k_rev if x < 0 else k_fwd) * abs(x) ** 1.5, voltage_v)
+            + esc.idle_current_a for x in t]
+    return np.array(rpm), np.array(amps)

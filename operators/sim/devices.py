@@ -198,6 +198,9 @@ class HeadingEmulator:
 class SonarEmulator:
     """A sounder with Oboat's fish processing: DBT, DPT, MTW, $POFSH, $POECH."""
 
+    #: It reports the water temperature (MTW).
+    has_thermometer = True
+
     def __init__(self, talker: str = "SD", offset_m: float = 0.0):
         self.talker, self.offset_m = talker, offset_m
 
@@ -238,6 +241,8 @@ class Ping2Emulator:
     """
 
     N_BINS = 200
+    #: No thermometer: the water temperature passed to :meth:`sentences` is ignored.
+    has_thermometer = False
 
     def __init__(self, offset_m: float = 0.0, full_scale_db: float = -10.0,
                  device_id: int = 1):

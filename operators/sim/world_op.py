@@ -302,8 +302,9 @@ class WorldOp(Operator):
                 fish = [(d.depth_m, d.strength_db) for d in sp.fish]
                 ping = ((world.params.sonar.bin_m, sp.amplitude_db.tolist())
                         if sp.amplitude_db is not None else None)
-                data = dev.sonar.sentences(sp.depth_m, world.water(boat)["temp_c"], world.utc_s,
-                                           fish, ping)
+                # The water is sampled only for a sounder that reports it (the Ping2 does not).
+                temp_c = world.water(boat)["temp_c"] if dev.sonar.has_thermometer else None
+                data = dev.sonar.sentences(sp.depth_m, temp_c, world.utc_s, fish, ping)
                 dev.servers["sonar"].write(data)
             if self._due_now(boat, "probes", p.probe_period_s):
                 for kind, ezo in dev.ezo.items():

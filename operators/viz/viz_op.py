@@ -34,6 +34,7 @@ probability), ``events`` (text log) and scalars ``water/<param>``,
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Literal, Optional, Union
 
@@ -54,6 +55,16 @@ TRUTH_RGBA = (40, 180, 90, 255)
 STAGE_RGBA = {1: (60, 120, 220, 255), 2: (200, 60, 200, 255)}
 FISH_RGBA = (250, 200, 0, 255)
 ROI_RGBA = (220, 30, 30, 255)
+
+
+@functools.lru_cache(maxsize=None)
+def _colors(rgba: tuple[int, int, int, int]) -> np.ndarray:
+    """``[rgba]`` as the (1, 4) uint8 array Rerun takes without a Python loop: the same
+    colour component, at half the cost of an archetype from a list of tuples (the arrows
+    drawn every second above all)."""
+    a = np.array([rgba], dtype=np.uint8)
+    a.setflags(write=False)
+    return a
 
 
 class VizParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -186,10 +197,10 @@ class Viz(Operator):
         self._static_done = True
         if self.area is not None:
             shore, *islands = scene.area_strips(self.frame, self.area.rings_deg())
-            self.rec.log("area/shoreline", rr.LineStrips2D([shore], colors=[SHORE_RGBA], radii=0.5),
+            self.rec.log("area/shoreline", rr.LineStrips2D([shore], colors=_colors(SHORE_RGBA), radii=0.5),
                          static=True)
             if islands:
-                self.rec.log("area/islands", rr.LineStrips2D(islands, colors=[SHORE_RGBA],
+                self.rec.log("area/islands", rr.LineStrips2D(islands, colors=_colors(SHORE_RGBA),
                                                              radii=0.5), static=True)
 
     def _at(self, t: float):
@@ -207,7 +218,7 @@ class Viz(Operator):
     def _strip(self, cloud: scene.PointCloud, path: str, rgba, radius: float):
         pts, _ = cloud.take()
         self.rec.log(path, rr.LineStrips2D([scene.decimate(pts, self.params.track_max_points)],
-                                           colors=[rgba], radii=radius))
+                                           colors=_colors(rgba), radii=radius))
 
     # -------------------------------------------------------------- dispatch
     def on_all(self, msg, key: str):
@@ -231,10 +242,10 @@ class Viz(Operator):
         # One archetype per drawing (each log costs about as much as the rest of a
         # fix): the heading arrow starts at the position, a point until a heading is known.
         if heading_deg is None:
-            self.rec.log(path, rr.Points2D([[e, n]], colors=[rgba], radii=1.5))
+            self.rec.log(path, rr.Points2D([[e, n]], colors=_colors(rgba), radii=1.5))
         else:
             self.rec.log(path, rr.Arrows2D(vectors=[scene.heading_vector(heading_deg, 6.0)],
-                                           origins=[[e, n]], colors=[rgba], radii=0.5))
+                                           origins=[[e, n]], colors=_colors(rgba), radii=0.5))
         return e, n
 
     def _on_GpsFix(self, msg: m.GpsFix):
@@ -291,7 +302,7 @@ class Viz(Operator):
             self.fish.add(pos)
             if self.fish.due():
                 pts, _ = self.fish.take()
-                self.rec.log("fish", rr.Points2D(pts, colors=[FISH_RGBA], radii=1.2))
+                self.rec.log("fish", rr.Points2D(pts, colors=_colors(FISH_RGBA), radii=1.2))
             return
         for param, cloud in self.samples.items():
             v = scene.water_value(msg, param)
@@ -323,7 +334,7 @@ class Viz(Operator):
         frame = self._ensure_frame(msg.waypoints[0].lat_deg, msg.waypoints[0].lon_deg)
         pts = scene.route_points(frame, msg.waypoints)
         rgba = STAGE_RGBA.get(msg.stage, (120, 120, 120, 255))
-        self.rec.log(f"plan/stage{msg.stage}", rr.LineStrips2D([pts], colors=[rgba], radii=0.3))
+        self.rec.log(f"plan/stage{msg.stage}", rr.LineStrips2D([pts], colors=_colors(rgba), radii=0.3))
         if msg.rois:
             self._draw_rois(msg.rois)
 
@@ -332,7 +343,7 @@ class Viz(Operator):
             return
         frame = self._ensure_frame(msg.waypoints[0].lat_deg, msg.waypoints[0].lon_deg)
         pts = scene.route_points(frame, msg.waypoints)
-        self.rec.log("plan/route", rr.LineStrips2D([pts], colors=[(150, 150, 150, 255)], radii=0.15))
+        self.rec.log("plan/route", rr.LineStrips2D([pts], colors=_colors((150, 150, 150, 255)), radii=0.15))
 
     def _on_RoiSet(self, msg: m.RoiSet):
         self._draw_rois(msg.rois)
@@ -343,7 +354,7 @@ class Viz(Operator):
             return
         frame = self._ensure_frame(rois[0].lat_deg, rois[0].lon_deg)
         strips, labels = scene.roi_strips(frame, rois)
-        self.rec.log("rois", rr.LineStrips2D(strips, colors=[ROI_RGBA], radii=0.4, labels=labels))
+        self.rec.log("rois", rr.LineStrips2D(strips, colors=_colors(ROI_RGBA), radii=0.4, labels=labels))
 
     def _on_ProbabilityMap(self, msg: m.ProbabilityMap):
         frame = self._ensure_frame(msg.lat0_deg, msg.lon0_deg)
@@ -372,7 +383,7 @@ class Viz(Operator):
             self._strip(self.truth_track, "truth/track", TRUTH_RGBA, 0.25)
         if len(self.fish):
             pts, _ = self.fish.take()
-            self.rec.log("fish", rr.Points2D(pts, colors=[FISH_RGBA], radii=1.2))
+            self.rec.log("fish", rr.Points2D(pts, colors=_colors(FISH_RGBA), radii=1.2))
         for param, cloud in self.samples.items():
             if len(cloud):
                 self._draw_samples(param)

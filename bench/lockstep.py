@@ -37,6 +37,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -162,7 +163,8 @@ def main() -> int:
         tgt = TARGET_RTF.get(r["mode"].split(" [")[0])
         met = "" if tgt is None else (f">= {tgt:.0f}x " + ("[green]MET[/green]" if rtf >= tgt
                                                             else "[red]NOT MET[/red]"))
-        t.add_row(r["mode"], str(r["code"]), f"{r['mission_s']:.0f}", f"{r['wall_s']:.1f}",
+        # escape: rich took the "[this]" / "[main]" tags for markup and dropped them.
+        t.add_row(escape(r["mode"]), str(r["code"]), f"{r['mission_s']:.0f}", f"{r['wall_s']:.1f}",
                   f"{rtf:.1f}x", met,
                   "" if r["run_wall_s"] != r["run_wall_s"] else
                   f"{r['run_wall_s']:.1f}, {r['mission_s'] / r['run_wall_s']:.1f}x",
@@ -173,12 +175,12 @@ def main() -> int:
     base = next((r for r in results if r["mode"].startswith("process")), None)
     for r in results:
         if base is not None and r is not base:
-            console.print(f"{r['mode']}: {base['wall_s'] / r['wall_s']:.2f}x less wall time and "
+            console.print(f"{escape(r['mode'])}: {base['wall_s'] / r['wall_s']:.2f}x less wall time and "
                           f"{(base['cpu_s'] / base['mission_s']) / (r['cpu_s'] / r['mission_s']):.2f}x "
                           "less CPU per mission second than process mode")
     for r in results:
         if r["by_op"]:
-            console.print(f"{r['mode']}: {r['by_op']}")
+            console.print(f"{escape(r['mode'])}: {r['by_op']}")
     other = f" [{args.against.name}]" if args.against else None
     jobs = [j for r in results if r["mode"].startswith("lockstep")
             and not (other and r["mode"].endswith(other)) for j in r["jobs"]]

@@ -6,7 +6,7 @@ mission:
   # The survey area, for every operator that needs it: a simulator lake (demo, small, big,
   # shaped by the seed) or a GeoJSON file (docs/dataflow.md, mission.area).
   area: demo
-  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery, sensor mounts (docs/boat.md)
   clock: sim
   timeout_s: 1200
   report: {store: out/demo-lake.db, out: out/report}

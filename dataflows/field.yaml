@@ -10,7 +10,7 @@ mission:
   # viewer, report): the farm's lake as GeoJSON (polygon, islands as holes, dock point),
   # relative to the directory oboat runs in (docs/dataflow.md, mission.area).
   area: dataflows/farm-lake.geojson
-  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery, sensor mounts (docs/boat.md)
   clock: utc            # field time: UTC from the computers' clocks (keep them on NTP/GPS time)
   end_when_done: true
   report: {store: out/farm-survey.db, out: out/report}

@@ -18,7 +18,7 @@ mission:
   seed: 7
   # The survey area: a GeoJSON path relative to where `oboat run` starts (here the repo root).
   area: dataflows/farm-lake.geojson
-  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery (docs/boat.md)
+  boat: boats/oboat-round.yaml   # hull, thrusters, power, battery, sensor mounts (docs/boat.md)
   clock: utc
   report: {store: out/lake-survey.db, out: out/report}
 

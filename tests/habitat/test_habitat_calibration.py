@@ -126,15 +126,19 @@ def test_density_weights_give_each_cell_the_same_weight():
     assert w[:90].sum() == pytest.approx(w[90])
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_capped_and_declustered_weights_cap_each_cell_at_the_survey_density(seed):
-    rng = np.random.default_rng(seed)
-    # A sparse survey (lanes) and a few cells sampled densely on top of it.
+def _survey_and_hot_spots(rng):
+    """A sparse survey (300 samples) and three spots sampled densely on top of it (600)."""
     e1, n1 = rng.uniform(0, 300, 300), rng.uniform(0, 200, 300)
     centres = rng.uniform(20, 180, (3, 2))
     e2 = np.concatenate([c[0] + rng.normal(0, 6, 200) for c in centres])
     n2 = np.concatenate([c[1] + rng.normal(0, 6, 200) for c in centres])
-    e, n = np.concatenate([e1, e2]), np.concatenate([n1, n2])
+    return e1, n1, np.concatenate([e1, e2]), np.concatenate([n1, n2])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_capped_and_declustered_weights_cap_each_cell_at_the_survey_density(seed):
+    rng = np.random.default_rng(seed)
+    e1, n1, e, n = _survey_and_hot_spots(rng)
     t = rng.permutation(e.size).astype(float)
     cap = stage_density(e1, n1, 20.0)
     assert 1.0 <= cap < 5.0
@@ -157,11 +161,7 @@ def test_capped_and_declustered_weights_cap_each_cell_at_the_survey_density(seed
 @pytest.mark.parametrize("seed", range(5))
 def test_stage2_capped_weights_keep_the_survey_and_cap_what_stage2_added(seed):
     rng = np.random.default_rng(seed)
-    e1, n1 = rng.uniform(0, 300, 300), rng.uniform(0, 200, 300)
-    centres = rng.uniform(20, 180, (3, 2))
-    e2 = np.concatenate([c[0] + rng.normal(0, 6, 200) for c in centres])
-    n2 = np.concatenate([c[1] + rng.normal(0, 6, 200) for c in centres])
-    e, n = np.concatenate([e1, e2]), np.concatenate([n1, n2])
+    e1, n1, e, n = _survey_and_hot_spots(rng)
     stage = np.r_[np.ones(300, int), np.full(600, 2)]
     cap = stage_density(e1, n1, 20.0)
     w = stage2_capped_weights(e, n, stage, 20.0, cap)

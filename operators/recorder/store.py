@@ -278,6 +278,22 @@ class MissionStore:
         self.pending += 1
         return True
 
+    def insert_batch(self, items) -> int:
+        """Insert ``(message, key)`` pairs (not committed); returns how many were new.
+
+        The rows :meth:`insert` stores one by one, in one ``executemany`` per
+        table, the indexes kept: what a recorder's batch needs. Messages already
+        stored, or repeated within ``items``, are skipped. On an error nothing
+        is known of what got in: roll back (:meth:`rollback`).
+        """
+        items = list(items)
+        return self._insert_chunk(items, set(), True) if items else 0
+
+    def rollback(self) -> None:
+        """Drop what was inserted since the last commit."""
+        self.db.rollback()
+        self.pending = 0
+
     def insert_many(self, items, chunk: int = 20_000) -> int:
         """Insert many ``(message, key)`` pairs and commit; returns how many were new.
 
@@ -601,24 +617,41 @@ class StoreWriter:
             store.close()
 
     def _store_queued(self, store: MissionStore) -> bool:
-        """Insert everything queued (committing every ``max_rows``); True at the stop."""
+        """Insert everything queued, ``max_rows`` at a time, each batch committed; True at
+        the stop."""
         stopping = False
         while True:
-            try:
-                item = self._q.get_nowait()
-            except queue.Empty:
+            batch = []
+            while len(batch) < self.max_rows:
+                try:
+                    item = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if item is self._STOP:
+                    stopping = True
+                else:
+                    batch.append(item)
+            if not batch:
                 return stopping
-            if item is self._STOP:
-                stopping = True
-                continue
+            # One executemany per table (the store writer's CPU holds the interpreter
+            # lock every operator of a lockstep run waits for).
+            try:
+                self.duplicates += len(batch) - store.insert_batch(batch)
+            except (sqlite3.Error, TypeError, ValueError):
+                # Some row is bad: the batch again row by row, to store the others
+                # and count exactly which failed.
+                store.rollback()
+                self._store_one_by_one(store, batch)
+            self._commit(store)
+
+    def _store_one_by_one(self, store: MissionStore, batch: list) -> None:
+        for item in batch:
             try:
                 if not store.insert(*item):
                     self.duplicates += 1
             except (sqlite3.Error, TypeError, ValueError) as exc:
                 self.errors += 1
                 self.last_error = f"{item[1]}: {exc}"
-            if store.pending >= self.max_rows:
-                self._commit(store)
 
     def _commit(self, store: MissionStore) -> None:
         n = store.pending

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import textwrap
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -259,6 +260,24 @@ def test_writer_commits_in_batches_of_max_rows(tmp_path):
     assert seen[:4] == [25, 50, 75, 100]
     assert w.committed == 100 and w.duplicates == 1 and w.errors == 0
     assert MissionStore(tmp_path / "m.db").count("Ping") == 100
+
+
+def test_a_bad_row_in_a_batch_costs_only_itself(tmp_path):
+    class NotInTheCatalogue(msgspec.Struct):
+        boat: str
+        t: float
+
+    w = StoreWriter(tmp_path / "m.db", flush_s=3600.0, max_rows=10)
+    for i in range(30):
+        w.put(Ping(boat="b1", t=float(i), seq=i, sent_ns=0), "oboat/b1/test/ping")
+        if i == 14:  # in the second batch, with a repeat of a stored row
+            w.put(NotInTheCatalogue(boat="b1", t=1.0), "oboat/b1/test/x")
+            w.put(Ping(boat="b1", t=3.0, seq=3, sent_ns=0), "oboat/b1/test/ping")
+    w.close()
+    assert (w.committed, w.duplicates, w.errors) == (30, 1, 1)
+    assert "oboat/b1/test/x: not a catalogue message" in w.last_error
+    store = MissionStore(tmp_path / "m.db")
+    assert [m.seq for m in store.messages("Ping")] == list(range(30))
 
 
 def test_writer_commits_a_lone_message_after_flush_s(tmp_path):

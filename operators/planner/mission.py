@@ -227,8 +227,11 @@ class Mission:
         return self.description.battery.capacity_wh
 
     def survey_budget_wh(self) -> float:
-        """The battery's energy less the reserve (a fraction of its capacity), Wh."""
-        cap = self.s.battery.capacity_wh if self.s.battery is not None else None
+        """The battery's energy less the reserve (a fraction of its capacity), Wh.
+
+        Before the first reading, the capacity is the boat file's."""
+        cap = (self.s.battery.capacity_wh if self.s.battery is not None
+               else self.description.battery.capacity_wh)
         return budget_wh(self._energy_wh(), self.p.reserve_fraction, cap)
 
     def _status(self, t: float, detail: str = ""):

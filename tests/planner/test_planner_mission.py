@@ -317,10 +317,12 @@ def test_the_hotel_load_and_the_battery_before_a_reading_are_the_boats():
     d = Mission(PlannerParams(), "b1", demo, seed=0)
     assert d.energy_model().hotel_w == shipped.power.hotel_load_w
     assert d.survey_budget_wh() == pytest.approx(shipped.battery.capacity_wh * 0.8)
-    # Set in the params, they win over the boat's.
-    p = PlannerParams(energy=EnergyModel(hotel_w=3.0), assumed_energy_wh=50.0)
+    # Set in the params, they win over the boat's; the reserve is still the
+    # boat's capacity's 20 %.
+    p = PlannerParams(energy=EnergyModel(hotel_w=3.0), assumed_energy_wh=500.0)
     o = Mission(p, "b1", demo, seed=0, description=big)
-    assert o.energy_model().hotel_w == 3.0 and o.survey_budget_wh() == pytest.approx(40.0)
+    assert o.energy_model().hotel_w == 3.0
+    assert o.survey_budget_wh() == pytest.approx(500.0 - 0.2 * 900.0)
     # A reading replaces the assumption.
     m.on_battery(Battery(boat="b1", t=0.0, voltage_v=15.0, energy_wh=500.0, capacity_wh=900.0))
     assert m.survey_budget_wh() == pytest.approx(500.0 - 0.2 * 900.0)

@@ -7,7 +7,7 @@ an older commit) at the same time, one mission at a time each, then prints:
 - per mission, whether the two stores hold the same mission, message for
   message: every stored message on the ``sensor/``, ``cmd/``, ``state/``,
   ``plan/`` and ``habitat/`` keys equal by key, type and payload bytes, in
-  order (the determinism test's criterion, tests/e2e/test_e2e_lockstep.py),
+  order (`operators.sim.evaluate.mission_content`, the determinism test's),
   or where they first differ;
 - each sweep's paired coarse-to-fine / lawnmower ratios (fish-positive
   samples per km, map RMSE, energy), as ``oboat sweep`` printed them;
@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -32,14 +31,9 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-MISSION_KEYS = ("sensor/", "cmd/", "state/", "plan/", "habitat/")
+sys.path.insert(0, str(ROOT))
 
-
-def content(db: Path) -> list[tuple[str, str, bytes]]:
-    """(key, type, payload) of the mission's messages in ``db``, in store order."""
-    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as c:
-        rows = c.execute("SELECT key, type, payload FROM messages ORDER BY id").fetchall()
-    return [r for r in rows if any(f"/{k}" in r[0] for k in MISSION_KEYS)]
+from operators.sim.evaluate import mission_content  # noqa: E402
 
 
 def first_difference(a: list, b: list) -> str:
@@ -115,8 +109,8 @@ def main() -> int:
     for a, b in zip(rows["this"], rows["other"]):
         point = (a["lake"], a["seed"], a["planner"])
         assert point == (b["lake"], b["seed"], b["planner"]), (point, b)
-        verdict = first_difference(content(dirs["this"][point] / "mission.db"),
-                                   content(dirs["other"][point] / "mission.db"))
+        verdict = first_difference(mission_content(dirs["this"][point] / "mission.db"),
+                                   mission_content(dirs["other"][point] / "mission.db"))
         same += verdict.startswith("same")
         print(f"{a['lake']:>8} {a['seed']:>4} {a['planner']:>9}  {float(a['wall_s']):11.1f} "
               f"{float(b['wall_s']):7.1f}  {verdict}")

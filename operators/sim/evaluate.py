@@ -15,6 +15,7 @@ habitat model message the same way, and inside given ROI circles as well
 
 from __future__ import annotations
 
+import sqlite3
 from pathlib import Path
 from typing import Optional, Union
 
@@ -39,6 +40,19 @@ HOTSPOT_P = 0.5
 #: enough to judge.
 EVALUATED_KEYS = ("sim/truth", "sensor/water", "sensor/sonar", "habitat/**", "plan/**",
                   "state/mission")
+
+
+#: What a mission is made of, for judging two runs the same (issue #17): every
+#: stored message on these keys (wall-clock fields there are none).
+MISSION_KEYS = ("sensor/", "cmd/", "state/", "plan/", "habitat/")
+
+
+def mission_content(db: Union[str, Path]) -> list[tuple[str, str, bytes]]:
+    """(key, type, payload) of every message of the store ``db`` on :data:`MISSION_KEYS`,
+    in store order: two runs are the same mission when these lists are equal."""
+    with sqlite3.connect(f"file:{db}?mode=ro", uri=True) as c:
+        rows = c.execute("SELECT key, type, payload FROM messages ORDER BY id").fetchall()
+    return [r for r in rows if any(f"/{k}" in r[0] for k in MISSION_KEYS)]
 
 
 class MissionResult(msgspec.Struct, frozen=True):

@@ -11,11 +11,10 @@ from pathlib import Path
 
 import yaml
 
+from operators.sim.evaluate import mission_content
 from operators.sim.missions import write_mission
 
 ROOT = Path(__file__).resolve().parents[2]
-#: What a mission is made of (the issue's list): every stored message on these keys.
-MISSION_KEYS = ("sensor/", "cmd/", "state/", "plan/", "habitat/")
 #: Pilot events that mean something went wrong on the boat.
 FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
 
@@ -38,12 +37,6 @@ def _oboat_run(path: Path, *args: str, timeout_s: float = 240) -> subprocess.Com
     return proc
 
 
-def _content(db: Path) -> list[tuple[str, str, bytes]]:
-    with sqlite3.connect(db) as c:
-        rows = c.execute("SELECT key, type, payload FROM messages ORDER BY id").fetchall()
-    return [r for r in rows if any(f"/{k}" in r[0] for k in MISSION_KEYS)]
-
-
 def _events(db: Path) -> list[tuple[str, str]]:
     import msgspec
 
@@ -63,7 +56,7 @@ def test_two_lockstep_runs_of_one_seed_store_the_same_mission(tmp_path):
         assert "stage 4 done" in out, out[-2000:]
         stores.append((tmp_path / run / "ls-shore.db", tmp_path / run / "ls-boat.db"))
     for i, side in enumerate(("shore", "boat")):
-        a, b = _content(stores[0][i]), _content(stores[1][i])
+        a, b = mission_content(stores[0][i]), mission_content(stores[1][i])
         assert len(a) > 5000, f"{side} store too small to mean anything: {len(a)}"
         types = {t for _, t, _ in a}
         assert {"GpsFix", "WaterSample", "ThrusterCommand" if side == "boat" else "Route",

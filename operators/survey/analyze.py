@@ -38,9 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
-#: The planner's defaults the plan uses (operators/planner/mission.py).
-MARGIN_M = 5.0
-RESERVE_FRACTION = 0.2
+from operators.planner.mission import PlannerParams
+
+#: The planner's defaults the plan uses: its margin from the shore and its reserve.
+MARGIN_M = PlannerParams().margin_m
+RESERVE_FRACTION = PlannerParams().reserve_fraction
 
 
 def _area(args_area: str, ds, mission_seed: int):

@@ -81,6 +81,8 @@ class Pose:
             return False
         e, n = self.frame.to_local(fix.lat_deg, fix.lon_deg)
         p = np.array([float(e), float(n)])
+        # Without an offset the fix is kept as received, to the bit (a round trip
+        # through the local frame would move the last digits of lat/lon).
         lever = self.antenna_xy_m != (0.0, 0.0) and self.heading_rad is not None
         if lever:
             de, dn = mount_offset_en(*self.antenna_xy_m, self.heading_rad)

@@ -288,6 +288,8 @@ class LockstepNode(Binding):
     # ------------------------------------------------------------ wiring
     def subscribe(self) -> None:
         for iname, inp in self.cls.inputs_for(self.params).items():
+            if inp.pacing:  # nothing is late in lockstep (Input.pacing)
+                continue
             handler = getattr(self.op, f"on_{inp.handler or iname}")
             key = keys.resolve(self.boat, inp.key)
             self.bus.subscribe(_Sub(self, iname, inp, self.bus.expr(key), handler))

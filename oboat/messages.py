@@ -16,6 +16,8 @@ Units are in the field names; angles are degrees at this edge.
 
 from __future__ import annotations
 
+import math
+
 from typing import Literal, Optional, Union
 
 import msgspec
@@ -330,10 +332,16 @@ class Metrics(Message, frozen=True):
 
 
 class ClockTick(Message, frozen=True):
-    """The simulator's clock: mission time ``t`` advances ``speedup`` x wall time."""
+    """The simulator's clock: mission time ``t`` advances ``speedup`` x wall time.
+
+    ``lead_s``: a follower's clock runs on from ``t`` for at most this long
+    (mission s) until the next tick: the world ticks more often than that, and
+    a follower that waits for a core does not run ahead of the world.
+    """
 
     speedup: float
     running: bool = True
+    lead_s: float = math.inf
 
 
 class TruePose(Message, frozen=True):
@@ -378,6 +386,14 @@ class ClockHold(Message, frozen=True):
     holder: str
     held: bool
     max_wall_s: float = 300.0
+
+
+class Header(msgspec.Struct, frozen=True):
+    """The boat and mission time of any message, decoded without the rest of it
+    (the simulator follows how far behind its streams are)."""
+
+    boat: str
+    t: float
 
 
 ALL_TYPES: tuple[type[Message], ...] = (

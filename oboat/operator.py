@@ -34,6 +34,11 @@ class Input:
 
     ``handler`` names the callback, ``on_<handler>``, when it is not
     ``on_<name>``: inputs made from parameters (``inputs_for``) share one.
+
+    ``pacing=True`` is for a clock source that paces mission time against
+    the wall (the simulator waiting for late streams): where the runtime owns
+    mission time (lockstep) nothing can be late, and the input is not
+    subscribed.
     """
 
     key: str
@@ -41,6 +46,7 @@ class Input:
     with_key: bool = False
     history: bool = False
     handler: str = ""
+    pacing: bool = False
 
 
 @dataclass(frozen=True)

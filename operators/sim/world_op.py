@@ -14,6 +14,10 @@ Inputs:
     running; while any is held the world runs at 1x, so that the job costs the
     mission the time it would cost a real boat's computer (not ``speedup``
     times more). Holds lapse after their ``max_wall_s``.
+    ``oboat/*/<key>`` for each key of ``wait_for`` (any message, only its
+    boat and ``t`` are read; not in lockstep): how far behind the world each
+    boat's heading, fixes, ESC telemetry and thruster commands are. While one
+    is more than its lag behind, the world waits for it (see Time).
 Outputs:
     ``sim/clock`` (ClockTick, ~20 Hz wall): the mission clock every operator follows.
     ``sim/truth`` (TruePose, every ``truth_period_s`` of mission time, one per boat;
@@ -45,6 +49,17 @@ place in Oboat that reads the wall clock (``time.monotonic``), because it
 *is* the clock source: the runtime derives everyone's mission clock from its
 ``ClockTick``s. With ``paced: false`` nothing runs by itself and a test
 drives the world with :meth:`World.run_for`.
+
+A process that waits for a core must cost the mission wall time, not
+``speedup`` times as much mission time: at 60x a driver that waits 50 ms
+for a core would leave the pilot 3 s without a heading. So the paced world
+follows the newest ``t`` of its boats' streams in ``wait_for`` and does not
+step while one of them is more than its lag behind; it says so with a
+``ClockTick`` of speed 0, which stops every follower's clock until it
+steps again. A stream is followed from its first message, and let go while
+it has been silent for ``release_wall_s`` of wall time (a stopped driver, a
+cut link, a sensor that really failed must not stop the lake); its next
+message takes it up again.
 """
 
 from __future__ import annotations
@@ -115,6 +130,18 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         "" (the default): the simulated boat is the mission's (``mission.boat``).
         A boat file (looked up like ``mission.boat``): the simulator runs it
         instead, while the pilot keeps the mission's: a deliberate mismatch.
+    wait_for : dict of str to float
+        Streams of each boat (keys under ``oboat/<boat>/``) the paced world
+        waits for, and how far (s of mission time) each may fall behind it
+        before it does: more than the stream's period, less than the
+        watchdog that judges it. {} = never wait.
+    release_wall_s : float
+        A followed stream silent this long (wall s) is not waited for until
+        it speaks again.
+    clock_lead_s : float
+        How far (mission s) a follower's clock may run past the last tick it
+        got (``ClockTick.lead_s``); the paced world ticks every half of it
+        (and at least every ``tick_period_wall_s``).
     """
 
     world: WorldParams = WorldParams()
@@ -131,6 +158,13 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     tick_period_wall_s: float = 0.05
     sonar_device: str = "nmea"  # "nmea" (DBT/DPT/MTW/$POFSH/$POECH) or "ping2" (Ping1D binary)
     boat: str = ""
+    # The pilot's field watchdogs hold after 1 s without a heading and 2 s
+    # without a fix; telemetry older than 2 s hands over to the motion test.
+    wait_for: dict[str, float] = msgspec.field(default_factory=lambda: {
+        "sensor/heading": 0.5, "sensor/gps": 1.0, "sensor/thrusters": 1.0,
+        "cmd/thrusters": 1.0})
+    release_wall_s: float = 1.0
+    clock_lead_s: float = 0.5
 
     def __post_init__(self):
         if not (0 < self.speedup <= 1000 and math.isfinite(self.speedup)):
@@ -143,6 +177,15 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError(f"sonar_device must be 'nmea' or 'ping2', got {self.sonar_device!r}")
         if len(set(self.boats)) != len(self.boats):
             raise ValueError(f"boats must be distinct, got {self.boats}")
+        for key, lag_s in self.wait_for.items():
+            if not key or key.startswith("/") or "*" in key or key.startswith("oboat/"):
+                raise ValueError(f"wait_for: {key!r} is not a key under oboat/<boat>/ "
+                                 f"(e.g. sensor/heading)")
+            if not (lag_s > 0 and math.isfinite(lag_s)):
+                raise ValueError(f"wait_for.{key}: lag must be > 0 s, got {lag_s}")
+        for k in ("release_wall_s", "clock_lead_s"):
+            if not (getattr(self, k) > 0 and math.isfinite(getattr(self, k))):
+                raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
 
 
 class _BoatDevices:
@@ -166,9 +209,14 @@ class WorldOp(Operator):
 
     @classmethod
     def inputs_for(cls, params: WorldOpParams) -> dict[str, Input]:
-        if params.devices.motor == -1:
-            return cls.inputs
-        return {k: v for k, v in cls.inputs.items() if k != "thrusters"}
+        inputs = dict(cls.inputs)
+        if params.devices.motor != -1:
+            del inputs["thrusters"]
+        if params.paced:
+            for key in params.wait_for:
+                inputs[f"follow:{key}"] = Input(f"oboat/*/{key}", m.Header, with_key=True,
+                                                handler="followed", pacing=True)
+        return inputs
 
     @classmethod
     def check(cls, params: WorldOpParams, mission: MissionContext) -> None:
@@ -211,6 +259,13 @@ class WorldOp(Operator):
         self.world = World(area_of(self.mission), p.world, self.seed, self.boats, boat=sim_boat)
         self.lag_events = 0
         self._holds: dict[str, float] = {}  # holder -> wall deadline (monotonic)
+        #: (boat, key) -> [newest t (mission s), when it came (wall s)]: see ``wait_for``.
+        self._followed: dict[tuple[str, str], list[float]] = {}
+        self._stalled = False
+        #: How often and how long the world waited, and for which streams.
+        self.waits: dict[str, int] = {}
+        self.wait_wall_s = 0.0
+        self.released: dict[str, int] = {}
         self._wake = threading.Event()
         self._due: dict[tuple[str, str], float] = {}
         self.devices: dict[str, _BoatDevices] = {}
@@ -354,10 +409,11 @@ class WorldOp(Operator):
                     self.log.warning("world: hold of %s lapsed", holder)
             return 1.0 if self._holds else self.params.speedup
 
-    def _publish_tick(self, running: bool = True, speedup: Optional[float] = None) -> None:
+    def _publish_tick(self, running: bool = True, speedup: Optional[float] = None,
+                      lead_s: float = math.inf) -> None:
         self.publish("clock", m.ClockTick(boat=self.boat, t=self.world.t_s,
                                           speedup=self.params.speedup if speedup is None
-                                          else speedup, running=running))
+                                          else speedup, running=running, lead_s=lead_s))
 
     def _step_loop(self) -> None:
         """Lockstep: the runtime owns mission time; step physics every ``physics_dt_s`` of it."""
@@ -371,6 +427,24 @@ class WorldOp(Operator):
                 self._publish_tick()
                 next_tick += 1.0
 
+    def late_stream(self, now_wall_s: float) -> Optional[str]:
+        """The first followed stream more than its lag behind the world, or None."""
+        t, release = self.world.t_s, self.params.release_wall_s
+        with self.lock:
+            for (boat, key), entry in self._followed.items():
+                newest_t, heard_wall = entry
+                if t - newest_t <= self.params.wait_for[key]:
+                    continue
+                if now_wall_s - heard_wall < release:
+                    return f"{boat}/{key}"
+                if entry[1] != -math.inf:  # silent: let it go until it speaks again
+                    entry[1] = -math.inf
+                    name = f"{boat}/{key}"
+                    self.released[name] = self.released.get(name, 0) + 1
+                    self.log.warning("world: %s silent for %.1f s of wall time (at t=%.1f s): "
+                                     "not waiting for it", name, release, t)
+        return None
+
     def _pace_loop(self) -> None:
         dt = self.world.params.physics_dt_s
         # The clock source: the one wall-clock read in Oboat (see the module docstring).
@@ -378,17 +452,37 @@ class WorldOp(Operator):
         speed = self.speed(wall0)
         last_tick = -math.inf
         max_lag_s = max(1.0, 10 * dt)
+        stall_wall0 = 0.0
+        lead_s = self.params.clock_lead_s
         while not self.stopping:
             now = time.monotonic()
+            late = self.late_stream(now)
+            if late is not None:
+                if not self._stalled:
+                    # Stop every follower's clock until the late stream has caught up.
+                    self._stalled, stall_wall0, last_tick = True, now, -math.inf
+                    self.waits[late] = self.waits.get(late, 0) + 1
+                if now - last_tick >= self.params.tick_period_wall_s:
+                    self._publish_tick(speedup=0.0)
+                    last_tick = now
+                self._wake.wait(self.params.tick_period_wall_s)
+                self._wake.clear()
+                continue
             pace = self.speed(now)
-            if pace != speed:
-                # A hold began or ended: re-anchor, and say so at once.
+            if self._stalled or pace != speed:
+                # A wait or a hold ended, or a hold began: re-anchor, and say so at once.
+                if self._stalled:
+                    self._stalled = False
+                    self.wait_wall_s += now - stall_wall0
                 wall0, sim0, speed, last_tick = now, self.world.t_s, pace, -math.inf
             target = sim0 + (now - wall0) * speed
             steps = 0
-            while self.world.t_s + dt <= target + 1e-9 and steps < 20:
+            while self.world.t_s + dt <= target + 1e-9 and steps < 20 and (
+                    steps == 0 or self.late_stream(now) is None):
                 # One step per lock hold, then yield: the device servers (motor
                 # commands above all) must not starve behind a burst of steps.
+                # A burst (the world catching up after waiting for a core itself)
+                # must not run past a late stream either.
                 with self.lock:
                     self.world.step(dt)
                     self._emit_devices()
@@ -399,13 +493,17 @@ class WorldOp(Operator):
                 # Cannot keep up: re-anchor (mission time slows) instead of bursting.
                 self.lag_events += 1
                 wall0, sim0 = now, self.world.t_s
-            if now - last_tick >= self.params.tick_period_wall_s:
-                self._publish_tick(speedup=speed)
+            tick_wall_s = min(self.params.tick_period_wall_s, lead_s / 2 / speed)
+            if now - last_tick >= tick_wall_s:
+                self._publish_tick(speedup=speed, lead_s=lead_s)
                 last_tick = now
             next_step_wall = wall0 + (self.world.t_s + dt - sim0) / speed
-            wait = min(next_step_wall - time.monotonic(), self.params.tick_period_wall_s)
+            wait = min(next_step_wall - time.monotonic(), tick_wall_s)
             if wait > 0:
+                # Cleared after each wait: a hold's wake-up left set made every later
+                # wait return at once, and the loop spun on a core.
                 self._wake.wait(wait)
+                self._wake.clear()
 
     # -------------------------------------------------------------- inputs
     def on_thrusters(self, msg: m.ThrusterCommand) -> None:
@@ -416,6 +514,19 @@ class WorldOp(Operator):
             self._reject("cmd/thrusters", f"{len(msg.thrust_n)} thrusts for {n} thrusters")
             return
         self.world.command(msg.boat, msg.thrust_n)
+
+    def on_followed(self, msg: m.Header, key: str) -> None:
+        if msg.boat not in self.world.boats:
+            return
+        stream = (msg.boat, key.split("/", 2)[2])
+        entry = self._followed.get(stream)
+        if entry is None:
+            self._followed[stream] = [msg.t, time.monotonic()]
+        else:
+            entry[0] = max(entry[0], msg.t)
+            entry[1] = time.monotonic()
+        if self._stalled:
+            self._wake.set()
 
     def on_hold(self, msg: m.ClockHold) -> None:
         if msg.held:
@@ -447,6 +558,13 @@ class WorldOp(Operator):
                 srv.close()
 
     def stop(self) -> None:
+        if self.waits or self.released:
+            self.log.info("world: waited %d times, %.1f s of wall time, for late streams (%s)%s",
+                          sum(self.waits.values()), self.wait_wall_s,
+                          ", ".join(f"{k} {n}" for k, n in sorted(self.waits.items())),
+                          "; let go of silent ones: " + ", ".join(
+                              f"{k} {n}" for k, n in sorted(self.released.items()))
+                          if self.released else "")
         self._wake.set()
         self._publish_tick(running=False)
         self._close_servers()

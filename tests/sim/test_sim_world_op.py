@@ -2,6 +2,7 @@
 read with the project's own drivers and parsers; the paced clock; commands and injections."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import serial
 
 from oboat import messages as m
 from oboat.harness import Harness
+from oboat.testing import wait_until
 from oboat.operator import MissionContext, ParamError
 from operators.domain.area import make_lake
 from operators.domain.boat import load_boat
@@ -168,6 +170,62 @@ def test_paced_loop_advances_mission_time_at_speedup():
     finally:
         h.stop()
     assert h.published["clock"][-1].running is False
+
+
+def test_paced_world_waits_for_a_late_stream_and_lets_a_silent_one_go():
+    h = start(paced=True, speedup=100.0, devices={k: -1 for k in DEFAULT_PORTS},
+              wait_for={"sensor/heading": 0.5}, release_wall_s=1.5)
+    world = h.op
+    try:
+        heading = lambda t: m.Heading(boat="b1", t=t, heading_deg=0.0)  # noqa: E731
+        wait_until(lambda: world.world.t_s > 2.0, 10.0, what="the world running")
+        h.feed("follow:sensor/heading", heading(world.world.t_s), key="oboat/b1/sensor/heading")
+        # Not fed again: the world stops 0.5 s after it, and says so with a speed-0 tick.
+        wait_until(lambda: world._stalled, 5.0, what="the world waiting")
+        held_at = world.world.t_s
+        wait_until(lambda: h.published["clock"][-1].speedup == 0.0, 5.0, what="a speed-0 tick")
+        assert world.late_stream(time.monotonic()) == "b1/sensor/heading"
+        assert world.world.t_s == held_at
+        # Another boat's stream, or one the world does not follow, changes nothing.
+        h.feed("follow:sensor/heading", heading(held_at), key="oboat/b7/sensor/heading")
+        assert world._stalled and world.world.t_s == held_at
+        # The stream catches up: the world runs on from where it stood.
+        n = len(h.published["clock"])
+        h.feed("follow:sensor/heading", heading(held_at), key="oboat/b1/sensor/heading")
+        wait_until(lambda: world.world.t_s >= held_at + 0.5, 5.0, what="the world running again")
+        assert any(c.speedup == 100.0 and c.t >= held_at for c in h.published["clock"][n:])
+        # Silent from now on: waited for, then let go after release_wall_s of wall time.
+        wait_until(lambda: world.released, 10.0, what="the silent stream let go")
+        assert world.released == {"b1/sensor/heading": 1}
+        assert world.waits == {"b1/sensor/heading": 2}
+        t_released = world.world.t_s
+        wait_until(lambda: world.world.t_s > t_released + 5.0, 5.0, what="running without it")
+        assert world.late_stream(time.monotonic()) is None
+    finally:
+        h.stop()
+    assert world.wait_wall_s > 1.5
+
+
+def test_wait_for_streams_are_not_followed_unpaced_or_in_lockstep():
+    paced = WorldOp.inputs_for(WorldOp.decode_params({}))
+    follow = {k: i for k, i in paced.items() if k.startswith("follow:")}
+    assert {i.key for i in follow.values()} == {
+        "oboat/*/sensor/heading", "oboat/*/sensor/gps", "oboat/*/sensor/thrusters",
+        "oboat/*/cmd/thrusters"}
+    assert all(i.pacing and i.type is m.Header for i in follow.values())
+    assert not any(k.startswith("follow:") for k in WorldOp.inputs_for(
+        WorldOp.decode_params({"paced": False})))
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"wait_for": {"oboat/b1/sensor/gps": 1.0}}, "not a key under"),
+    ({"wait_for": {"sensor/*": 1.0}}, "not a key under"),
+    ({"wait_for": {"sensor/gps": 0.0}}, "wait_for.sensor/gps: lag must be > 0"),
+    ({"release_wall_s": -1.0}, "release_wall_s must be > 0"),
+])
+def test_bad_wait_for_is_specific(bad, match):
+    with pytest.raises(Exception, match=match):
+        Harness(WorldOp, bad)
 
 
 def test_fleet_world_serves_each_boat():

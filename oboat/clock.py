@@ -5,6 +5,7 @@ Operators never read the wall clock; the runtime hands them one of these.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -29,10 +30,11 @@ class UtcClock:
 class SimClock:
     """Follows the simulator's ``ClockTick``s and interpolates between them.
 
-    Between ticks, time advances at ``speedup`` x wall speed; it never goes
-    backwards, and it is never ahead of the simulator by more than what one
-    tick interval can overshoot. Before the first tick it reads 0 and
-    ``started`` is False.
+    Between ticks, time advances at ``speedup`` x wall speed, but never more
+    than the tick's ``lead_s`` past it: a process that waited for a core, or
+    whose ticks were late, does not run ahead of the simulator (which may be
+    waiting for it). It never goes backwards. Before the first tick it reads
+    0 and ``started`` is False.
     """
 
     def __init__(self):
@@ -41,9 +43,11 @@ class SimClock:
         self._wall0 = time.monotonic()
         self._speedup = 0.0
         self._last = 0.0
+        self._lead_s = math.inf
         self._started = threading.Event()
 
-    def tick(self, t_s: float, speedup: float, running: bool = True) -> None:
+    def tick(self, t_s: float, speedup: float, running: bool = True,
+             lead_s: float = math.inf) -> None:
         with self._lock:
             # Re-anchor on the simulator's time even when the interpolation ran
             # ahead of it (a simulator slower than its nominal speedup): now()
@@ -53,6 +57,7 @@ class SimClock:
             self._t0 = float(t_s)
             self._wall0 = time.monotonic()
             self._speedup = float(speedup) if running else 0.0
+            self._lead_s = float(lead_s)
         self._started.set()
 
     @property
@@ -68,7 +73,7 @@ class SimClock:
 
     def now(self) -> float:
         with self._lock:
-            t = self._t0 + (time.monotonic() - self._wall0) * self._speedup
+            t = self._t0 + min((time.monotonic() - self._wall0) * self._speedup, self._lead_s)
             self._last = max(self._last, t)
             return self._last
 

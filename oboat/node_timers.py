@@ -35,7 +35,7 @@ class NodeTimers:
         tick = self._decode_or_drop(sample, ClockTick)
         if tick is None:
             return
-        self.clock.tick(tick.t, tick.speedup, tick.running)
+        self.clock.tick(tick.t, tick.speedup, tick.running, tick.lead_s)
         self._timer_wake.set()
 
     def _timer_loop(self) -> None:

@@ -27,3 +27,23 @@ def test_a_node_clock_stays_with_a_simulator_slower_than_its_speedup():
         assert lead <= bound, (now, t_sim, waited_s, bound)
         t_sim += 0.4
     assert clock.now() < t_sim + 3.0
+
+
+def test_a_node_clock_runs_no_further_than_the_ticks_lead():
+    # A process that waited for a core (here: 50 ms with no tick at 60x, 3 s
+    # of interpolation) reads at most lead_s past the last tick it got.
+    clock = SimClock()
+    clock.tick(100.0, speedup=60.0, lead_s=0.5)
+    time.sleep(0.05)
+    assert clock.now() == 100.5
+    clock.tick(100.25, speedup=60.0, lead_s=0.5)  # the clock never goes back
+    assert clock.now() == 100.5
+    time.sleep(0.05)
+    assert clock.now() == 100.75
+    clock.tick(101.0, speedup=0.0)  # the world waits: the clock stops where it is
+    time.sleep(0.02)
+    assert clock.now() == 101.0
+    # Without a lead (an older simulator), interpolation is not capped.
+    clock.tick(102.0, speedup=60.0)
+    time.sleep(0.05)
+    assert clock.now() > 104.0

@@ -54,6 +54,11 @@ class Watchdog:
         """Start counting from ``t_s`` (e.g. at start, before the first sample)."""
         self.last_s = float(t_s)
 
+    def excuse(self, dt_s: float) -> None:
+        """Leave ``dt_s`` out of the silence: time the judge itself was not running."""
+        if self.last_s is not None and dt_s > 0:
+            self.last_s += dt_s
+
     def silence_s(self, t_s: float) -> float:
         return math.inf if self.last_s is None else t_s - self.last_s
 

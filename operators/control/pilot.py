@@ -70,6 +70,15 @@ class PilotParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     heading_stop_after_s: float = 1.0
     command_stop_after_s: float = 120.0
     telemetry_timeout_s: float = 2.0
+    #: A heading or fix that arrives more than this after its own ``t`` (mission
+    #: s) is stale: it updates the pose, but neither proves the sensor alive to
+    #: its watchdog nor is judged by the motion test.
+    stale_after_s: float = 1.0
+    #: A step more than this after the previous one (mission s) means the pilot
+    #: itself did not run (its process waited, its host stalled): the time past
+    #: it is not counted as the sensors' silence. The 10 Hz timer steps at least
+    #: every 0.4 s.
+    own_gap_s: float = 0.5
     retry_after_s: float = 20.0
     low_battery_fraction: float = 0.2
     fence_horizon_s: float = 3.0
@@ -86,7 +95,7 @@ class PilotParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ValueError("active_thrusters: distinct indices >= 0, at least one")
         for name in ("max_speed_mps", "return_speed_mps", "hold_radius_m", "hold_speed_mps",
                      "dock_radius_m", "command_stop_after_s", "telemetry_timeout_s",
-                     "fence_horizon_s"):
+                     "fence_horizon_s", "stale_after_s", "own_gap_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.turn_full_speed_deg < self.turn_no_speed_deg <= 180:
@@ -153,6 +162,13 @@ class Pilot:
         self._overlay = ""
         self.last_thrust = np.zeros(self.B.shape[1])
         self.dropped: dict[str, int] = {}
+        #: Stale headings and fixes (``stale_after_s``), and the pilot's own gaps left
+        #: out of the watchdogs' silence (count, mission s).
+        self.stale: dict[str, int] = {}
+        #: Whether a route or mission command came: until then the boat drives
+        #: nothing, and a sensor whose driver comes up after the pilot is not lost.
+        self.tasked = False
+        self.own_gaps, self.own_gap_total_s = 0, 0.0
 
     # The parts' state, as the pilot's (tests, benches and the operator read it).
     B = property(lambda self: self.thrusters.B)
@@ -192,15 +208,25 @@ class Pilot:
         if not self.pose.update_gps(fix, t):
             self._drop("gps")
             return
+        if self._is_stale("gps", fix.t, t):
+            return
         if self.pose.velocity_en is not None:
             self.thrusters.motion.velocity(t, self.pose.velocity_en)
         self.gps_wd.feed(t)
+
+    def _is_stale(self, what: str, measured_s: float, received_s: float) -> bool:
+        if received_s - measured_s <= self.params.stale_after_s:
+            return False
+        self.stale[what] = self.stale.get(what, 0) + 1
+        return True
 
     def on_heading(self, msg: Heading, t_s: Optional[float] = None) -> None:
         """A compass heading (degrees) and optional rate of turn (deg/s)."""
         t = msg.t if t_s is None else t_s
         if not self.pose.update_heading(msg, t):
             self._drop("heading")
+            return
+        if self._is_stale("heading", msg.t, t):
             return
         if self.pose.rate_sample is not None:
             self.thrusters.motion.rate(*self.pose.rate_sample)
@@ -210,6 +236,7 @@ class Pilot:
         """A new route: accepted (follow), or refused with an event saying why."""
         t = route.t if t_s is None else t_s
         self.command_wd.feed(t)
+        self.tasked = True
         if self.nav.on_route(route):
             self.speed_ctl.reset()
 
@@ -226,6 +253,7 @@ class Pilot:
         """pause / resume / start / abort / return_home (migrate is not the pilot's)."""
         t = cmd.t if t_s is None else t_s
         self.command_wd.feed(t)
+        self.tasked = True
         self.nav.on_mission(cmd.action)
 
     # --------------------------------------------------------------------- step
@@ -234,10 +262,17 @@ class Pilot:
         last = self.nav.last_step_t
         dt = 0.0 if last is None else min(max(t_s - last, 0.0), 0.5)
         self.nav.last_step_t = t_s
+        if last is not None and t_s - last > self.params.own_gap_s:
+            gap_s = t_s - last - self.params.own_gap_s
+            for wd in (self.gps_wd, self.heading_wd, self.command_wd):
+                wd.excuse(gap_s)
+            self.own_gaps += 1
+            self.own_gap_total_s += gap_s
         if self.gps_wd.last_s is None:
+            self.command_wd.arm(t_s)
+        if not self.tasked or self.gps_wd.last_s is None:
             self.gps_wd.arm(t_s)
             self.heading_wd.arm(t_s)
-            self.command_wd.arm(t_s)
         thrust, overlay = self._control(t_s, dt)
         if self.pose.heading_rad is not None and self.thrusters.motion_test(
                 t_s, self.pose.heading_rad, thrust, self.params.telemetry_timeout_s):

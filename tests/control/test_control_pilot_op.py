@@ -169,3 +169,82 @@ def test_an_older_route_arriving_late_is_ignored():
     assert len(accepted) == 1 and "route 2" in accepted[0].text
     h.advance(0.5)
     assert h.published["nav"][-1].route_id == 2
+
+
+def _follow_for(h, frame, seconds, heading_t=lambda now: now):
+    """Advance ``seconds`` feeding a 5 Hz heading (stamped ``heading_t(now)``) and a 2 Hz fix."""
+    for k in range(int(round(seconds / 0.1))):
+        h.advance(0.1)
+        if k % 2 == 0:
+            h.feed("heading", Heading(boat="b1", t=heading_t(h.now()), heading_deg=0.0,
+                                      rate_dps=0.0))
+        if k % 5 == 0:
+            lat, lon = ll(frame, 0.0, 0.0)
+            h.feed("gps", GpsFix(boat="b1", t=h.now(), lat_deg=lat, lon_deg=lon, speed_mps=0.0))
+
+
+def test_the_pilots_own_gap_is_not_the_sensors_silence():
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1,
+                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    _follow_for(h, frame, 2.0)
+    assert h.published["nav"][-1].mode == "follow"
+    # The pilot's process waited 3 s for a core: its timer runs before the
+    # headings that came meanwhile are handed to it.
+    h.jump(h.now() + 3.0)
+    h.advance(0.1)
+    assert h.published["nav"][-1].mode == "follow", h.published["nav"][-1].reason
+    assert h.op.pilot.own_gaps == 1 and h.op.pilot.own_gap_total_s == pytest.approx(2.5, abs=0.15)
+    _follow_for(h, frame, 1.0)
+    # A heading that really stops is still found, within the field limit (1 s).
+    stopped_at = h.now()
+    for _ in range(15):
+        h.advance(0.1)
+    assert h.published["nav"][-1].mode == "failsafe"
+    assert h.published["nav"][-1].reason == "heading lost: thrusters stopped"
+    lost = [n for n in h.published["nav"] if n.reason.startswith("heading lost")]
+    assert lost[0].t - stopped_at <= h.op.params.pilot.heading_stop_after_s + 0.5
+    assert h.op.pilot.own_gaps == 1
+    h.stop()
+
+
+def test_stale_headings_keep_no_watchdog_alive_and_feed_no_failure_detector():
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1,
+                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    _follow_for(h, frame, 2.0)
+    motion = h.op.pilot.thrusters.motion
+    rate_before = motion._rate
+    # Every heading from now on was measured 3 s before it arrives.
+    _follow_for(h, frame, 2.0, heading_t=lambda now: now - 3.0)
+    assert h.op.pilot.stale == {"heading": 10}
+    assert motion._rate == rate_before  # no rate sample reached the motion test
+    assert h.published["nav"][-1].reason == "heading lost: thrusters stopped"
+    assert h.published["thrust"][-1].thrust_n == [0.0, 0.0, 0.0]
+    # Fresh ones again: the route goes on.
+    _follow_for(h, frame, 1.0)
+    assert h.published["nav"][-1].mode == "follow"
+    h.stop()
+
+
+def test_sensors_that_come_up_after_the_pilot_are_not_lost_before_it_has_a_task():
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    for _ in range(50):  # 5 s with no sensor at all: the boat drives nothing
+        h.advance(0.1)
+    assert not [e for e in h.published["event"] if e.kind == "failsafe"]
+    assert h.published["thrust"][-1].thrust_n == [0.0, 0.0, 0.0]
+    # A route, and still no compass: now it is lost, within the field limit.
+    h.feed("route", Route(boat="b1", t=h.now(), route_id=1, stage=1,
+                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    routed_at = h.now()
+    for _ in range(15):
+        h.advance(0.1)
+    lost = [e for e in h.published["event"] if e.kind == "failsafe"]
+    assert lost and lost[0].text == "heading lost: thrusters stopped"
+    assert lost[0].t - routed_at <= h.op.params.pilot.heading_stop_after_s + 0.15
+    h.stop()

@@ -9,7 +9,8 @@ for lockstep, of the run alone as its summary line says), the CPU time per
 mission second (this process's children: the launcher and every worker),
 the boat's waits (stage 1's last waypoint to stage 2's route; docked to the
 final model), the failsafes and thruster failures the pilot declared, and
-the ROIs visited; then where a lockstep run's wall time went, per operator
+the ROIs visited, and in process mode how often (and how much wall time) the
+world waited for a late heading, fix, ESC reading or thruster command; then where a lockstep run's wall time went, per operator
 (its summary line). ``--against DIR`` also runs each lockstep mode from
 another checkout (e.g. a worktree of main), alternately with this one, so
 that a change is judged by ratios measured side by side. Then the jobs
@@ -18,7 +19,7 @@ process, charged time), with the least-squares cost model ``job_s +
 per_sample_s * samples`` that they give: what ``mission.compute.costs``
 defaults to (docs/simulator.md).
 
-Usage: python3 bench/lockstep.py [--skip-process] [--rounds 1] [--against DIR]
+Usage: python3 bench/lockstep.py [--skip-process | --only-process] [--rounds 1] [--against DIR]
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ TARGET_RTF = {"lockstep": 200.0, "lockstep --no-viz": 400.0}
 FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
 RUN_LINE = re.compile(r"lockstep\s+\| \w[\w ]* at t = ([\d.]+) s after ([\d.]+) s of wall time")
 BY_OP_LINE = re.compile(r"lockstep\s+\| (wall ms per mission s by operator: [^\n]*)")
+WAIT_LINE = re.compile(r"world: waited (\d+) times, ([\d.]+) s of wall time, for late streams "
+                       r"\(([^)]*)\)")
 JOB_LINE = re.compile(r"job (\S+) by (\S+) at t = ([\d.]+) s: (\d+) samples, ([\d.]+) s of wall "
                       r"time, charged ([\d.]+) s")
 console = Console(width=130)
@@ -80,6 +83,10 @@ def run_mode(mode: str, tmp: Path, root: Path = ROOT, label: str = "") -> dict:
     res["run_wall_s"] = float(run.group(2)) if run else float("nan")
     by_op = BY_OP_LINE.search(proc.stdout)
     res["by_op"] = by_op.group(1) if by_op else ""
+    waits = WAIT_LINE.search(proc.stdout + proc.stderr)  # process mode: the world waited for late streams
+    res["world_waits"] = f"{waits.group(1)} ({waits.group(2)} s)" if waits else (
+        "0" if mode.startswith("process") else "")
+    res["waits_by_stream"] = waits.group(3) if waits else ""
     res.update(_from_store(d / "demo-lake-boat.db"))
     m = re.search(r"visited ROIs (\[[^\]]*\])", proc.stdout)
     res["visited"] = m.group(1) if m else "?"
@@ -137,11 +144,13 @@ def fit_costs(jobs: list[tuple]) -> dict[str, tuple[float, float]]:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-process", action="store_true")
+    ap.add_argument("--only-process", action="store_true")
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--against", type=Path, default=None,
                     help="another checkout whose lockstep modes run alternately with this one's")
     args = ap.parse_args()
-    modes = ["lockstep", "lockstep --no-viz"] + ([] if args.skip_process else ["process (sim)"])
+    modes = ([] if args.only_process else ["lockstep", "lockstep --no-viz"]) + (
+        [] if args.skip_process else ["process (sim)"])
     results = []
     with tempfile.TemporaryDirectory(prefix="oboat-bench-lockstep-") as tmp:
         for r in range(args.rounds):
@@ -156,7 +165,8 @@ def main() -> int:
     t = Table(title="default mission: lockstep vs process mode (same machine, one run)")
     for col in ("mode", "exit", "mission s", "wall s", "RTF", "target", "run only: wall s, RTF",
                 "CPU s / mission s",
-                "wait stage 1 -> 2, s", "wait docked -> final, s", "failsafes", "ROIs visited"):
+                "wait stage 1 -> 2, s", "wait docked -> final, s", "failsafes", "ROIs visited",
+                "world waits (wall s)"):
         t.add_column(col)
     for r in results:
         rtf = r["mission_s"] / r["wall_s"]
@@ -170,7 +180,7 @@ def main() -> int:
                   f"{r['run_wall_s']:.1f}, {r['mission_s'] / r['run_wall_s']:.1f}x",
                   f"{r['cpu_s'] / max(r['mission_s'], 1e-9):.4f}",
                   f"{r['wait_stage2_s']:.1f}", f"{r['wait_final_s']:.1f}",
-                  f"{r['faults']} {r['fault_kinds'] or ''}", r["visited"])
+                  f"{r['faults']} {r['fault_kinds'] or ''}", r["visited"], r["world_waits"])
     console.print(t)
     base = next((r for r in results if r["mode"].startswith("process")), None)
     for r in results:
@@ -178,6 +188,9 @@ def main() -> int:
             console.print(f"{escape(r['mode'])}: {base['wall_s'] / r['wall_s']:.2f}x less wall time and "
                           f"{(base['cpu_s'] / base['mission_s']) / (r['cpu_s'] / r['mission_s']):.2f}x "
                           "less CPU per mission second than process mode")
+    for r in results:
+        if r["waits_by_stream"]:
+            console.print(f"{escape(r['mode'])}: the world waited for {r['waits_by_stream']}")
     for r in results:
         if r["by_op"]:
             console.print(f"{escape(r['mode'])}: {r['by_op']}")

@@ -37,13 +37,11 @@ operators:
   motors:   {run: operators.sensors.thrusters, on: boat-1,
              with: {port: "socket://127.0.0.1:5604", status_period_s: 0.5}}
   water:    {run: operators.sensors.water,     on: boat-1}
-  # Watchdog limits are mission time: at 60x a 1 s limit would be 17 ms of wall time,
-  # less than an operator process may wait for a core here; 5-13 s keep them meaningful
-  # (telemetry_timeout_s: how old ESC telemetry may be before the motion test replaces it).
+  # The pilot's watchdogs are the field's (heading 1 s, GPS 2 s hold / 5 s stop, ESC
+  # telemetry 2 s): the world waits for a late heading, fix or ESC reading instead of
+  # running ahead of a driver that waits for a core (docs/simulator.md, "Honest time").
   pilot:    {run: operators.control.pilot_op,  on: boat-1,
-             with: {pilot: {heading_hold_after_s: 5.0, heading_stop_after_s: 10.0,
-                                        gps_hold_after_s: 5.0, gps_stop_after_s: 13.0,
-                                        telemetry_timeout_s: 10.0, motion: {window_s: 3.0}}}}
+             with: {pilot: {motion: {window_s: 3.0}}}}
 
   # Planner and habitat model: active on shore, standby on the boat.
   # Energy per metre measured on the simulated hull (0.034 Wh/m with turns and hotel load).

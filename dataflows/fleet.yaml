@@ -54,9 +54,7 @@ operators:
   water-b1:   {run: operators.sensors.water,     on: boat-1,
                with: {ph_url: "socket://127.0.0.1:6610", do_url: "socket://127.0.0.1:6611", ec_url: "socket://127.0.0.1:6612",
                       rtd_url: "socket://127.0.0.1:6613", turbidity_url: "socket://127.0.0.1:6614"}}
-  pilot-b1:   {run: operators.control.pilot_op,  on: boat-1,
-               with: {pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
-                                          gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
+  pilot-b1:   {run: operators.control.pilot_op,  on: boat-1}
   habitat-b1: {run: operators.habitat.habitat_op, on: [shore, boat-1], nice: 10, boat: b1}
   store-b1:   {run: operators.recorder.recorder_op, on: boat-1, nice: 10,
                with: {path: out/fleet-lake-b1.db, serve: true}}
@@ -69,9 +67,7 @@ operators:
   water-b2:   {run: operators.sensors.water,     on: boat-2,
                with: {ph_url: "socket://127.0.0.1:6710", do_url: "socket://127.0.0.1:6711", ec_url: "socket://127.0.0.1:6712",
                       rtd_url: "socket://127.0.0.1:6713", turbidity_url: "socket://127.0.0.1:6714"}}
-  pilot-b2:   {run: operators.control.pilot_op,  on: boat-2,
-               with: {pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
-                                          gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
+  pilot-b2:   {run: operators.control.pilot_op,  on: boat-2}
   habitat-b2: {run: operators.habitat.habitat_op, on: [shore, boat-2], nice: 10, boat: b2}
   store-b2:   {run: operators.recorder.recorder_op, on: boat-2, nice: 10,
                with: {path: out/fleet-lake-b2.db, serve: true}}
@@ -84,9 +80,7 @@ operators:
   water-b3:   {run: operators.sensors.water,     on: boat-3,
                with: {ph_url: "socket://127.0.0.1:6810", do_url: "socket://127.0.0.1:6811", ec_url: "socket://127.0.0.1:6812",
                       rtd_url: "socket://127.0.0.1:6813", turbidity_url: "socket://127.0.0.1:6814"}}
-  pilot-b3:   {run: operators.control.pilot_op,  on: boat-3,
-               with: {pilot: {heading_hold_after_s: 3.0, heading_stop_after_s: 6.0,
-                                          gps_hold_after_s: 3.0, gps_stop_after_s: 8.0}}}
+  pilot-b3:   {run: operators.control.pilot_op,  on: boat-3}
   habitat-b3: {run: operators.habitat.habitat_op, on: [shore, boat-3], nice: 10, boat: b3}
   store-b3:   {run: operators.recorder.recorder_op, on: boat-3, nice: 10,
                with: {path: out/fleet-lake-b3.db, serve: true}}

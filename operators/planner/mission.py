@@ -25,6 +25,8 @@ it already has, so no route is lost and none is duplicated.
 
 from __future__ import annotations
 
+import math
+
 from typing import Any, Optional
 
 import msgspec
@@ -213,9 +215,11 @@ class Mission:
         return [Waypoint(float(a), float(b)) for a, b in zip(np.atleast_1d(lat), np.atleast_1d(lon))]
 
     def position_m(self) -> np.ndarray:
-        """The boat's last known position (east, north) m; the dock before any NavState."""
+        """The boat's last known position (east, north) m; the dock before any NavState
+        with a position (a pilot without a fix yet says NaN: the pilot keeps its last
+        fix after that, so NaN means "not yet")."""
         nav = self.s.nav
-        if nav is None:
+        if nav is None or not (math.isfinite(nav.lat_deg) and math.isfinite(nav.lon_deg)):
             return self.dock_m
         return self.to_local([(nav.lat_deg, nav.lon_deg)])[0]
 

@@ -121,6 +121,22 @@ def test_wait_for_start_command_and_bad_input_is_counted():
     h.stop()
 
 
+def test_a_navstate_before_the_pilots_first_fix_plans_stage1_from_the_dock():
+    # The pilot's NavStates say NaN until its first fix; the planner once
+    # planned from NaN, and shapely's nearest point refused the start.
+    h = Harness(Planner, {**PARAMS, "autostart_s": None}, mission=on_demo()).start()
+    h.feed("nav", _nav(h, 1.0, -1, mode="idle", pos=(float("nan"), float("nan"))))
+    h.feed("command", MissionCommand(boat="b1", t=2.0, action="start"))
+    assert h.op.rejected == {}
+    route = h.published["route"]
+    assert len(route) == 1 and route[0].stage == 1
+    m = h.op.logic
+    first = _route_m(m, route[0])[0]
+    assert np.all(np.isfinite(first))
+    assert np.hypot(*(first - m.dock_m)) < 60.0  # the zig-zag starts near the dock
+    h.stop()
+
+
 def test_autostart_later():
     h = Harness(Planner, {**PARAMS, "autostart_s": 30.0}, mission=on_demo()).start()
     h.advance(29.0)

@@ -51,7 +51,7 @@ FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
 RUN_LINE = re.compile(r"lockstep\s+\| \w[\w ]* at t = ([\d.]+) s after ([\d.]+) s of wall time")
 BY_OP_LINE = re.compile(r"lockstep\s+\| (wall ms per mission s by operator: [^\n]*)")
 WAIT_LINE = re.compile(r"world: waited (\d+) times, ([\d.]+) s of wall time, for late streams "
-                       r"\(([^)]*)\)")
+                       r"\(([^)]*)\)(; let go of silent ones: [^\n]*)?")
 JOB_LINE = re.compile(r"job (\S+) by (\S+) at t = ([\d.]+) s: (\d+) samples, ([\d.]+) s of wall "
                       r"time, charged ([\d.]+) s")
 console = Console(width=130)
@@ -86,7 +86,7 @@ def run_mode(mode: str, tmp: Path, root: Path = ROOT, label: str = "") -> dict:
     waits = WAIT_LINE.search(proc.stdout + proc.stderr)  # process mode: the world waited for late streams
     res["world_waits"] = f"{waits.group(1)} ({waits.group(2)} s)" if waits else (
         "0" if mode.startswith("process") else "")
-    res["waits_by_stream"] = waits.group(3) if waits else ""
+    res["waits_by_stream"] = (waits.group(3) + (waits.group(4) or "")) if waits else ""
     res.update(_from_store(d / "demo-lake-boat.db"))
     m = re.search(r"visited ROIs (\[[^\]]*\])", proc.stdout)
     res["visited"] = m.group(1) if m else "?"

@@ -519,11 +519,17 @@ class WorldOp(Operator):
         if msg.boat not in self.world.boats:
             return
         stream = (msg.boat, key.split("/", 2)[2])
+        # A stream that speaks while the world waits has read what the world
+        # sent so far: caught up, whatever its stamp. A driver whose clock
+        # lagged stamps its backlog behind the world, and the world, not
+        # stepping, sends it nothing newer to stamp (the fleet's headings hung
+        # like this until let go, 136 times in one run).
+        t = max(msg.t, self.world.t_s) if self._stalled else msg.t
         entry = self._followed.get(stream)
         if entry is None:
-            self._followed[stream] = [msg.t, time.monotonic()]
+            self._followed[stream] = [t, time.monotonic()]
         else:
-            entry[0] = max(entry[0], msg.t)
+            entry[0] = max(entry[0], t)
             entry[1] = time.monotonic()
         if self._stalled:
             self._wake.set()

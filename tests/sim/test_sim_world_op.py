@@ -189,9 +189,10 @@ def test_paced_world_waits_for_a_late_stream_and_lets_a_silent_one_go():
         # Another boat's stream, or one the world does not follow, changes nothing.
         h.feed("follow:sensor/heading", heading(held_at), key="oboat/b7/sensor/heading")
         assert world._stalled and world.world.t_s == held_at
-        # The stream catches up: the world runs on from where it stood.
+        # The stream speaks while the world waits: caught up, even stamped by a
+        # clock that lagged (the world sends nothing newer while it waits).
         n = len(h.published["clock"])
-        h.feed("follow:sensor/heading", heading(held_at), key="oboat/b1/sensor/heading")
+        h.feed("follow:sensor/heading", heading(held_at - 3.0), key="oboat/b1/sensor/heading")
         wait_until(lambda: world.world.t_s >= held_at + 0.5, 5.0, what="the world running again")
         assert any(c.speedup == 100.0 and c.t >= held_at for c in h.published["clock"][n:])
         # Silent from now on: waited for, then let go after release_wall_s of wall time.

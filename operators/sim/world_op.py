@@ -71,7 +71,7 @@ from typing import Callable, Optional
 
 import msgspec
 
-from oboat import messages as m
+from oboat import keys, messages as m
 from oboat.operator import Input, MissionContext, Operator, Output
 from operators.declared import area_of, boat_of
 from operators.domain.boat import Boat
@@ -178,8 +178,12 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if len(set(self.boats)) != len(self.boats):
             raise ValueError(f"boats must be distinct, got {self.boats}")
         for key, lag_s in self.wait_for.items():
-            if not key or key.startswith("/") or "*" in key or key.startswith("oboat/"):
-                raise ValueError(f"wait_for: {key!r} is not a key under oboat/<boat>/ "
+            try:
+                keys.check_suffix(key)
+            except ValueError as exc:
+                raise ValueError(f"wait_for: {exc}") from None
+            if "*" in key or key.startswith(f"{keys.ROOT}/"):
+                raise ValueError(f"wait_for: {key!r} is not one key under oboat/<boat>/ "
                                  f"(e.g. sensor/heading)")
             if not (lag_s > 0 and math.isfinite(lag_s)):
                 raise ValueError(f"wait_for.{key}: lag must be > 0 s, got {lag_s}")
@@ -518,7 +522,7 @@ class WorldOp(Operator):
     def on_followed(self, msg: m.Header, key: str) -> None:
         if msg.boat not in self.world.boats:
             return
-        stream = (msg.boat, key.split("/", 2)[2])
+        stream = (msg.boat, key.split("/", 2)[2])  # oboat/<boat>/<suffix>
         # A stream that speaks while the world waits has read what the world
         # sent so far: caught up, whatever its stamp. A driver whose clock
         # lagged stamps its backlog behind the world, and the world, not

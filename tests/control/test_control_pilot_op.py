@@ -46,6 +46,16 @@ def feed_pose(h, frame, e=0.0, n=0.0, hdg=0.0):
     h.feed("heading", Heading(boat="b1", t=h.now(), heading_deg=hdg, rate_dps=0.0))
 
 
+def following():
+    """A pilot with a pose, following a route 60 m north: (harness, frame)."""
+    h = make()
+    frame = LocalFrame(*ORIGIN)
+    feed_pose(h, frame)
+    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1,
+                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    return h, frame
+
+
 def test_operator_follows_and_publishes():
     h = make()
     frame = LocalFrame(*ORIGIN)
@@ -114,11 +124,7 @@ def test_operator_refuses_outside_route_and_reports_failures():
 
 
 def test_operator_watchdog_stops_without_gps():
-    h = make()
-    frame = LocalFrame(*ORIGIN)
-    feed_pose(h, frame)
-    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1,
-                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    h, frame = following()
     limit = h.op.params.pilot.gps_stop_after_s
     for _ in range(int(limit / 0.1) + 15):  # heading keeps coming, GPS does not
         h.advance(0.1)
@@ -184,11 +190,7 @@ def _follow_for(h, frame, seconds, heading_t=lambda now: now):
 
 
 def test_the_pilots_own_gap_is_not_the_sensors_silence():
-    h = make()
-    frame = LocalFrame(*ORIGIN)
-    feed_pose(h, frame)
-    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1,
-                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    h, frame = following()
     _follow_for(h, frame, 2.0)
     assert h.published["nav"][-1].mode == "follow"
     # The pilot's process waited 3 s for a core: its timer runs before the
@@ -211,11 +213,7 @@ def test_the_pilots_own_gap_is_not_the_sensors_silence():
 
 
 def test_stale_headings_keep_no_watchdog_alive_and_feed_no_failure_detector():
-    h = make()
-    frame = LocalFrame(*ORIGIN)
-    feed_pose(h, frame)
-    h.feed("route", Route(boat="b1", t=0.0, route_id=1, stage=1,
-                          waypoints=[Waypoint(*ll(frame, 0.0, 60.0))]))
+    h, frame = following()
     _follow_for(h, frame, 2.0)
     motion = h.op.pilot.thrusters.motion
     rate_before = motion._rate

@@ -219,8 +219,9 @@ def test_wait_for_streams_are_not_followed_unpaced_or_in_lockstep():
 
 
 @pytest.mark.parametrize("bad, match", [
-    ({"wait_for": {"oboat/b1/sensor/gps": 1.0}}, "not a key under"),
-    ({"wait_for": {"sensor/*": 1.0}}, "not a key under"),
+    ({"wait_for": {"oboat/b1/sensor/gps": 1.0}}, "not one key under"),
+    ({"wait_for": {"sensor/*": 1.0}}, "not one key under"),
+    ({"wait_for": {"Sensor/GPS": 1.0}}, "bad key"),
     ({"wait_for": {"sensor/gps": 0.0}}, "wait_for.sensor/gps: lag must be > 0"),
     ({"release_wall_s": -1.0}, "release_wall_s must be > 0"),
 ])

@@ -12,7 +12,8 @@ Parameters: RecorderParams
     batch: at most this much wall time or this many rows; in lockstep
     ``lockstep_flush_s`` / ``lockstep_max_rows``), ``include`` /
     ``exclude`` (key patterns, relative to ``oboat/<boat>/`` or absolute;
-    by default ``sim/clock`` and ``op/**`` are skipped); catch-up:
+    by default ``sim/clock`` and ``op/**`` are skipped), ``types``
+    (catalogue type names to keep; empty = every type); catch-up:
     ``serve`` (answer ``store/<name>/messages?since_id=N;limit=M`` with the
     stored rows after id N, see ``catchup.py``), ``catch_up_from`` (the
     operator id of a serving recorder, e.g. the boat's; "" = off),
@@ -44,7 +45,7 @@ from pathlib import Path
 import msgspec
 
 from oboat import keys
-from oboat.messages import AnyMessage
+from oboat.messages import BY_NAME, AnyMessage
 from oboat.operator import Input, Operator, Queryable
 
 from . import catchup
@@ -73,6 +74,12 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     include, exclude : sequence of str
         Key patterns (``*`` one chunk, ``**`` any chunks), relative to
         ``oboat/<boat>/`` or absolute (``oboat/...``).
+    types : sequence of str
+        Message type names (``WaterSample``, ...) to keep of what the key
+        patterns let through; empty keeps every type. A key can carry
+        several types (``sensor/sonar``: a Ping2's echo profiles, an NMEA
+        sounder's fish events), and a store that only judges a mission
+        need not hold the profiles.
     serve : bool
         Answer catch-up queries on ``store/<this operator>/messages``.
     catch_up_from : str
@@ -93,6 +100,7 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     lockstep_max_rows: int = 5000
     include: tuple[str, ...] = ("**",)
     exclude: tuple[str, ...] = ("sim/clock", "op/**")
+    types: tuple[str, ...] = ()
     serve: bool = False
     catch_up_from: str = ""
     catch_up_period_s: float = 2.0
@@ -117,6 +125,9 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 keys.resolve("b1", p)
             except ValueError as exc:
                 raise ValueError(f"bad key pattern {p!r}: {exc}") from None
+        unknown = [t for t in self.types if t not in BY_NAME]
+        if unknown:
+            raise ValueError(f"types: not catalogue message types: {', '.join(unknown)}")
         if self.catch_up_from and not re.fullmatch(r"[a-z][a-z0-9_-]{0,31}", self.catch_up_from):
             raise ValueError(f"catch_up_from must be an operator id, got {self.catch_up_from!r}")
         if not self.catch_up_period_s > 0:
@@ -154,6 +165,7 @@ class Recorder(Operator):
         p = self.params
         self.keep = KeyFilter([keys.resolve(self.boat, k) for k in p.include],
                               [keys.resolve(self.boat, k) for k in p.exclude])
+        self.keep_types = frozenset(BY_NAME[t] for t in p.types)
         self.counts: Counter = Counter()
         self.skipped = 0
         path = Path(p.path)
@@ -162,7 +174,8 @@ class Recorder(Operator):
         self.writer = StoreWriter(
             path, flush_s=flush_s, max_rows=max_rows,
             mission={"name": p.mission or path.stem, "seed": self.seed,
-                     "started_t": self.now(), "boat": self.boat})
+                     "started_t": self.now(), "boat": self.boat},
+            threaded=not self.clock_driven)
         self.log.info("recorder: %s (flush %.2f s / %d rows)", path, flush_s, max_rows)
         self.served = 0  # rows sent to catch-up queries
         self.fetched = Counter()  # catch-up: rows, put, skipped, bad, fetches, failures
@@ -210,7 +223,7 @@ class Recorder(Operator):
                 self.fetched["failures"] += 1
                 return False
             with self.lock:
-                done = catchup.ingest_batch(batch, self.writer.put, self.keep)
+                done = catchup.ingest_batch(batch, self._put, self.keep)
             for k in ("rows", "put", "skipped", "bad"):
                 self.fetched[k] += getattr(done, k)
             self.catch_up_id = max(self.catch_up_id, done.next_since_id)
@@ -237,6 +250,12 @@ class Recorder(Operator):
 
     def on_all(self, msg, key: str):
         if not self.keep(key):
+            self.skipped += 1
+            return
+        self._put(msg, key)
+
+    def _put(self, msg, key: str) -> None:
+        if self.keep_types and type(msg) not in self.keep_types:
             self.skipped += 1
             return
         self.counts[type(msg).__name__] += 1

@@ -38,6 +38,7 @@ import re
 import sqlite3
 import tempfile
 import threading
+import time
 from itertools import compress
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Union
@@ -552,12 +553,21 @@ class StoreWriter:
         of rows committed so far.
     mission : dict, optional
         ``set_mission`` arguments (name, seed, started_t, boat) written first.
+    threaded : bool
+        False: no writer thread; :meth:`put` stores and commits in the
+        caller's thread, at ``max_rows`` rows or when the oldest pending one
+        has waited ``flush_s`` (checked at each put). For a
+        lockstep run, whose one thread never waits on anything: a writer
+        thread there hands the interpreter lock back and forth with it at
+        every row (sqlite3 releases it around each row's step), and the
+        whole mission pays for that (docs/simulator.md, "Lockstep").
     """
 
     _STOP = object()
 
     def __init__(self, path: Union[str, Path], *, flush_s: float = 0.2, max_rows: int = 200,
-                 on_commit: Optional[Callable[[int], None]] = None, mission: Optional[dict] = None):
+                 on_commit: Optional[Callable[[int], None]] = None, mission: Optional[dict] = None,
+                 threaded: bool = True):
         if not flush_s > 0:
             raise ValueError(f"flush_s must be > 0, got {flush_s}")
         if max_rows < 1:
@@ -570,11 +580,17 @@ class StoreWriter:
         self.duplicates = 0  # rows ignored as already stored
         self.errors = 0  # rows that could not be stored (counted, never raised)
         self.last_error = ""
+        self._mission = mission
+        self._thread: Optional[threading.Thread] = None
+        if not threaded:
+            self._store = self._open()
+            self._batch: list = []
+            self._batch_since = 0.0  # monotonic time of the batch's first row
+            return
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._wake = threading.Event()  # a full batch, or the stop
         self._ready = threading.Event()
         self._open_error: Optional[BaseException] = None
-        self._mission = mission
         self._thread = threading.Thread(target=self._run, name="store-writer", daemon=True)
         self._thread.start()
         self._ready.wait()
@@ -582,22 +598,44 @@ class StoreWriter:
             raise self._open_error
 
     def put(self, msg: Message, key: str) -> None:
-        """Queue a message for storage (thread-safe, never blocks on disk)."""
+        """Queue a message for storage (thread-safe, never blocks on disk; without a
+        writer thread, each ``max_rows``-th call stores the batch)."""
+        if self._thread is None:
+            now = time.monotonic()
+            if not self._batch:
+                self._batch_since = now
+            self._batch.append((msg, key))
+            if len(self._batch) >= self.max_rows or now - self._batch_since >= self.flush_s:
+                self._store_batch(self._store, self._batch)
+                self._batch = []
+            return
         self._q.put((msg, key))
         if self._q.qsize() >= self.max_rows:
             self._wake.set()
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Store everything queued, commit, and close the file."""
+        if self._thread is None:
+            try:
+                if self._batch:
+                    self._store_batch(self._store, self._batch)
+                    self._batch = []
+            finally:
+                self._store.close()
+            return
         self._q.put(self._STOP)
         self._wake.set()
         self._thread.join(timeout_s)
 
+    def _open(self) -> MissionStore:
+        store = MissionStore(self.path)
+        if self._mission is not None:
+            store.set_mission(**self._mission)
+        return store
+
     def _run(self) -> None:
         try:
-            store = MissionStore(self.path)
-            if self._mission is not None:
-                store.set_mission(**self._mission)
+            store = self._open()
         except BaseException as exc:  # reported to the constructor's caller
             self._open_error = exc
             self._ready.set()
@@ -633,16 +671,18 @@ class StoreWriter:
                     batch.append(item)
             if not batch:
                 return stopping
-            # One executemany per table (the store writer's CPU holds the interpreter
-            # lock every operator of a lockstep run waits for).
-            try:
-                self.duplicates += len(batch) - store.insert_batch(batch)
-            except (sqlite3.Error, TypeError, ValueError):
-                # Some row is bad: the batch again row by row, to store the others
-                # and count exactly which failed.
-                store.rollback()
-                self._store_one_by_one(store, batch)
-            self._commit(store)
+            self._store_batch(store, batch)
+
+    def _store_batch(self, store: MissionStore, batch: list) -> None:
+        """Insert one batch (one executemany per table) and commit it."""
+        try:
+            self.duplicates += len(batch) - store.insert_batch(batch)
+        except (sqlite3.Error, TypeError, ValueError):
+            # Some row is bad: the batch again row by row, to store the others
+            # and count exactly which failed.
+            store.rollback()
+            self._store_one_by_one(store, batch)
+        self._commit(store)
 
     def _store_one_by_one(self, store: MissionStore, batch: list) -> None:
         for item in batch:

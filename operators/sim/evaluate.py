@@ -40,6 +40,11 @@ HOTSPOT_P = 0.5
 #: enough to judge.
 EVALUATED_KEYS = ("sim/truth", "sensor/water", "sensor/sonar", "habitat/**", "plan/**",
                   "state/mission")
+#: The message types :func:`evaluate_mission` reads (a recorder's ``types``): on
+#: those keys the rest (a Ping2's echo profiles and depths on ``sensor/sonar``,
+#: the habitat's maps) is most of the rows and bytes and judges nothing.
+EVALUATED_TYPES = ("ClockTick", "TruePose", "WaterSample", "FishEvent", "HabitatModel",
+                   "RoiSet", "StagePlan", "MissionStatus")
 
 
 #: What a mission is made of, for judging two runs the same (issue #17): every

@@ -140,7 +140,7 @@ def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
     from oboat import dataflow as df
     from operators.domain.area import LAKE_NAMES
 
-    from .evaluate import EVALUATED_KEYS
+    from .evaluate import EVALUATED_KEYS, EVALUATED_TYPES
 
     raw = yaml.safe_load(yaml.safe_dump(base))  # a deep copy
     raw["mission"].update(seed=point["seed"], clock="lockstep", report=None,
@@ -159,6 +159,7 @@ def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
     # traffic was ~75 % of its rows (docs/simulator.md, "oboat sweep").
     ops[shore].setdefault("with", {})["path"] = str(run_dir / "mission.db")
     ops[shore]["with"]["include"] = list(EVALUATED_KEYS)
+    ops[shore]["with"]["types"] = list(EVALUATED_TYPES)
     lake = point["lake"]
     # The grid's lake is the mission's area, declared once for every operator.
     raw["mission"]["area"] = lake if lake in LAKE_NAMES else str(Path(lake).resolve())
@@ -176,17 +177,26 @@ def mission_flow(base: dict, point: dict, run_dir: Path) -> dict:
 
 
 # ---------------------------------------------------------------- one mission
-def run_point(base: dict, point: dict, run_dir: str, max_mission_s: float) -> dict:
-    """Run one grid point in lockstep and judge it (in a worker process)."""
+def mission_world(flow):
+    """The simulated world (its truth) of a loaded dataflow's mission."""
     import msgspec
-
-    from oboat import dataflow as df
-    from oboat.lockstep import run_flow
 
     from operators.domain.area import load_area
 
-    from .evaluate import evaluate_mission
     from .world import World, WorldParams
+
+    world_op = next(op for op in flow.operators.values() if op.run == "operators.sim.world_op")
+    return World(load_area(flow.mission.area, flow.mission.seed),
+                 msgspec.convert(world_op.with_.get("world") or {}, WorldParams),
+                 seed=flow.mission.seed)
+
+
+def run_point(base: dict, point: dict, run_dir: str, max_mission_s: float) -> dict:
+    """Run one grid point in lockstep and judge it (in a worker process)."""
+    from oboat import dataflow as df
+    from oboat.lockstep import run_flow
+
+    from .evaluate import evaluate_mission
 
     logging.basicConfig(level=logging.ERROR)
     rd = Path(run_dir)
@@ -200,11 +210,7 @@ def run_point(base: dict, point: dict, run_dir: str, max_mission_s: float) -> di
     code, run, _ = run_flow(flow, max_mission_s=max_mission_s, out=lines.append)
     wall = time.monotonic() - t0
     (rd / "run.log").write_text("\n".join(lines) + "\n")
-    world_op = next(op for op in flow.operators.values() if op.run == "operators.sim.world_op")
-    world = World(load_area(flow.mission.area, flow.mission.seed),
-                  msgspec.convert(world_op.with_.get("world") or {}, WorldParams),
-                  seed=flow.mission.seed)
-    res = evaluate_mission(rd / "mission.db", world)
+    res = evaluate_mission(rd / "mission.db", mission_world(flow))
     row = dict(point)
     row.update({f: getattr(res, f) for f in res.__struct_fields__ if f != "model_note"})
     row.update(fish_per_km=res.fish_per_km, wall_s=wall, exit_code=code,

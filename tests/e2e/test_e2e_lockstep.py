@@ -9,9 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import yaml
 
-from operators.sim.evaluate import mission_content
+from operators.sim.evaluate import EVALUATED_KEYS, EVALUATED_TYPES, evaluate_mission, mission_content
 from operators.sim.missions import write_mission
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -19,10 +20,15 @@ ROOT = Path(__file__).resolve().parents[2]
 FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
 
 
-def _lockstep_mission(tmp: Path, name: str) -> Path:
+def _lockstep_mission(tmp: Path, name: str, judge: bool = False) -> Path:
     m = write_mission(tmp, name=name)
     raw = yaml.safe_load(m.path.read_text())
     raw["mission"]["clock"] = "lockstep"
+    if judge:  # a store as a sweep keeps it: only what the evaluation reads
+        raw["operators"]["store-judge"] = {
+            "run": "operators.recorder.recorder_op", "on": "shore",
+            "with": {"path": str(tmp / f"{name}-judge.db"), "include": list(EVALUATED_KEYS),
+                     "types": list(EVALUATED_TYPES)}}
     # The default dataflow's rates (2 Hz GPS, 0.1 s physics): what the CI budget allows.
     raw["operators"]["world"]["with"].update(gps_period_s=0.5, truth_period_s=1.0)
     raw["operators"]["world"]["with"].setdefault("world", {})["physics_dt_s"] = 0.1
@@ -51,7 +57,7 @@ def _events(db: Path) -> list[tuple[str, str]]:
 def test_two_lockstep_runs_of_one_seed_store_the_same_mission(tmp_path):
     stores = []
     for run in ("a", "b"):
-        path = _lockstep_mission(tmp_path / run, "ls")
+        path = _lockstep_mission(tmp_path / run, "ls", judge=True)
         out = _oboat_run(path).stdout
         assert "stage 4 done" in out, out[-2000:]
         stores.append((tmp_path / run / "ls-shore.db", tmp_path / run / "ls-boat.db"))
@@ -67,6 +73,19 @@ def test_two_lockstep_runs_of_one_seed_store_the_same_mission(tmp_path):
             f"({len(a)} vs {len(b)} rows)")
     faults = [e for e in _events(stores[0][1]) if e[0] in FAULT_EVENTS]
     assert faults == [], f"failsafes on a healthy mission: {faults}"
+    # The sweep's store (evaluated keys and types only) judges the mission as the
+    # whole shore store does, with a fraction of its rows.
+    from oboat import dataflow as df
+    from operators.sim.sweep import mission_world
+
+    world = mission_world(df.load(path))
+    whole = evaluate_mission(stores[1][0], world)
+    judged = evaluate_mission(tmp_path / "b" / "ls-judge.db", world)
+    assert whole.n_samples > 100 and whole.rois_found > 0
+    assert msgspec.json.encode(judged) == msgspec.json.encode(whole)  # NaN as null
+    with sqlite3.connect(tmp_path / "b" / "ls-judge.db") as c:
+        kept = c.execute("SELECT COUNT(*) FROM messages").fetchone()[0]
+    assert kept < len(mission_content(stores[1][0])) / 2
 
 
 def test_the_default_dataflow_runs_end_to_end_in_lockstep(tmp_path):

@@ -48,7 +48,21 @@ def test_include_and_exclude_params_choose_keys(tmp_path):
     assert MissionStore(path).counts_by_type() == {"GpsFix": 1}
 
 
+def test_types_keep_only_the_named_message_types_on_the_included_keys(tmp_path):
+    path = tmp_path / "m.db"
+    h = Harness(Recorder, {"path": str(path), "include": ["sensor/**"],
+                           "types": ["FishEvent", "GpsFix"]}).start()
+    h.feed("all", GpsFix(boat="b1", t=1.0, lat_deg=1.0, lon_deg=2.0), "oboat/b1/sensor/gps")
+    h.feed("all", Depth(boat="b1", t=1.0, depth_m=3.0), "oboat/b1/sensor/sonar")
+    h.feed("all", FishEvent(boat="b1", t=2.0, depth_m=2.0), "oboat/b1/sensor/sonar")
+    h.feed("all", FishEvent(boat="b1", t=3.0, depth_m=2.0), "oboat/b1/habitat/fish")
+    h.stop()
+    assert MissionStore(path).counts_by_type() == {"GpsFix": 1, "FishEvent": 1}
+    assert h.op.skipped == 2
+
+
 @pytest.mark.parametrize("bad,match", [
+    ({"types": ["WaterSample", "Nope"]}, "types: not catalogue message types: Nope"),
     ({"flush_s": 0}, "flush_s"), ({"max_rows": 0}, "max_rows"), ({"path": ""}, "path"),
     ({"lockstep_flush_s": 0}, "lockstep_flush_s"), ({"lockstep_max_rows": 0}, "lockstep_max_rows"),
     ({"include": []}, "include"), ({"exclude": ["Bad Key"]}, "bad key pattern"),

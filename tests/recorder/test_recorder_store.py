@@ -250,9 +250,11 @@ def test_parquet_export_round_trips_every_type(tmp_path, seed):
     assert str(gps.schema.field("fix_quality").type) == "int64"
 
 
-def test_writer_commits_in_batches_of_max_rows(tmp_path):
+@pytest.mark.parametrize("threaded", [True, False])
+def test_writer_commits_in_batches_of_max_rows(tmp_path, threaded):
     seen = []
-    w = StoreWriter(tmp_path / "m.db", flush_s=3600.0, max_rows=25, on_commit=seen.append)
+    w = StoreWriter(tmp_path / "m.db", flush_s=3600.0, max_rows=25, on_commit=seen.append,
+                    threaded=threaded)
     for i in range(100):
         w.put(Ping(boat="b1", t=float(i), seq=i, sent_ns=0), "oboat/b1/test/ping")
     w.put(Ping(boat="b1", t=0.0, seq=0, sent_ns=0), "oboat/b1/test/ping")  # a duplicate
@@ -262,12 +264,13 @@ def test_writer_commits_in_batches_of_max_rows(tmp_path):
     assert MissionStore(tmp_path / "m.db").count("Ping") == 100
 
 
-def test_a_bad_row_in_a_batch_costs_only_itself(tmp_path):
+@pytest.mark.parametrize("threaded", [True, False])
+def test_a_bad_row_in_a_batch_costs_only_itself(tmp_path, threaded):
     class NotInTheCatalogue(msgspec.Struct):
         boat: str
         t: float
 
-    w = StoreWriter(tmp_path / "m.db", flush_s=3600.0, max_rows=10)
+    w = StoreWriter(tmp_path / "m.db", flush_s=3600.0, max_rows=10, threaded=threaded)
     for i in range(30):
         w.put(Ping(boat="b1", t=float(i), seq=i, sent_ns=0), "oboat/b1/test/ping")
         if i == 14:  # in the second batch, with a repeat of a stored row
@@ -290,10 +293,26 @@ def test_writer_commits_a_lone_message_after_flush_s(tmp_path):
     w.close()
 
 
-def test_writer_reports_a_bad_path_at_once(tmp_path):
+def test_an_unthreaded_writer_commits_when_the_oldest_row_has_waited_flush_s(tmp_path):
+    import time
+
+    w = StoreWriter(tmp_path / "m.db", flush_s=0.05, max_rows=1000, threaded=False)
+    w.put(Ping(boat="b1", t=1.0, seq=1, sent_ns=0), "oboat/b1/test/ping")
+    reader = MissionStore(tmp_path / "m.db", readonly=True)
+    assert reader.count() == 0 and w.committed == 0  # no thread: nothing until a put
+    end = time.monotonic() + 0.06
+    while time.monotonic() < end:  # flush_s of wall time has to pass, by construction
+        pass
+    w.put(Ping(boat="b1", t=2.0, seq=2, sent_ns=0), "oboat/b1/test/ping")
+    assert reader.count() == 2 and w.committed == 2
+    w.close()
+
+
+@pytest.mark.parametrize("threaded", [True, False])
+def test_writer_reports_a_bad_path_at_once(tmp_path, threaded):
     (tmp_path / "file").write_text("x")
     with pytest.raises(Exception):
-        StoreWriter(tmp_path / "file" / "m.db")
+        StoreWriter(tmp_path / "file" / "m.db", threaded=threaded)
 
 
 _CHILD = textwrap.dedent("""

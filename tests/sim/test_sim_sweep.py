@@ -12,7 +12,7 @@ import pytest
 
 from oboat.dataflow import read_yaml
 from operators.sim import sweep
-from operators.sim.evaluate import EVALUATED_KEYS
+from operators.sim.evaluate import EVALUATED_KEYS, EVALUATED_TYPES
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -53,6 +53,7 @@ def test_a_grid_point_becomes_a_lockstep_dataflow_with_its_lake_and_planner(tmp_
     assert ops["store-shore"]["with"]["path"] == str(tmp_path / "mission.db")
     # The store keeps what the evaluation reads, not the control loop's traffic.
     assert ops["store-shore"]["with"]["include"] == list(EVALUATED_KEYS)
+    assert ops["store-shore"]["with"]["types"] == list(EVALUATED_TYPES)
     assert not any(k.startswith(("sensor/heading", "cmd/thrusters", "state/nav", "**"))
                    for k in ops["store-shore"]["with"]["include"])
     assert sweep.mission_flow(base, {"lake": "big", "seed": 1, "planner": "c2f"},

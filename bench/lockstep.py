@@ -124,7 +124,8 @@ def _from_store(db: Path) -> dict:
     return {"mission_s": t_end,
             "wait_stage2_s": (stage2 - done1) if None not in (done1, stage2) else float("nan"),
             "wait_final_s": (final_t - docked) if None not in (docked, final_t) else float("nan"),
-            "faults": len(faults), "fault_kinds": sorted({e.kind for e in faults})}
+            "faults": len(faults), "fault_kinds": sorted({e.kind for e in faults}),
+            "fault_events": [f"t={e.t:.1f} s {e.kind}: {e.text}" for e in faults]}
 
 
 def fit_costs(jobs: list[tuple]) -> dict[str, tuple[float, float]]:
@@ -191,6 +192,8 @@ def main() -> int:
     for r in results:
         if r["waits_by_stream"]:
             console.print(f"{escape(r['mode'])}: the world waited for {r['waits_by_stream']}")
+        for ev in r.get("fault_events", []):
+            console.print(f"{escape(r['mode'])}: {escape(ev)}")
     for r in results:
         if r["by_op"]:
             console.print(f"{escape(r['mode'])}: {r['by_op']}")

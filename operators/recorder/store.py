@@ -599,7 +599,8 @@ class StoreWriter:
 
     def put(self, msg: Message, key: str) -> None:
         """Queue a message for storage (thread-safe, never blocks on disk; without a
-        writer thread, each ``max_rows``-th call stores the batch)."""
+        writer thread, the call that fills the batch, or finds it ``flush_s`` old,
+        stores and commits it)."""
         if self._thread is None:
             now = time.monotonic()
             if not self._batch:

@@ -159,7 +159,7 @@ class Viz(Operator):
             rr.spawn(port=p.grpc_port, connect=False, recording=self.rec)
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{p.grpc_port}/proxy"))
         elif p.live:
-            server = rr.GrpcServerSink(port=p.grpc_port)
+            server = rr.RelayServerSink(port=p.grpc_port)
             sinks.append(server)
             self.log.info("viz: viewers connect to %s", server.uri)
         self.rec.set_sinks(*sinks)

@@ -558,9 +558,10 @@ class StoreWriter:
         caller's thread, at ``max_rows`` rows or when the oldest pending one
         has waited ``flush_s`` (checked at each put). For a
         lockstep run, whose one thread never waits on anything: a writer
-        thread there hands the interpreter lock back and forth with it at
-        every row (sqlite3 releases it around each row's step), and the
-        whole mission pays for that (docs/simulator.md, "Lockstep").
+        thread there only competes with it for the interpreter lock (sqlite3
+        releases it around each row's step), and cost the default mission
+        8-33 % more CPU per mission second (docs/simulator.md, "The
+        120-mission grid in 29 minutes").
     """
 
     _STOP = object()

@@ -26,7 +26,6 @@ it already has, so no route is lost and none is duplicated.
 from __future__ import annotations
 
 import math
-
 from typing import Any, Optional
 
 import msgspec

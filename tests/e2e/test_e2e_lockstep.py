@@ -84,8 +84,8 @@ def test_two_lockstep_runs_of_one_seed_store_the_same_mission(tmp_path):
     assert whole.n_samples > 100 and whole.rois_found > 0
     assert msgspec.json.encode(judged) == msgspec.json.encode(whole)  # NaN as null
     with sqlite3.connect(tmp_path / "b" / "ls-judge.db") as c:
-        kept = c.execute("SELECT COUNT(*) FROM messages").fetchone()[0]
-    assert kept < len(mission_content(stores[1][0])) / 2
+        kept = {t for (t,) in c.execute("SELECT DISTINCT type FROM messages")}
+    assert {"TruePose", "WaterSample", "HabitatModel"} <= kept <= set(EVALUATED_TYPES)
 
 
 def test_the_default_dataflow_runs_end_to_end_in_lockstep(tmp_path):

@@ -293,18 +293,21 @@ def test_writer_commits_a_lone_message_after_flush_s(tmp_path):
     w.close()
 
 
-def test_an_unthreaded_writer_commits_when_the_oldest_row_has_waited_flush_s(tmp_path):
-    import time
+def test_an_unthreaded_writer_commits_when_the_oldest_row_has_waited_flush_s(tmp_path,
+                                                                             monkeypatch):
+    from operators.recorder import store as store_mod
 
-    w = StoreWriter(tmp_path / "m.db", flush_s=0.05, max_rows=1000, threaded=False)
+    wall = [100.0]
+    monkeypatch.setattr(store_mod.time, "monotonic", lambda: wall[0])
+    w = StoreWriter(tmp_path / "m.db", flush_s=5.0, max_rows=1000, threaded=False)
     w.put(Ping(boat="b1", t=1.0, seq=1, sent_ns=0), "oboat/b1/test/ping")
-    reader = MissionStore(tmp_path / "m.db", readonly=True)
-    assert reader.count() == 0 and w.committed == 0  # no thread: nothing until a put
-    end = time.monotonic() + 0.06
-    while time.monotonic() < end:  # flush_s of wall time has to pass, by construction
-        pass
+    wall[0] += 4.9
     w.put(Ping(boat="b1", t=2.0, seq=2, sent_ns=0), "oboat/b1/test/ping")
-    assert reader.count() == 2 and w.committed == 2
+    reader = MissionStore(tmp_path / "m.db", readonly=True)
+    assert reader.count() == 0 and w.committed == 0  # the oldest row is 4.9 s old
+    wall[0] += 0.1
+    w.put(Ping(boat="b1", t=3.0, seq=3, sent_ns=0), "oboat/b1/test/ping")
+    assert reader.count() == 3 and w.committed == 3
     w.close()
 
 

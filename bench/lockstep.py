@@ -17,9 +17,12 @@ that a change is judged by ratios measured side by side. Then the jobs
 that lockstep charged (kind, samples, wall time at 1x in this single
 process, charged time), with the least-squares cost model ``job_s +
 per_sample_s * samples`` that they give: what ``mission.compute.costs``
-defaults to (docs/simulator.md).
+defaults to (docs/simulator.md). ``--one-process-too`` also runs both
+lockstep modes with ``--one-process`` (the stores and the viewer in the run's
+own process instead of the sink process), alternately with the others.
 
 Usage: python3 bench/lockstep.py [--skip-process | --only-process] [--rounds 1] [--against DIR]
+                                 [--one-process-too]
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ TARGET_RTF = {"lockstep": 200.0, "lockstep --no-viz": 400.0}
 FAULT_EVENTS = ("failsafe", "thruster_failure", "low_battery")
 RUN_LINE = re.compile(r"lockstep\s+\| \w[\w ]* at t = ([\d.]+) s after ([\d.]+) s of wall time")
 BY_OP_LINE = re.compile(r"lockstep\s+\| (wall ms per mission s by operator: [^\n]*)")
+SINK_LINE = re.compile(r"lockstep\s+\| (sink process \(its own core\): [^\n]*)")
 WAIT_LINE = re.compile(r"world: waited (\d+) times, ([\d.]+) s of wall time, for late streams "
                        r"\(([^)]*)\)(; let go of silent ones: [^\n]*)?")
 JOB_LINE = re.compile(r"job (\S+) by (\S+) at t = ([\d.]+) s: (\d+) samples, ([\d.]+) s of wall "
@@ -72,6 +76,8 @@ def run_mode(mode: str, tmp: Path, root: Path = ROOT, label: str = "") -> dict:
         argv.append("--lockstep")
     if "no-viz" in mode:
         argv.append("--no-viz")
+    if "one-process" in mode:
+        argv.append("--one-process")
     cpu0, wall0 = _children_cpu_s(), time.monotonic()
     proc = subprocess.run(argv, cwd=root, capture_output=True, text=True,
                           env={**os.environ, "PYTHONPATH": str(root)})
@@ -83,6 +89,8 @@ def run_mode(mode: str, tmp: Path, root: Path = ROOT, label: str = "") -> dict:
     res["run_wall_s"] = float(run.group(2)) if run else float("nan")
     by_op = BY_OP_LINE.search(proc.stdout)
     res["by_op"] = by_op.group(1) if by_op else ""
+    sink = SINK_LINE.search(proc.stdout)
+    res["by_op"] += f"; {sink.group(1)}" if sink else ""
     waits = WAIT_LINE.search(proc.stdout + proc.stderr)  # process mode: the world waited for late streams
     res["world_waits"] = f"{waits.group(1)} ({waits.group(2)} s)" if waits else (
         "0" if mode.startswith("process") else "")
@@ -149,8 +157,14 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--against", type=Path, default=None,
                     help="another checkout whose lockstep modes run alternately with this one's")
+    ap.add_argument("--one-process-too", action="store_true",
+                    help="also each lockstep mode with --one-process (no sink process)")
     args = ap.parse_args()
-    modes = ([] if args.only_process else ["lockstep", "lockstep --no-viz"]) + (
+    lock = ["lockstep", "lockstep --no-viz"]
+    if args.one_process_too:
+        lock = ["lockstep", "lockstep --one-process", "lockstep --no-viz",
+                "lockstep --no-viz --one-process"]
+    modes = ([] if args.only_process else lock) + (
         [] if args.skip_process else ["process (sim)"])
     results = []
     with tempfile.TemporaryDirectory(prefix="oboat-bench-lockstep-") as tmp:
@@ -171,7 +185,7 @@ def main() -> int:
         t.add_column(col)
     for r in results:
         rtf = r["mission_s"] / r["wall_s"]
-        tgt = TARGET_RTF.get(r["mode"].split(" [")[0])
+        tgt = TARGET_RTF.get(r["mode"].split(" [")[0].replace(" --one-process", ""))
         met = "" if tgt is None else (f">= {tgt:.0f}x " + ("[green]MET[/green]" if rtf >= tgt
                                                             else "[red]NOT MET[/red]"))
         # escape: rich took the "[this]" / "[main]" tags for markup and dropped them.

@@ -113,8 +113,9 @@ def cmd_run(args) -> int:
     setup_logging()
     flow = _flow(args.dataflow)
     lockstep = args.lockstep or flow.mission.clock == "lockstep"
-    if not lockstep and (args.charge or args.no_viz):
-        print("oboat run: --free-compute, --measured-compute and --no-viz need --lockstep",
+    if not lockstep and (args.charge or args.no_viz or args.one_process):
+        print("oboat run: --free-compute, --measured-compute, --no-viz and --one-process need "
+              "--lockstep",
               file=sys.stderr)
         return 2
     if lockstep and args.host:
@@ -141,7 +142,8 @@ def cmd_run(args) -> int:
         # The same wall-time limit as in process mode: lockstep runs at least as fast.
         timeout_s = args.timeout if args.timeout is not None else launcher.mission_timeout_s(flow)
         code, _, watch = run_flow(flow, skip=skip, charge=args.charge, timeout_s=timeout_s,
-                                  end_when_done=flow.mission.end_when_done and not args.no_end)
+                                  end_when_done=flow.mission.end_when_done and not args.no_end,
+                                  sink_process=not args.one_process)
         watch.print_summary()
         _report(flow)
         return code
@@ -426,6 +428,9 @@ def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
                       help="lockstep: long jobs cost the wall time they took (runs then differ)")
     p.add_argument("--no-viz", action="store_true",
                    help="lockstep: leave out the viewer (operators running operators.viz...)")
+    p.add_argument("--one-process", action="store_true",
+                   help="lockstep: the stores and the viewer too in the run's process (by "
+                        "default they run in a second one, on the other core)")
     p.set_defaults(fn=cmd_run)
 
     p = sub.add_parser("check", help="validate a dataflow and print what runs where")

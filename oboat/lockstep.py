@@ -32,6 +32,9 @@ from __future__ import annotations
 import heapq
 import itertools
 import logging
+import multiprocessing
+import os
+import sys
 import threading
 import time
 from collections import Counter, deque
@@ -131,6 +134,14 @@ class Scheduler:
             self.t = t
         fn(*args)
         return True
+
+    def advance(self, t: float) -> None:
+        """Run everything due before ``t``, then move the clock to ``t``."""
+        heap = self._heap
+        while self._ready or (heap and heap[0][0] < t):
+            self.step()
+        if t > self.t:
+            self.t = t
 
     def drain(self, keep: Callable[[Callable], bool]) -> int:
         """Run what is due now, then every scheduled ``fn`` for which ``keep(fn)``
@@ -438,13 +449,21 @@ class LockstepRun:
         Per job kind; kind ``default`` covers the others.
     mission : MissionContext, optional
         The mission's declarations handed to every operator.
+    sink_process : bool
+        Run the sinks (operators without outputs: the stores, the viewer) in
+        a second process, fed every message they subscribe to in delivery
+        order (:class:`_SinkProcess`). Their nodes in ``nodes`` are then
+        :class:`RemoteNode` reports, filled in by :meth:`stop`.
     """
 
     def __init__(self, specs: list[dict], seed: int, charge: str = "model",
                  costs: Optional[dict[str, ComputeCost]] = None,
-                 mission: Optional[MissionContext] = None):
+                 mission: Optional[MissionContext] = None, sink_process: bool = False):
         if charge not in ("model", "free", "measured"):
             raise LockstepError(f"compute charge must be model, free or measured, got {charge!r}")
+        self.seed = seed
+        self.sink_process = sink_process
+        self.sinks: Optional[_SinkProcess] = None
         self.charge = charge
         self.costs = dict(costs or {})
         self.sched = Scheduler()
@@ -481,6 +500,8 @@ class LockstepRun:
         subs, observers = self.bus.matching(key)
         for sub in subs:
             self.sched.at(t, sub.node.deliver, sub, key, payload)
+        if self.sinks is not None and self.sinks.wants(key):
+            self.sched.at(t, self.sinks.forward, key, payload)
         for _, dec, handler in observers:
             try:
                 msg = dec.decode(payload)
@@ -499,9 +520,15 @@ class LockstepRun:
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> "LockstepRun":
+        specs = self._specs
+        if self.sink_process:
+            sinks = [s for s in specs if not s["cls"].outputs]
+            if sinks:
+                specs = [s for s in specs if s["cls"].outputs]
+                self.sinks = _SinkProcess(self, sinks)
         memports.install(self.net)
         try:
-            for s in self._specs:
+            for s in specs:
                 self.nodes.append(LockstepNode(self, s["cls"], name=s["name"], boat=s["boat"],
                                                host=s["host"], params=s["params"],
                                                mission=self._mission,
@@ -510,10 +537,14 @@ class LockstepRun:
             # publishes (the simulator's t = 0 epoch) reaches everyone.
             for node in self.nodes:
                 node.subscribe()
+            if self.sinks is not None:
+                self.sinks.wait_started()
             for node in self.nodes:
                 node.start()
         except Exception:
             memports.install(None)
+            if self.sinks is not None:
+                self.sinks.kill()
             raise
         self._started = True
         return self
@@ -551,6 +582,8 @@ class LockstepRun:
         # as its charged job ends, which the mission watch has already seen),
         # and one a busy subscriber deferred. Timers do not fire any more.
         sched = self.sched
+        if self.sinks is not None:
+            self.sinks.stopping()
         sched.drain(_is_delivery)
         sched.stop_tasks()
         # Sinks (stores, the viewer) last, so they keep what the others send as they stop.
@@ -559,10 +592,195 @@ class LockstepRun:
             node.stop()
             sched.drain(_is_delivery)
         memports.install(None)
+        if self.sinks is not None:
+            self.nodes += self.sinks.finish()
+
+    def follow(self, conn) -> None:
+        """The sink process's loop: deliver the main run's forwarded messages, in
+        their order and at their mission times, until it ends (see _SinkProcess)."""
+        sched = self.sched
+        draining = False
+        while True:
+            kind, t, frames = _BATCH.decode(conn.recv_bytes())
+            for ft, key, payload in frames:
+                if draining:  # as the main run stops: deliveries only, no timer
+                    sched.t = max(sched.t, ft)
+                    self.publish(key, payload, ft)
+                    sched.drain(_is_delivery)
+                else:
+                    sched.advance(ft)
+                    self.publish(key, payload, ft)
+            if kind == "stop":
+                sched.advance(t)
+                draining = True
+            elif kind == "end":
+                self.stop()
+                return
 
 
 def _is_delivery(fn: Callable) -> bool:
-    return getattr(fn, "__func__", None) is LockstepNode.deliver
+    f = getattr(fn, "__func__", None)
+    return f is LockstepNode.deliver or f is _SinkProcess.forward
+
+
+#: One batch from the main run to its sink process: kind ("frames", "stop" at a
+#: mission time, "end"), that time, and (mission s, key, payload) per message.
+_BATCH = msgspec.msgpack.Decoder(tuple[str, float, list[tuple[float, str, bytes]]])
+_BATCH_ENC = msgspec.msgpack.Encoder()
+
+
+class RemoteNode:
+    """A sink that ran in the sink process: its name, class and what it reported."""
+
+    remote = True
+
+    def __init__(self, spec: dict, report: Optional[dict] = None, failed: str = ""):
+        self.name, self.cls = spec["name"], spec["cls"]
+        report = report or {}
+        self.received = Counter(report.get("received", {}))
+        self.dropped = Counter(report.get("dropped", {}))
+        self.errors = Counter(report.get("errors", {}))
+        self.sent = Counter(report.get("sent", {}))
+        if failed:
+            self.errors[failed] += 1
+        self._wall_s = float(report.get("wall_s", 0.0))
+
+    def wall_s(self) -> float:
+        return self._wall_s
+
+
+class _SinkProcess:
+    """The sinks of a lockstep run (operators without outputs) in a forked child.
+
+    Nothing a sink does reaches another operator, so it can run on the other
+    core without changing the mission. The main run forwards each message
+    that a sink subscribes to when it would have delivered it (at its
+    mission time, in delivery order); the child runs the sinks on its own
+    scheduler and delivers the messages in that order at those times. Its
+    stores and its viewer get what they would have got in one process.
+    Queries from the main run's operators do not reach a sink here.
+    """
+
+    #: Messages per pipe write: large enough that the pipe costs little per message.
+    BATCH = 256
+    #: Wall seconds the child may take to start its sinks, and to finish after the run.
+    START_S, FINISH_S = 120.0, 600.0
+
+    def __init__(self, run: LockstepRun, specs: list[dict]):
+        self.run, self.specs = run, specs
+        self.exprs = []
+        for s in specs:
+            for inp in s["cls"].inputs_for(s["params"]).values():
+                if not inp.pacing:
+                    self.exprs.append(run.bus.expr(keys.resolve(s["boat"], inp.key)))
+        self._wants: dict[str, bool] = {}
+        self._frames: list[tuple[float, str, bytes]] = []
+        self.failed = ""
+        self.cpu_s = 0.0
+        # Fork: the child has the operator classes and parameters as they are
+        # here, and no Zenoh session exists in a lockstep run. Buffered output
+        # is flushed first, or both processes would print it.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        ctx = multiprocessing.get_context("fork")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_sink_main, name="oboat-lockstep-sinks", daemon=True,
+                                args=(child, specs, run.seed, run.charge, run.costs,
+                                      run._mission))
+        self.proc.start()
+        child.close()
+
+    def wants(self, key: str) -> bool:
+        got = self._wants.get(key)
+        if got is None:
+            ke = self.run.bus.expr(key)
+            got = self._wants[key] = any(e.intersects(ke) for e in self.exprs)
+        return got
+
+    def forward(self, key: str, payload: bytes) -> None:
+        self._frames.append((self.run.sched.t, key, payload))
+        if len(self._frames) >= self.BATCH:
+            self._send("frames", 0.0)
+
+    def _send(self, kind: str, t: float) -> None:
+        frames, self._frames = self._frames, []
+        if self.failed:
+            return
+        try:
+            self.conn.send_bytes(_BATCH_ENC.encode((kind, t, frames)))
+        except OSError as exc:  # BrokenPipeError among them: the child is gone
+            self._fail(f"sink process lost ({type(exc).__name__})")
+
+    def _fail(self, why: str) -> None:
+        if not self.failed:
+            self.failed = why
+            log.error("lockstep: %s: nothing more is kept by %s", why,
+                      ", ".join(s["name"] for s in self.specs))
+
+    def _reply(self, timeout_s: float):
+        if self.conn.poll(timeout_s):
+            try:
+                return self.conn.recv()
+            except (EOFError, OSError):
+                pass
+        return None
+
+    def wait_started(self) -> None:
+        reply = self._reply(self.START_S)
+        if reply is None or reply[0] != "ready":
+            why = reply[1] if reply else f"no answer in {self.START_S:.0f} s"
+            raise LockstepError(f"the sink process could not start its operators: {why}")
+
+    def stopping(self) -> None:
+        """The main run stops at its current time: no timer fires after it."""
+        self._send("stop", self.run.sched.t)
+
+    def finish(self) -> list[RemoteNode]:
+        """Send what is left, wait for the sinks to stop, and return their reports."""
+        self._send("end", self.run.sched.t)
+        reply = None if self.failed else self._reply(self.FINISH_S)
+        if reply is None or reply[0] != "report":
+            self._fail(self.failed or f"sink process gave no report in {self.FINISH_S:.0f} s")
+            self.kill()
+            return [RemoteNode(s, failed=self.failed) for s in self.specs]
+        self.proc.join(30)
+        by_name, self.cpu_s = reply[1], reply[2]
+        return [RemoteNode(s, by_name.get(s["name"])) for s in self.specs]
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(10)
+
+
+def _sink_main(conn, specs, seed, charge, costs, mission) -> None:
+    """The sink process: start the sinks, follow the main run, report, exit."""
+    code = 0
+    try:
+        run = LockstepRun(specs, seed, charge=charge, costs=costs, mission=mission)
+        try:
+            run.start()
+        except Exception as exc:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            return
+        conn.send(("ready", ""))
+        run.follow(conn)
+        conn.send(("report", {n.name: {"wall_s": n.wall_s(), "received": dict(n.received),
+                                        "dropped": dict(n.dropped), "errors": dict(n.errors),
+                                        "sent": dict(n.sent)} for n in run.nodes},
+                   time.process_time()))
+    except (EOFError, OSError):
+        code = 1  # the main run is gone: nothing to report to
+        log.error("lockstep sink process: the main run went away")
+    except Exception:
+        code = 1  # the main run sees no report and says so
+        log.exception("lockstep sink process failed")
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        # No interpreter shutdown: the forked copy must not run the parent's
+        # exit handlers or finalizers.
+        os._exit(code)
 
 
 # ------------------------------------------------------------------ dataflows
@@ -622,12 +840,14 @@ def specs_of(flow, skip: tuple[str, ...] = ()) -> list[dict]:
 
 def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
              timeout_s: Optional[float] = None, end_when_done: bool = True,
-             max_mission_s: float = 0.0, out: Callable[[str], None] = print):
+             max_mission_s: float = 0.0, sink_process: bool = True,
+             out: Callable[[str], None] = print):
     """Run a whole dataflow in lockstep until its mission is done.
 
     Returns ``(exit_code, run, watch)``: 0 done (or stopped by Ctrl-C), 1 the
     mission could not go on (nothing left to run), 2 the wall-time limit,
-    3 the mission-time limit ``max_mission_s`` (0: none).
+    3 the mission-time limit ``max_mission_s`` (0: none). ``sink_process``:
+    the stores and the viewer in a second process (LockstepRun).
     """
     from .mission_watch import MissionWatch
 
@@ -635,7 +855,7 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
     compute = flow.mission.compute
     run = LockstepRun(specs_of(flow, skip), flow.mission.seed,
                       charge=charge or compute.charge, costs=compute.costs,
-                      mission=flow.mission.context())
+                      mission=flow.mission.context(), sink_process=sink_process)
     watch = MissionWatch(flow, clock=run.sched.now)
     watch.attach(run.bus.observe)
 
@@ -671,11 +891,18 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
         f"({run.sched.t / max(wall, 1e-9):.0f}x), {run.published} messages, "
         f"{run.sched.switches} task switches")
     per_ms = 1000.0 / max(run.sched.t, 1e-9)
-    by_op = sorted(((n.wall_s(), n.name) for n in run.nodes), reverse=True)
+    here = [n for n in run.nodes if not isinstance(n, RemoteNode)]
+    by_op = sorted(((n.wall_s(), n.name) for n in here), reverse=True)
     out(f"{'lockstep':<22}| wall ms per mission s by operator: "
         + ", ".join(f"{name} {s * per_ms:.2f}" for s, name in by_op)
         + f"; the rest (scheduler, bus, decoding, start and stop) {(wall - sum(s for s, _ in by_op)) * per_ms:.2f}"
         + f"; CPU of other threads (store writers) {other_cpu * per_ms:.2f}")
+    if run.sinks is not None:
+        remote = sorted(((n.wall_s(), n.name) for n in run.nodes if isinstance(n, RemoteNode)),
+                        reverse=True)
+        out(f"{'lockstep':<22}| sink process (its own core): wall ms per mission s "
+            + ", ".join(f"{name} {s * per_ms:.2f}" for s, name in remote)
+            + f"; its CPU {run.sinks.cpu_s * per_ms:.2f}")
     for j in run.jobs:
         out(f"{'lockstep':<22}| job {j['kind']} by {j['operator']} at t = {j['t_s']:.1f} s: "
             f"{j['samples']} samples, {j['wall_s']:.3f} s of wall time, charged {j['charged_s']:.3f} s")

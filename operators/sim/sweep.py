@@ -207,7 +207,9 @@ def run_point(base: dict, point: dict, run_dir: str, max_mission_s: float) -> di
     flow = df.load(path)
     lines: list[str] = []
     t0 = time.monotonic()
-    code, run, _ = run_flow(flow, max_mission_s=max_mission_s, out=lines.append)
+    # One process per mission: the sweep already runs a mission on every core.
+    code, run, _ = run_flow(flow, max_mission_s=max_mission_s, sink_process=False,
+                            out=lines.append)
     wall = time.monotonic() - t0
     (rd / "run.log").write_text("\n".join(lines) + "\n")
     res = evaluate_mission(rd / "mission.db", mission_world(flow))

@@ -56,10 +56,12 @@ def _events(db: Path) -> list[tuple[str, str]]:
 
 def test_two_lockstep_runs_of_one_seed_store_the_same_mission(tmp_path):
     stores = []
-    for run in ("a", "b"):
+    # Run a keeps its stores in its own process, run b in the sink process.
+    for run, args in (("a", ("--one-process",)), ("b", ())):
         path = _lockstep_mission(tmp_path / run, "ls", judge=True)
-        out = _oboat_run(path).stdout
+        out = _oboat_run(path, *args).stdout
         assert "stage 4 done" in out, out[-2000:]
+        assert ("sink process (its own core)" in out) == (run == "b"), out[-2000:]
         stores.append((tmp_path / run / "ls-shore.db", tmp_path / run / "ls-boat.db"))
     for i, side in enumerate(("shore", "boat")):
         a, b = mission_content(stores[0][i]), mission_content(stores[1][i])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+import sqlite3
 
 import msgspec
 import pytest
@@ -10,7 +11,7 @@ import serial
 
 from oboat import dataflow as df
 from oboat import memports
-from oboat.lockstep import LockstepError, LockstepRun, Scheduler, check_runnable
+from oboat.lockstep import LockstepError, LockstepRun, RemoteNode, Scheduler, check_runnable
 from oboat.messages import Event, Heading
 from oboat.operator import Input, Operator, Output, timer
 from operators.sim.serial_server import SerialServer
@@ -248,6 +249,74 @@ def test_a_recorder_in_lockstep_commits_in_its_lockstep_batches_and_keeps_everyt
     assert (writer.flush_s, writer.max_rows) == (30.0, 4)  # not flush_s / max_rows
     stored = MissionStore(tmp_path / "m.db").messages("Heading")
     assert len(stored) == run.nodes[0].sent["out"] >= 8  # all of it, once, at the stop
+
+
+def _recorder_spec(path, **kw):
+    from operators.recorder.recorder_op import Recorder, RecorderParams
+
+    return {"cls": Recorder, "name": "store", "boat": "b1", "host": "h",
+            "params": RecorderParams(path=str(path), **kw), "placement": ["h"]}
+
+
+def _stored(path):
+    with sqlite3.connect(path) as c:
+        return c.execute("SELECT key, type, t, payload FROM messages ORDER BY id").fetchall()
+
+
+def test_sinks_in_a_second_process_store_what_they_store_in_one(tmp_path):
+    costs = {"plan": df.ComputeCost(job_s=1.0, per_sample_s=0.05), "default": df.ComputeCost()}
+    rows = {}
+    for two in (False, True):
+        db = tmp_path / f"{two}.db"
+        # Four rows a commit: the pipe's batches and the store's commits cut the run
+        # at other places than one process does.
+        specs = _specs(Pinger, Listener) + [_recorder_spec(db, lockstep_max_rows=4)]
+        run = LockstepRun(specs, seed=1, costs=costs, sink_process=two).start()
+        assert (run.sinks is not None) == two
+        run.run(max_mission_s=30.5)
+        run.stop()
+        store = next(n for n in run.nodes if n.name == "store")
+        assert isinstance(store, RemoteNode) == two
+        sent = run.nodes[0].sent["out"]
+        assert sent >= 30 and store.received == {"oboat/b1/sensor/heading": sent}
+        assert store.wall_s() > 0 and not store.errors
+        rows[two] = _stored(db)
+        assert len(rows[two]) == sent
+    assert rows[True] == rows[False]  # key, type, mission time and payload, in order
+
+
+def test_a_sink_that_cannot_start_stops_the_run_before_anything_starts(tmp_path):
+    class Broken(Operator):
+        def start(self):
+            raise ValueError("no disk for the store")
+
+    started = []
+
+    class Watch(Pinger):
+        def start(self):
+            started.append(self.name)
+
+    with pytest.raises(LockstepError, match="sink process could not start its operators: "
+                                            "ValueError: no disk for the store"):
+        LockstepRun(_specs(Watch, Broken), seed=1, sink_process=True).start()
+    assert started == []
+
+
+def test_a_sink_process_that_dies_is_reported_and_the_run_still_ends(tmp_path):
+    import os
+    import signal
+
+    run = LockstepRun(_specs(Pinger) + [_recorder_spec(tmp_path / "m.db")], seed=1,
+                      costs={"default": df.ComputeCost()}, sink_process=True).start()
+    run.run(max_mission_s=2.5)
+    os.kill(run.sinks.proc.pid, signal.SIGKILL)
+    run.sinks.proc.join(10)
+    run.run(max_mission_s=5.5)
+    run.stop()
+    store = run.nodes[-1]
+    assert isinstance(store, RemoteNode)
+    assert [k for k in store.errors if k.startswith("sink process lost")], store.errors
+    assert run.sched.t >= 5.5 and not run.sinks.proc.is_alive()
 
 
 # ---------------------------------------------------------------- dataflows

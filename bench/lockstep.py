@@ -58,7 +58,7 @@ WAIT_LINE = re.compile(r"world: waited (\d+) times, ([\d.]+) s of wall time, for
                        r"\(([^)]*)\)(; let go of silent ones: [^\n]*)?")
 JOB_LINE = re.compile(r"job (\S+) by (\S+) at t = ([\d.]+) s: (\d+) samples, ([\d.]+) s of wall "
                       r"time, charged ([\d.]+) s")
-console = Console(width=130)
+console = Console(width=160)
 
 
 def _children_cpu_s() -> float:
@@ -178,7 +178,8 @@ def main() -> int:
                     results.append(run_mode(mode, Path(tmp) / f"r{r}", args.against.resolve(),
                                             args.against.name))
     t = Table(title="default mission: lockstep vs process mode (same machine, one run)")
-    for col in ("mode", "exit", "mission s", "wall s", "RTF", "target", "run only: wall s, RTF",
+    t.add_column("mode", no_wrap=True)  # whole, or the modes cannot be told apart
+    for col in ("exit", "mission s", "wall s", "RTF", "target", "run only: wall s, RTF",
                 "CPU s / mission s",
                 "wait stage 1 -> 2, s", "wait docked -> final, s", "failsafes", "ROIs visited",
                 "world waits (wall s)"):

@@ -896,7 +896,7 @@ def run_flow(flow, *, skip: tuple[str, ...] = (), charge: Optional[str] = None,
     out(f"{'lockstep':<22}| wall ms per mission s by operator: "
         + ", ".join(f"{name} {s * per_ms:.2f}" for s, name in by_op)
         + f"; the rest (scheduler, bus, decoding, start and stop) {(wall - sum(s for s, _ in by_op)) * per_ms:.2f}"
-        + f"; CPU of other threads (store writers) {other_cpu * per_ms:.2f}")
+        + f"; CPU of other threads (BLAS, OpenMP) {other_cpu * per_ms:.2f}")
     if run.sinks is not None:
         remote = sorted(((n.wall_s(), n.name) for n in run.nodes if isinstance(n, RemoteNode)),
                         reverse=True)

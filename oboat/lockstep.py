@@ -1,5 +1,5 @@
-"""Lockstep simulation: every operator of a dataflow in one process, on one
-discrete-event scheduler, so that a seed gives the same mission every time.
+"""Lockstep simulation: every operator of a dataflow on one discrete-event
+scheduler, so that a seed gives the same mission every time.
 
 Mission time advances only when everything due at the current time has run:
 each delivered message, each timer, each background task of every operator.
@@ -9,9 +9,9 @@ as in process mode; what differs is the binding:
 
 * :class:`Scheduler` — mission time, a heap of timed events and a queue of
   work due now. Background tasks (a driver's read loop, the simulator's
-  physics loop) are threads, but only one thing runs at a time: the scheduler
-  hands a *baton* to a task and waits until the task blocks again (in
-  ``sleep``, or on a read from an empty in-memory port) or ends.
+  physics loop) are greenlets in the scheduler's thread: it switches to one
+  and gets control back when the task blocks again (in ``sleep``, or on a
+  read from an empty in-memory port) or ends.
 * :class:`Bus` — publications go to every matching input (Zenoh key
   expression semantics), encoded and decoded as on the wire, delivered in
   publication order at the publisher's mission time.
@@ -21,6 +21,9 @@ as in process mode; what differs is the binding:
   cost model's mission time.
 * the simulator's serial devices are served on an in-memory net
   (:mod:`oboat.memports`) instead of TCP.
+* :class:`_SinkProcess` — optionally, the sinks (operators without outputs:
+  stores, the viewer) in a forked second process that follows the run:
+  nothing they do reaches another operator, so they need no barrier.
 
 What lockstep does not simulate: placement (each operator runs once, on the
 first host of its list), liveliness, snapshots and failover, Zenoh itself —

@@ -200,7 +200,7 @@ def main() -> int:
     console.print(t)
     base = next((r for r in results if r["mode"].startswith("process")), None)
     for r in results:
-        if base is not None and r is not base:
+        if base is not None and not r["mode"].startswith("process"):
             console.print(f"{escape(r['mode'])}: {base['wall_s'] / r['wall_s']:.2f}x less wall time and "
                           f"{(base['cpu_s'] / base['mission_s']) / (r['cpu_s'] / r['mission_s']):.2f}x "
                           "less CPU per mission second than process mode")

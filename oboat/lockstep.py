@@ -501,10 +501,8 @@ class LockstepRun:
     def publish(self, key: str, payload: bytes, t: float) -> None:
         self.published += 1
         subs, observers = self.bus.matching(key)
-        for sub in subs:
+        for sub in subs:  # a sink's in the sink process too (_SinkProcess.deliver)
             self.sched.at(t, sub.node.deliver, sub, key, payload)
-        if self.sinks is not None and self.sinks.wants(key):
-            self.sched.at(t, self.sinks.forward, key, payload)
         for _, dec, handler in observers:
             try:
                 msg = dec.decode(payload)
@@ -524,22 +522,28 @@ class LockstepRun:
     # ------------------------------------------------------------ lifecycle
     def start(self) -> "LockstepRun":
         specs = self._specs
-        if self.sink_process:
-            sinks = [s for s in specs if not s["cls"].outputs]
-            if sinks:
-                specs = [s for s in specs if s["cls"].outputs]
-                self.sinks = _SinkProcess(self, sinks)
+        remote = [s for s in specs if not s["cls"].outputs] if self.sink_process else []
+        if remote:
+            self.sinks = _SinkProcess(self, remote)
         memports.install(self.net)
         try:
-            for s in specs:
-                self.nodes.append(LockstepNode(self, s["cls"], name=s["name"], boat=s["boat"],
-                                               host=s["host"], params=s["params"],
-                                               mission=self._mission,
-                                               placement=s["placement"]))
+            here = {}
+            for i, s in enumerate(specs):
+                if any(s is r for r in remote):
+                    continue
+                here[i] = LockstepNode(self, s["cls"], name=s["name"], boat=s["boat"],
+                                       host=s["host"], params=s["params"],
+                                       mission=self._mission, placement=s["placement"])
+                self.nodes.append(here[i])
             # Every input is wired before any operator starts: what a start()
-            # publishes (the simulator's t = 0 epoch) reaches everyone.
-            for node in self.nodes:
-                node.subscribe()
+            # publishes (the simulator's t = 0 epoch) reaches everyone. In the
+            # operators' order, the sinks' too: what is due at one instant is
+            # delivered in the order of the subscriptions, in either process.
+            for i, s in enumerate(specs):
+                if i in here:
+                    here[i].subscribe()
+                else:
+                    self.sinks.subscribe(s)
             if self.sinks is not None:
                 self.sinks.wait_started()
             for node in self.nodes:
@@ -601,18 +605,17 @@ class LockstepRun:
     def follow(self, conn) -> None:
         """The sink process's loop: deliver the main run's forwarded messages, in
         their order and at their mission times, until it ends (see _SinkProcess)."""
-        sched = self.sched
+        sched, subs = self.sched, self.bus.subs
         draining = False
         while True:
             kind, t, frames = _BATCH.decode(conn.recv_bytes())
-            for ft, key, payload in frames:
+            for ft, i, key, payload in frames:
                 if draining:  # as the main run stops: deliveries only, no timer
                     sched.t = max(sched.t, ft)
-                    self.publish(key, payload, ft)
-                    sched.drain(_is_delivery)
                 else:
                     sched.advance(ft)
-                    self.publish(key, payload, ft)
+                sub = subs[i]
+                sub.node.deliver(sub, key, payload)
             if kind == "stop":
                 sched.advance(t)
                 draining = True
@@ -623,12 +626,13 @@ class LockstepRun:
 
 def _is_delivery(fn: Callable) -> bool:
     f = getattr(fn, "__func__", None)
-    return f is LockstepNode.deliver or f is _SinkProcess.forward
+    return f is LockstepNode.deliver or f is _SinkProcess.deliver
 
 
 #: One batch from the main run to its sink process: kind ("frames", "stop" at a
-#: mission time, "end"), that time, and (mission s, key, payload) per message.
-_BATCH = msgspec.msgpack.Decoder(tuple[str, float, list[tuple[float, str, bytes]]])
+#: mission time, "end"), that time, and per delivery (mission s, the index of the
+#: subscription in the sink process, key, payload).
+_BATCH = msgspec.msgpack.Decoder(tuple[str, float, list[tuple[float, int, str, bytes]]])
 _BATCH_ENC = msgspec.msgpack.Encoder()
 
 
@@ -652,16 +656,27 @@ class RemoteNode:
         return self._wall_s
 
 
+class _ForwardSub:
+    """A sink's subscription as the main run sees it: deliveries go to the sink process."""
+
+    __slots__ = ("node", "index", "expr")
+
+    def __init__(self, sinks: "_SinkProcess", index: int, expr):
+        self.node, self.index, self.expr = sinks, index, expr
+
+
 class _SinkProcess:
     """The sinks of a lockstep run (operators without outputs) in a forked child.
 
     Nothing a sink does reaches another operator, so it can run on the other
-    core without changing the mission. The main run forwards each message
-    that a sink subscribes to when it would have delivered it (at its
-    mission time, in delivery order); the child runs the sinks on its own
-    scheduler and delivers the messages in that order at those times. Its
-    stores and its viewer get what they would have got in one process.
-    Queries from the main run's operators do not reach a sink here.
+    core without changing the mission. Each subscription of a sink has a
+    stand-in in the main run (:class:`_ForwardSub`, in the operators'
+    order), whose deliveries are scheduled like anyone's and forwarded when
+    they fall due (mission time, which subscription); the child runs the
+    sinks on its own scheduler and delivers each to that subscription, in
+    that order, at that time. Its stores and its viewer get what they would
+    have got in one process, row for row. Queries from the main run's
+    operators do not reach a sink here.
     """
 
     #: Messages per pipe write: large enough that the pipe costs little per message.
@@ -671,13 +686,8 @@ class _SinkProcess:
 
     def __init__(self, run: LockstepRun, specs: list[dict]):
         self.run, self.specs = run, specs
-        self.exprs = []
-        for s in specs:
-            for inp in s["cls"].inputs_for(s["params"]).values():
-                if not inp.pacing:
-                    self.exprs.append(run.bus.expr(keys.resolve(s["boat"], inp.key)))
-        self._wants: dict[str, bool] = {}
-        self._frames: list[tuple[float, str, bytes]] = []
+        self._n_subs = 0
+        self._frames: list[tuple[float, int, str, bytes]] = []
         self.failed = ""
         self.cpu_s = 0.0
         # Fork: the child has the operator classes and parameters as they are
@@ -693,15 +703,17 @@ class _SinkProcess:
         self.proc.start()
         child.close()
 
-    def wants(self, key: str) -> bool:
-        got = self._wants.get(key)
-        if got is None:
-            ke = self.run.bus.expr(key)
-            got = self._wants[key] = any(e.intersects(ke) for e in self.exprs)
-        return got
+    def subscribe(self, spec: dict) -> None:
+        """Stand-ins for a sink's subscriptions, numbered as the child makes them
+        (LockstepNode.subscribe: its inputs in order, none for pacing)."""
+        for inp in spec["cls"].inputs_for(spec["params"]).values():
+            if not inp.pacing:
+                expr = self.run.bus.expr(keys.resolve(spec["boat"], inp.key))
+                self.run.bus.subscribe(_ForwardSub(self, self._n_subs, expr))
+                self._n_subs += 1
 
-    def forward(self, key: str, payload: bytes) -> None:
-        self._frames.append((self.run.sched.t, key, payload))
+    def deliver(self, sub: "_ForwardSub", key: str, payload: bytes) -> None:
+        self._frames.append((self.run.sched.t, sub.index, key, payload))
         if len(self._frames) >= self.BATCH:
             self._send("frames", 0.0)
 

@@ -263,25 +263,40 @@ def _stored(path):
         return c.execute("SELECT key, type, t, payload FROM messages ORDER BY id").fetchall()
 
 
+class Relay(Operator):
+    """Answers every Heading with an Event at once."""
+
+    inputs = {"h": Input("sensor/heading", Heading)}
+    outputs = {"ev": Output("state/event", Event)}
+
+    def on_h(self, msg):
+        self.publish("ev", Event(boat=self.boat, t=self.now(), kind="heard",
+                                 text=f"{msg.heading_deg:.0f}"))
+
+
 def test_sinks_in_a_second_process_store_what_they_store_in_one(tmp_path):
     costs = {"plan": df.ComputeCost(job_s=1.0, per_sample_s=0.05), "default": df.ComputeCost()}
     rows = {}
     for two in (False, True):
         db = tmp_path / f"{two}.db"
-        # Four rows a commit: the pipe's batches and the store's commits cut the run
-        # at other places than one process does.
-        specs = _specs(Pinger, Listener) + [_recorder_spec(db, lockstep_max_rows=4)]
+        # The store subscribes first: at each instant it gets a heading before the
+        # relay answers it, also the one the pinger's job sends later (t = 4.5).
+        # Four rows a commit: the store's commits and the pipe's batches cut the
+        # run at other places than one process does.
+        specs = [_recorder_spec(db, lockstep_max_rows=4)] + _specs(Pinger, Relay)
         run = LockstepRun(specs, seed=1, costs=costs, sink_process=two).start()
         assert (run.sinks is not None) == two
         run.run(max_mission_s=30.5)
         run.stop()
         store = next(n for n in run.nodes if n.name == "store")
         assert isinstance(store, RemoteNode) == two
-        sent = run.nodes[0].sent["out"]
-        assert sent >= 30 and store.received == {"oboat/b1/sensor/heading": sent}
+        sent = next(n for n in run.nodes if n.name == "pinger").sent["out"]
+        assert sent >= 30 and store.received == {"oboat/b1/sensor/heading": sent,
+                                                 "oboat/b1/state/event": sent}
         assert store.wall_s() > 0 and not store.errors
         rows[two] = _stored(db)
-        assert len(rows[two]) == sent
+        assert len(rows[two]) == 2 * sent
+        assert [r[1] for r in rows[two][:6]] == ["Heading", "Event"] * 3
     assert rows[True] == rows[False]  # key, type, mission time and payload, in order
 
 

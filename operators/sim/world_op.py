@@ -59,7 +59,14 @@ step while one of them is more than its lag behind; it says so with a
 steps again. A stream is followed from its first message, and let go while
 it has been silent for ``release_wall_s`` of wall time (a stopped driver, a
 cut link, a sensor that really failed must not stop the lake); its next
-message takes it up again.
+message takes it up again. A stream fed by a device the world emulates (the
+GPS, the compass, the sounder) is never late once it has spoken since the
+world last wrote to that device, whatever its stamp: it has answered every
+byte it was sent, and nothing newer can come until the world steps. Judged
+by stamps alone, a driver whose clock lagged its ticks by more than the lag
+(8 ms of wall time for the heading at 60x) left the world waiting for a
+message that could not come, until it let the stream go and the pilot lost
+its heading.
 """
 
 from __future__ import annotations
@@ -192,6 +199,10 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
 
 
+#: The stream each emulated device feeds through its driver (see ``late_stream``).
+_DEVICE_STREAMS = {"gps": "sensor/gps", "heading": "sensor/heading", "sonar": "sensor/sonar"}
+
+
 class _BoatDevices:
     """The emulators and servers of one boat."""
 
@@ -266,10 +277,16 @@ class WorldOp(Operator):
         #: (boat, key) -> [newest t (mission s), when it came (wall s)]: see ``wait_for``.
         self._followed: dict[tuple[str, str], list[float]] = {}
         self._stalled = False
+        #: (boat, stream key) -> when (wall s) the world last wrote to the device feeding it.
+        self._wrote: dict[tuple[str, str], float] = {}
+        #: Only the paced world judges streams (not in lockstep, not unpaced).
+        self._follows = p.paced and not self.clock_driven and bool(p.wait_for)
         #: How often and how long the world waited, and for which streams.
         self.waits: dict[str, int] = {}
         self.wait_wall_s = 0.0
         self.released: dict[str, int] = {}
+        #: Steps taken while waiting for a stream that had answered (see _pace_loop).
+        self.creeps = 0
         self._wake = threading.Event()
         self._due: dict[tuple[str, str], float] = {}
         self.devices: dict[str, _BoatDevices] = {}
@@ -353,9 +370,9 @@ class WorldOp(Operator):
                 else:
                     data = dev.gps.sentences(t, fix.lat_deg, fix.lon_deg, fix.speed_mps,
                                              fix.course_deg, 1, fix.hdop, fix.utc_s)
-                dev.servers["gps"].write(data)
+                self._write(boat, dev, "gps", data)
             if self._due_now(boat, "heading", p.heading_period_s) and "heading" in dev.servers:
-                dev.servers["heading"].write(dev.heading.sentences(*world.heading(boat)))
+                self._write(boat, dev, "heading", dev.heading.sentences(*world.heading(boat)))
             if self._due_now(boat, "sonar", p.sonar_period_s) and "sonar" in dev.servers:
                 sp = world.sonar_ping(boat, p.echogram)
                 fish = [(d.depth_m, d.strength_db) for d in sp.fish]
@@ -364,7 +381,7 @@ class WorldOp(Operator):
                 # The water is sampled only for a sounder that reports it (the Ping2 does not).
                 temp_c = world.water(boat)["temp_c"] if dev.sonar.has_thermometer else None
                 data = dev.sonar.sentences(sp.depth_m, temp_c, world.utc_s, fish, ping)
-                dev.servers["sonar"].write(data)
+                self._write(boat, dev, "sonar", data)
             if self._due_now(boat, "probes", p.probe_period_s):
                 for kind, ezo in dev.ezo.items():
                     if kind in dev.servers:
@@ -373,6 +390,11 @@ class WorldOp(Operator):
                             dev.servers[kind].write(line)
             if self._due_now(boat, "truth", p.truth_period_s):
                 self.publish("truth", self._true_pose(boat))
+
+    def _write(self, boat: str, dev: _BoatDevices, name: str, data: bytes) -> None:
+        dev.servers[name].write(data)
+        if self._follows:
+            self._wrote[(boat, _DEVICE_STREAMS[name])] = time.monotonic()
 
     def _due_now(self, boat: str, stream: str, period_s: float) -> bool:
         t = self.world.t_s
@@ -449,6 +471,14 @@ class WorldOp(Operator):
                                      "not waiting for it", name, release, t)
         return None
 
+    def answered(self, name: str) -> bool:
+        """Whether stream ``name`` (``<boat>/<key>``) has spoken since the world last
+        wrote to the device that feeds it (never, for a stream no device feeds)."""
+        boat, key = name.split("/", 1)
+        wrote = self._wrote.get((boat, key))
+        entry = self._followed.get((boat, key))
+        return wrote is not None and entry is not None and entry[1] >= wrote
+
     def _pace_loop(self) -> None:
         dt = self.world.params.physics_dt_s
         # The clock source: the one wall-clock read in Oboat (see the module docstring).
@@ -456,7 +486,7 @@ class WorldOp(Operator):
         speed = self.speed(wall0)
         last_tick = -math.inf
         max_lag_s = max(1.0, 10 * dt)
-        stall_wall0 = 0.0
+        stall_wall0 = stall_t0 = 0.0
         lead_s = self.params.clock_lead_s
         while not self.stopping:
             now = time.monotonic()
@@ -465,7 +495,21 @@ class WorldOp(Operator):
                 if not self._stalled:
                     # Stop every follower's clock until the late stream has caught up.
                     self._stalled, stall_wall0, last_tick = True, now, -math.inf
+                    stall_t0 = self.world.t_s
                     self.waits[late] = self.waits.get(late, 0) + 1
+                if (self.answered(late) and self.world.t_s + dt
+                        <= stall_t0 + self.params.wait_for[late.split("/", 1)[1]] + 1e-9):
+                    # It answered every byte it was sent, stamped by a clock that lagged:
+                    # nothing can come until the device sends more. Step until it does,
+                    # the followers' clocks held at each step by a speed-0 tick, so that
+                    # its answer comes while the world waits (caught up, see on_followed).
+                    with self.lock:
+                        self.world.step(dt)
+                        self._emit_devices()
+                    self.creeps += 1
+                    self._publish_tick(speedup=0.0)
+                    last_tick = now
+                    continue
                 if now - last_tick >= self.params.tick_period_wall_s:
                     self._publish_tick(speedup=0.0)
                     last_tick = now
@@ -575,6 +619,9 @@ class WorldOp(Operator):
                           "; let go of silent ones: " + ", ".join(
                               f"{k} {n}" for k, n in sorted(self.released.items()))
                           if self.released else "")
+        if self.creeps:
+            self.log.info("world: stepped %d times while waiting for a stream that had "
+                          "answered its device's last bytes", self.creeps)
         self._wake.set()
         self._publish_tick(running=False)
         self._close_servers()

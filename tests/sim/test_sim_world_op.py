@@ -2,6 +2,7 @@
 read with the project's own drivers and parsers; the paced clock; commands and injections."""
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -205,6 +206,48 @@ def test_paced_world_waits_for_a_late_stream_and_lets_a_silent_one_go():
     finally:
         h.stop()
     assert world.wait_wall_s > 1.5
+
+
+def test_a_stream_that_answered_its_device_gets_the_next_bytes_while_the_world_waits():
+    # A heading driver whose clock lags its ticks by 3 s: it answers every sentence
+    # the world sends, stamped 3 s behind, before the world looks again (at 5x the
+    # world steps every 20 ms). Judged by stamps alone the world would wait for a
+    # message that cannot come (it sends nothing while it waits) until it let the
+    # heading go; here release_wall_s is far past the test's deadline.
+    ports = {k: -1 for k in DEFAULT_PORTS} | {"heading": 0}
+    h = start(paced=True, speedup=5.0, devices=ports,
+              wait_for={"sensor/heading": 0.5}, release_wall_s=600.0)
+    world = h.op
+    port = open_url(world.device_urls["b1"]["heading"])
+    answering = True
+
+    def driver():
+        while answering:
+            if port.read(4096):
+                h.feed("follow:sensor/heading",
+                       m.Heading(boat="b1", t=max(0.0, world.world.t_s - 3.0), heading_deg=0.0),
+                       key="oboat/b1/sensor/heading")
+
+    reader = threading.Thread(target=driver, daemon=True)
+    try:
+        reader.start()
+        wait_until(lambda: world._followed, 10.0, what="the heading followed")
+        t0 = world.world.t_s
+        wait_until(lambda: world.world.t_s > t0 + 10.0, 20.0, what="the world running on")
+        assert world.released == {} and world.creeps > 0
+        # A driver that stops answering is still waited for.
+        answering = False
+        reader.join(5.0)
+        wait_until(lambda: world._stalled and world.late_stream(time.monotonic())
+                   == "b1/sensor/heading", 10.0, what="the world waiting for the silent driver")
+        held_at, n = world.world.t_s, len(h.published["clock"])
+        wait_until(lambda: len(h.published["clock"]) > n + 3, 5.0, what="ticks while waiting")
+        assert world.world.t_s == held_at and h.published["clock"][-1].speedup == 0.0
+        assert world.released == {}
+    finally:
+        answering = False
+        port.close()
+        h.stop()
 
 
 def test_wait_for_streams_are_not_followed_unpaced_or_in_lockstep():

@@ -59,14 +59,15 @@ step while one of them is more than its lag behind; it says so with a
 steps again. A stream is followed from its first message, and let go while
 it has been silent for ``release_wall_s`` of wall time (a stopped driver, a
 cut link, a sensor that really failed must not stop the lake); its next
-message takes it up again. A stream fed by a device the world emulates (the
-GPS, the compass, the sounder) is never late once it has spoken since the
-world last wrote to that device, whatever its stamp: it has answered every
-byte it was sent, and nothing newer can come until the world steps. Judged
-by stamps alone, a driver whose clock lagged its ticks by more than the lag
-(8 ms of wall time for the heading at 60x) left the world waiting for a
-message that could not come, until it let the stream go and the pilot lost
-its heading.
+message takes it up again. A late stream fed by a device the world emulates
+(the GPS, the compass, the sounder) that has spoken since the world last
+wrote to that device has answered every byte it was sent, stamped by a clock
+that lagged its ticks (by 8 ms of wall time, the heading's lag at 60x):
+nothing newer can come until the world writes again. So the world steps,
+each step followed by a speed-0 tick, at most the stream's lag, until it
+does; the answer to that comes while it waits, and catches the stream up.
+Waiting instead, it let such streams go after ``release_wall_s``, and the
+pilot lost its heading (docs/simulator.md, "A slower machine").
 """
 
 from __future__ import annotations

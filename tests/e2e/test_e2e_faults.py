@@ -234,6 +234,10 @@ def test_shore_recorder_catches_up_what_it_missed_with_no_loss_and_no_duplicate(
     with running(router, Recorder, name="store-boat", host="boat-1",
                  params={"path": str(boat_db), "serve": True, "flush_s": 0.05}):
         wait_until(lambda: boat_db.exists(), 10, what="boat store")
+        # The store's subscriptions reach the router after it starts: a put sent
+        # before then is routed to no one (seen once in CI on a slow machine).
+        wait_until(lambda: all(p.matching_status.matching for p in pubs.values()), 10,
+                   what="the boat store's subscriptions")
         send(300)  # only the boat hears these: the shore is not up yet (a cut link)
         wait_until(lambda: len(_uids(boat_db)) == 600, 20, what="boat stored 600")
         with running(router, Recorder, name="store-shore", host="shore",

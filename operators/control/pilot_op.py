@@ -197,6 +197,12 @@ class PilotOperator(Operator):
                                         source=self.name))
 
     def stop(self):
+        pilot = getattr(self, "pilot", None)  # None if it never started
+        if pilot is not None and (pilot.stale or pilot.own_gaps):
+            # What the watchdogs left out: a false failsafe is read against these.
+            self.log.info("pilot: stale %s; its own gaps %d (%.1f s)",
+                          ", ".join(f"{k} {n}" for k, n in sorted(pilot.stale.items())) or "none",
+                          pilot.own_gaps, pilot.own_gap_total_s)
         # Leave the thrusters off when the pilot goes away.
         self.publish("thrust", ThrusterCommand(boat=self.boat, t=self.now(),
                                                thrust_n=[0.0] * len(self._description.thrusters)))

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -212,7 +213,7 @@ def test_the_pilots_own_gap_is_not_the_sensors_silence():
     h.stop()
 
 
-def test_stale_headings_keep_no_watchdog_alive_and_feed_no_failure_detector():
+def test_stale_headings_keep_no_watchdog_alive_and_feed_no_failure_detector(caplog):
     h, frame = following()
     _follow_for(h, frame, 2.0)
     motion = h.op.pilot.thrusters.motion
@@ -226,7 +227,9 @@ def test_stale_headings_keep_no_watchdog_alive_and_feed_no_failure_detector():
     # Fresh ones again: the route goes on.
     _follow_for(h, frame, 1.0)
     assert h.published["nav"][-1].mode == "follow"
-    h.stop()
+    with caplog.at_level(logging.INFO):
+        h.stop()
+    assert "pilot: stale heading 10; its own gaps 0 (0.0 s)" in caplog.text
 
 
 def test_sensors_that_come_up_after_the_pilot_are_not_lost_before_it_has_a_task():

@@ -271,6 +271,13 @@ class Bus:
         return got
 
 
+def lockstep_inputs(cls: type[Operator], params: Any, boat: str):
+    """An operator's subscriptions in lockstep, in order: ``(name, Input, key)``
+    for each input but the pacing ones (nothing is late in lockstep)."""
+    for iname, inp in cls.inputs_for(params).items():
+        if not inp.pacing:
+            yield iname, inp, keys.resolve(boat, inp.key)
+
 class LockstepNode(Binding):
     """One operator instance in a lockstep run (see the module docstring)."""
 
@@ -301,11 +308,8 @@ class LockstepNode(Binding):
 
     # ------------------------------------------------------------ wiring
     def subscribe(self) -> None:
-        for iname, inp in self.cls.inputs_for(self.params).items():
-            if inp.pacing:  # nothing is late in lockstep (Input.pacing)
-                continue
+        for iname, inp, key in lockstep_inputs(self.cls, self.params, self.boat):
             handler = getattr(self.op, f"on_{inp.handler or iname}")
-            key = keys.resolve(self.boat, inp.key)
             self.bus.subscribe(_Sub(self, iname, inp, self.bus.expr(key), handler))
         for qname, q in self.cls.queryables.items():
             self.bus.queryables.append((self.bus.expr(keys.resolve(self.boat, q.key)), self, qname))
@@ -639,8 +643,6 @@ _BATCH_ENC = msgspec.msgpack.Encoder()
 class RemoteNode:
     """A sink that ran in the sink process: its name, class and what it reported."""
 
-    remote = True
-
     def __init__(self, spec: dict, report: Optional[dict] = None, failed: str = ""):
         self.name, self.cls = spec["name"], spec["cls"]
         report = report or {}
@@ -705,12 +707,10 @@ class _SinkProcess:
 
     def subscribe(self, spec: dict) -> None:
         """Stand-ins for a sink's subscriptions, numbered as the child makes them
-        (LockstepNode.subscribe: its inputs in order, none for pacing)."""
-        for inp in spec["cls"].inputs_for(spec["params"]).values():
-            if not inp.pacing:
-                expr = self.run.bus.expr(keys.resolve(spec["boat"], inp.key))
-                self.run.bus.subscribe(_ForwardSub(self, self._n_subs, expr))
-                self._n_subs += 1
+        (LockstepNode.subscribe)."""
+        for _, _, key in lockstep_inputs(spec["cls"], spec["params"], spec["boat"]):
+            self.run.bus.subscribe(_ForwardSub(self, self._n_subs, self.run.bus.expr(key)))
+            self._n_subs += 1
 
     def deliver(self, sub: "_ForwardSub", key: str, payload: bytes) -> None:
         self._frames.append((self.run.sched.t, sub.index, key, payload))
@@ -733,12 +733,11 @@ class _SinkProcess:
                       ", ".join(s["name"] for s in self.specs))
 
     def _reply(self, timeout_s: float):
-        if self.conn.poll(timeout_s):
-            try:
-                return self.conn.recv()
-            except (EOFError, OSError):
-                pass
-        return None
+        """The child's next message, ``("ended", why)`` if it is gone, None if it is silent."""
+        try:
+            return self.conn.recv() if self.conn.poll(timeout_s) else None
+        except (EOFError, OSError) as exc:
+            return ("ended", f"it ended ({type(exc).__name__})")
 
     def wait_started(self) -> None:
         reply = self._reply(self.START_S)
@@ -755,7 +754,8 @@ class _SinkProcess:
         self._send("end", self.run.sched.t)
         reply = None if self.failed else self._reply(self.FINISH_S)
         if reply is None or reply[0] != "report":
-            self._fail(self.failed or f"sink process gave no report in {self.FINISH_S:.0f} s")
+            self._fail(self.failed or (f"sink process lost: {reply[1]}" if reply else
+                                       f"sink process gave no report in {self.FINISH_S:.0f} s"))
             self.kill()
             return [RemoteNode(s, failed=self.failed) for s in self.specs]
         self.proc.join(30)

@@ -197,8 +197,8 @@ class PilotOperator(Operator):
                                         source=self.name))
 
     def stop(self):
-        pilot = getattr(self, "pilot", None)  # None if it never started
-        if pilot is not None and (pilot.stale or pilot.own_gaps):
+        pilot = self.pilot
+        if pilot.stale or pilot.own_gaps:
             # What the watchdogs left out: a false failsafe is read against these.
             self.log.info("pilot: stale %s; its own gaps %d (%.1f s)",
                           ", ".join(f"{k} {n}" for k, n in sorted(pilot.stale.items())) or "none",

@@ -200,7 +200,7 @@ class WorldOpParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
 
 
-#: The stream each emulated device feeds through its driver (see ``late_stream``).
+#: The stream each emulated device feeds through its driver (see ``answered``).
 _DEVICE_STREAMS = {"gps": "sensor/gps", "heading": "sensor/heading", "sonar": "sensor/sonar"}
 
 
@@ -472,10 +472,9 @@ class WorldOp(Operator):
                                      "not waiting for it", name, release, t)
         return None
 
-    def answered(self, name: str) -> bool:
-        """Whether stream ``name`` (``<boat>/<key>``) has spoken since the world last
-        wrote to the device that feeds it (never, for a stream no device feeds)."""
-        boat, key = name.split("/", 1)
+    def answered(self, boat: str, key: str) -> bool:
+        """Whether a boat's stream ``key`` has spoken since the world last wrote to
+        the device that feeds it (never, for a stream no device feeds)."""
         wrote = self._wrote.get((boat, key))
         entry = self._followed.get((boat, key))
         return wrote is not None and entry is not None and entry[1] >= wrote
@@ -498,8 +497,9 @@ class WorldOp(Operator):
                     self._stalled, stall_wall0, last_tick = True, now, -math.inf
                     stall_t0 = self.world.t_s
                     self.waits[late] = self.waits.get(late, 0) + 1
-                if (self.answered(late) and self.world.t_s + dt
-                        <= stall_t0 + self.params.wait_for[late.split("/", 1)[1]] + 1e-9):
+                boat, key = late.split("/", 1)
+                if (self.answered(boat, key) and self.world.t_s + dt
+                        <= stall_t0 + self.params.wait_for[key] + 1e-9):
                     # It answered every byte it was sent, stamped by a clock that lagged:
                     # nothing can come until the device sends more. Step until it does,
                     # the followers' clocks held at each step by a speed-0 tick, so that

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import random
+import signal
 import sqlite3
 
 import msgspec
@@ -318,9 +320,6 @@ def test_a_sink_that_cannot_start_stops_the_run_before_anything_starts(tmp_path)
 
 
 def test_a_sink_process_that_dies_is_reported_and_the_run_still_ends(tmp_path):
-    import os
-    import signal
-
     run = LockstepRun(_specs(Pinger) + [_recorder_spec(tmp_path / "m.db")], seed=1,
                       costs={"default": df.ComputeCost()}, sink_process=True).start()
     run.run(max_mission_s=2.5)

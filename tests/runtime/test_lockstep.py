@@ -319,6 +319,15 @@ def test_a_sink_that_cannot_start_stops_the_run_before_anything_starts(tmp_path)
     assert started == []
 
 
+def test_a_sink_process_that_ends_while_starting_says_so():
+    class Vanishing(Operator):
+        def start(self):
+            os._exit(3)  # runs in the sink process only
+
+    with pytest.raises(LockstepError, match=r"could not start its operators: it ended \(EOFError\)"):
+        LockstepRun(_specs(Pinger, Vanishing), seed=1, sink_process=True).start()
+
+
 def test_a_sink_process_that_dies_is_reported_and_the_run_still_ends(tmp_path):
     run = LockstepRun(_specs(Pinger) + [_recorder_spec(tmp_path / "m.db")], seed=1,
                       costs={"default": df.ComputeCost()}, sink_process=True).start()

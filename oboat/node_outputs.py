@@ -37,6 +37,9 @@ class NodeOutputs:
     def _init_outputs(self) -> None:
         self._publishers: dict[str, tuple[Any, tuple[type, ...], Any]] = {}
         self._hold_pub = None
+        # Its own lock, not the role lock: a job's timer thread takes it while
+        # holding the job's lock, and a role change can wait on that job.
+        self._hold_pub_lock = threading.Lock()
 
     def _declare_outputs(self) -> None:
         for oname, out in self.cls.outputs.items():
@@ -102,13 +105,14 @@ class NodeOutputs:
         return _HoldJob(self, kind)
 
     def _send_hold(self, holder: str, held: bool) -> None:
-        if self._hold_pub is None:
-            self._hold_pub = self.session.declare_publisher(
-                keys.boat_key(self.boat if self.boat != "*" else keys.FLEET, "sim/hold"),
-                encoding=zenoh.Encoding(codec.encoding_name(ClockHold)),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE)
-            self._declared.append(self._hold_pub)
+        with self._hold_pub_lock:  # one publisher for every job's timer thread
+            if self._hold_pub is None:
+                self._hold_pub = self.session.declare_publisher(
+                    keys.boat_key(self.boat if self.boat != "*" else keys.FLEET, "sim/hold"),
+                    encoding=zenoh.Encoding(codec.encoding_name(ClockHold)),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE)
+                self._declared.append(self._hold_pub)
         self._hold_pub.put(codec.encode(ClockHold(boat=self.boat, t=self.clock.now(),
                                                   holder=holder, held=held)))
 
@@ -126,14 +130,17 @@ class _HoldJob:
         self._lock = threading.Lock()
 
     def _begin(self) -> None:
+        # Sent under the lock: a job ending while this thread waits for a core
+        # between deciding and sending would otherwise send its release first,
+        # and the world would run at 1x until the hold lapsed.
         with self._lock:
             if self._timer is None:
                 return  # ended meanwhile
             self._held = True
-        try:
-            self.node._send_hold(self.holder, True)
-        except zenoh.ZError as err:  # session closing
-            log.debug("hold not sent: %s", err)
+            try:
+                self.node._send_hold(self.holder, True)
+            except zenoh.ZError as err:  # session closing
+                log.debug("hold not sent: %s", err)
 
     def __enter__(self) -> Job:
         if isinstance(self.node.clock, SimClock):

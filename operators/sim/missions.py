@@ -573,12 +573,13 @@ class FleetRun:
 
 def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
                                   lost_after_s: float = 30.0, stop_after_s: float = 10.0,
-                                  timeout_s: float = 420.0) -> FleetRun:
+                                  timeout_s: float = 420.0,
+                                  stage2_within_s: float = 420.0) -> FleetRun:
     """Run the fleet mission, one launcher per host, and kill one boat's host in stage 2.
 
     The boat with the most ROIs in the stage-2 plan in force is stopped (its host's
     launcher and every operator of it, SIGKILL) ``stop_after_s`` of mission
-    time after that plan.
+    time after that plan, which must come within ``stage2_within_s`` of wall time.
     """
     directory = Path(directory)
     m = write_fleet_mission(directory, speedup=speedup, lost_after_s=lost_after_s,
@@ -605,7 +606,11 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
             end = time.monotonic() + limit_s
             while not (value := cond()):
                 if time.monotonic() > end:
-                    raise TimeoutError(f"{what} not met within {limit_s} s (logs in {directory})")
+                    # The shore's last lines (the boats' progress, the world's
+                    # warnings) say where it stuck when only this message is seen.
+                    tail = "\n".join(line for _, line in outs["shore"].lines[-15:])
+                    raise TimeoutError(f"{what} not met within {limit_s} s (logs in {directory})"
+                                       f"; the shore's last lines:\n{tail}")
                 if procs["shore"].poll() is not None:
                     raise RuntimeError(f"shore run ended early (code {procs['shore'].returncode})"
                                        f", logs in {directory}")
@@ -613,7 +618,7 @@ def run_fleet_with_a_boat_stopped(directory: Path, *, speedup: float = 15.0,
             return value
 
         stage2 = wait(lambda: next((p for p in fleet_plans(m.shore_store) if p.stage == 2), None),
-                      timeout_s, "the stage-2 fleet plan")
+                      stage2_within_s, "the stage-2 fleet plan")
         wait(lambda: store_mission_t(m.shore_store) >= stage2.t + stop_after_s, 120,
              "time to set off on stage 2")
         # Chosen from the plan in force now, not the first stage-2 plan: a

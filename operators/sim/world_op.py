@@ -275,6 +275,10 @@ class WorldOp(Operator):
         self.world = World(area_of(self.mission), p.world, self.seed, self.boats, boat=sim_boat)
         self.lag_events = 0
         self._holds: dict[str, float] = {}  # holder -> wall deadline (monotonic)
+        #: Holds begun and lapsed, and the wall time (s) the world ran at 1x for them.
+        self.holds_n = self.lapsed_n = 0
+        self.held_wall_s = 0.0
+        self._held_since: Optional[float] = None
         #: (boat, key) -> [newest t (mission s), when it came (wall s)]: see ``wait_for``.
         self._followed: dict[tuple[str, str], list[float]] = {}
         self._stalled = False
@@ -433,7 +437,13 @@ class WorldOp(Operator):
             for holder, until in list(self._holds.items()):
                 if until < now_wall_s:
                     del self._holds[holder]
+                    self.lapsed_n += 1
                     self.log.warning("world: hold of %s lapsed", holder)
+            if self._holds and self._held_since is None:
+                self._held_since = now_wall_s
+            elif not self._holds and self._held_since is not None:
+                self.held_wall_s += now_wall_s - self._held_since
+                self._held_since = None
             return 1.0 if self._holds else self.params.speedup
 
     def _publish_tick(self, running: bool = True, speedup: Optional[float] = None,
@@ -585,6 +595,7 @@ class WorldOp(Operator):
 
     def on_hold(self, msg: m.ClockHold) -> None:
         if msg.held:
+            self.holds_n += msg.holder not in self._holds
             self._holds[msg.holder] = time.monotonic() + msg.max_wall_s
         else:
             self._holds.pop(msg.holder, None)
@@ -623,6 +634,10 @@ class WorldOp(Operator):
         if self.creeps:
             self.log.info("world: stepped %d times while waiting for a stream that had "
                           "answered its device's last bytes", self.creeps)
+        if self.holds_n:
+            on = time.monotonic() - self._held_since if self._held_since is not None else 0.0
+            self.log.info("world: held at 1x by %d jobs, %.1f s of wall time; %d lapsed",
+                          self.holds_n, self.held_wall_s + on, self.lapsed_n)
         self._wake.set()
         self._publish_tick(running=False)
         self._close_servers()

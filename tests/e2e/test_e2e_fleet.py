@@ -21,10 +21,15 @@ from operators.sim.missions import (boat_messages, closest_approach_m, fleet_pla
 
 BOATS = ("b1", "b2", "b3")
 
+# Over the fixture's own deadlines (240 s to the stage-2 plan, 120 s, then the
+# mission's 420 s), so that a stuck run fails on one of them, with the shore's
+# last lines, and not on pytest's timeout, with none.
+pytestmark = pytest.mark.timeout(900)
+
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory):
-    return run_fleet_with_a_boat_stopped(tmp_path_factory.mktemp("fleet"))
+    return run_fleet_with_a_boat_stopped(tmp_path_factory.mktemp("fleet"), stage2_within_s=240.0)
 
 
 def test_the_fleet_finishes_with_one_boat_stopped(fleet):

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from oboat import codec
 from oboat.clock import SimClock, UtcClock
 from oboat.harness import Harness
 from oboat.messages import ClockHold, Ping
+from oboat.node_outputs import NodeOutputs
 from oboat.operator import Input, MissionContext, Operator, Output
 from oboat.testing import Collector, running, wait_until
 from operators.sim.world_op import OPERATOR as WorldOp
@@ -51,6 +54,33 @@ def test_a_long_job_holds_the_clock_and_releases_it_a_short_one_does_not(router)
         (True, "fitter@test:habitat-fit"), (False, "fitter@test:habitat-fit")]
 
 
+def test_a_hold_sent_late_is_still_released_after_it(router, monkeypatch):
+    # The timer thread that sends a hold can lose its core between deciding to
+    # hold and sending; a job ending meanwhile must not send its release first,
+    # or the world runs at 1x until the hold lapses (300 s of wall time).
+    send = NodeOutputs._send_hold
+
+    def slow_hold(self, holder, held):
+        if held:
+            time.sleep(0.3)
+        send(self, holder, held)
+
+    monkeypatch.setattr(NodeOutputs, "_send_hold", slow_hold)
+    watch = router.client()
+    holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
+    done = Collector(watch, "oboat/b1/test/done", Ping)
+    pub = watch.declare_publisher("oboat/b1/test/ping")
+    clock = SimClock()
+    clock.tick(0.0, 60.0)
+    with running(router, Fitter, clock=clock) as node:
+        wait_until(lambda: node.role == "active", 5.0, what="active")
+        wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
+        _ping(pub, 80)  # ends while its hold is on the way
+        wait_until(lambda: done.messages and len(holds.messages) >= 2, 5.0,
+                   what="the job done, a hold and its release")
+    assert [h.held for h in holds.messages] == [True, False]
+
+
 def test_without_the_simulators_clock_a_job_holds_nothing(router):
     watch = router.client()
     holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
@@ -80,5 +110,7 @@ def test_the_world_runs_at_1x_while_held_and_a_forgotten_hold_lapses():
         h.feed("hold", ClockHold(boat="b1", t=0.0, holder="habitat@shore:fit", held=False))
         assert world.speed(now) == 1.0  # the planner still holds
         assert world.speed(now + 2.0) == 50  # ... until its hold lapses
+        assert (world.holds_n, world.lapsed_n) == (2, 1)
+        assert world.held_wall_s == pytest.approx(2.0)
     finally:
         h.stop()

@@ -169,6 +169,8 @@ class Pilot:
         #: nothing, and a sensor whose driver comes up after the pilot is not lost.
         self.tasked = False
         self.own_gaps, self.own_gap_total_s = 0, 0.0
+        #: The ``t`` (mission s) of the last heading and fix taken, stale or not.
+        self.last_t: dict[str, float] = {}
 
     # The parts' state, as the pilot's (tests, benches and the operator read it).
     B = property(lambda self: self.thrusters.B)
@@ -208,6 +210,7 @@ class Pilot:
         if not self.pose.update_gps(fix, t):
             self._drop("gps")
             return
+        self.last_t["gps"] = fix.t
         if self._is_stale("gps", fix.t, t):
             return
         if self.pose.velocity_en is not None:
@@ -226,6 +229,7 @@ class Pilot:
         if not self.pose.update_heading(msg, t):
             self._drop("heading")
             return
+        self.last_t["heading"] = msg.t
         if self._is_stale("heading", msg.t, t):
             return
         if self.pose.rate_sample is not None:
@@ -255,6 +259,18 @@ class Pilot:
         self.command_wd.feed(t)
         self.tasked = True
         self.nav.on_mission(cmd.action)
+
+    def describe_watchdogs(self, t_s: float) -> str:
+        """The sensors' silences at ``t_s`` as the watchdogs count them, and how old
+        their last readings were when measured (mission s): what a failsafe was
+        judged on."""
+        parts = []
+        for what, wd in (("heading", self.heading_wd), ("gps", self.gps_wd)):
+            last = self.last_t.get(what)
+            parts.append(f"{what} silent {wd.silence_s(t_s):.2f} s, the last one stamped "
+                         + (f"{t_s - last:.2f} s before" if last is not None else "never")
+                         + f", {self.stale.get(what, 0)} stale")
+        return "; ".join(parts)
 
     # --------------------------------------------------------------------- step
     def step(self, t_s: float) -> PilotOutput:

@@ -169,6 +169,12 @@ class PilotOperator(Operator):
     def _step(self, from_timer: bool) -> None:
         t = self.now()
         out = self.pilot.step(t)
+        if any(kind == "failsafe" for kind, _ in out.events):
+            # What it was judged on: with the simulator, whether a sensor, the
+            # pilot's own process or the clock was late.
+            self.log.info("pilot: failsafe at t=%.2f s: %s; previous step %.2f s before; "
+                          "own gaps so far %d", t, self.pilot.describe_watchdogs(t),
+                          t - self._last_step_t, self.pilot.own_gaps)
         self._last_step_t = t
         # Heading updates drive the commands; the timer sends one only when none
         # did for a while (watchdogs, lost sensors), so the motor link and the

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import logging
+import re
 
 import numpy as np
 import pytest
@@ -219,8 +220,16 @@ def test_stale_headings_keep_no_watchdog_alive_and_feed_no_failure_detector(capl
     motion = h.op.pilot.thrusters.motion
     rate_before = motion._rate
     # Every heading from now on was measured 3 s before it arrives.
-    _follow_for(h, frame, 2.0, heading_t=lambda now: now - 3.0)
+    with caplog.at_level(logging.INFO):
+        _follow_for(h, frame, 2.0, heading_t=lambda now: now - 3.0)
     assert h.op.pilot.stale == {"heading": 10}
+    # The failsafe's log says what it was judged on: a heading that came, but old.
+    said = re.search(r"pilot: failsafe at t=[\d.]+ s: heading silent ([\d.]+) s, the last "
+                     r"one stamped ([\d.]+) s before, (\d+) stale; gps silent ([\d.]+) s", caplog.text)
+    assert said, caplog.text
+    silent, age, stale, gps = float(said[1]), float(said[2]), int(said[3]), float(said[4])
+    assert h.op.params.pilot.heading_stop_after_s <= silent < 1.2
+    assert 2.9 <= age <= 3.3 and stale >= 4 and gps < 1.0
     assert motion._rate == rate_before  # no rate sample reached the motion test
     assert h.published["nav"][-1].reason == "heading lost: thrusters stopped"
     assert h.published["thrust"][-1].thrust_n == [0.0, 0.0, 0.0]

@@ -21,7 +21,7 @@ defaults to (docs/simulator.md). ``--one-process-too`` also runs both
 lockstep modes with ``--one-process`` (the stores and the viewer in the run's
 own process instead of the sink process), alternately with the others.
 
-Usage: python3 bench/lockstep.py [--skip-process | --only-process] [--rounds 1] [--against DIR]
+Usage: python3 bench/lockstep.py [--skip-process | --only-process] [--rounds 1] [--against DIR] [--keep NEW_DIR]
                                  [--one-process-too]
 """
 
@@ -83,6 +83,7 @@ def run_mode(mode: str, tmp: Path, root: Path = ROOT, label: str = "") -> dict:
                           env={**os.environ, "PYTHONPATH": str(root)})
     wall = time.monotonic() - wall0
     cpu = _children_cpu_s() - cpu0
+    (d / "run.log").write_text(proc.stdout + proc.stderr)
     res = {"mode": mode + (f" [{label}]" if label else ""), "wall_s": wall, "cpu_s": cpu, "code": proc.returncode,
            "jobs": [m.groups() for m in JOB_LINE.finditer(proc.stdout)]}
     run = RUN_LINE.search(proc.stdout)  # lockstep: the run alone (no start-up, no report)
@@ -159,6 +160,8 @@ def main() -> int:
                     help="another checkout whose lockstep modes run alternately with this one's")
     ap.add_argument("--one-process-too", action="store_true",
                     help="also each lockstep mode with --one-process (no sink process)")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="keep each run's files and output (run.log) under this directory")
     args = ap.parse_args()
     lock = ["lockstep", "lockstep --no-viz"]
     if args.one_process_too:
@@ -168,6 +171,8 @@ def main() -> int:
         [] if args.skip_process else ["process (sim)"])
     results = []
     with tempfile.TemporaryDirectory(prefix="oboat-bench-lockstep-") as tmp:
+        if args.keep is not None:
+            tmp = args.keep.resolve()
         for r in range(args.rounds):
             for mode in modes:
                 console.print(f"round {r + 1}: {mode} ...")

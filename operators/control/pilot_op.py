@@ -122,6 +122,8 @@ class PilotOperator(Operator):
         self._make_pilot(area.frame)
         self._last_cmd_t = -math.inf
         self._last_step_t = -math.inf
+        #: When (mission s) any handler last ran, and the gap before the latest one.
+        self._last_ran_t, self._ran_gap_s = -math.inf, 0.0
         self._last_nav_t = -math.inf
         self._last_nav_key: Optional[tuple] = None
 
@@ -133,7 +135,7 @@ class PilotOperator(Operator):
     def on_gps(self, msg: GpsFix):
         # Position updates the guidance; the heading update that follows
         # drives the next command (one command per control cycle, not two).
-        self.pilot.on_gps(msg, self.now())
+        self.pilot.on_gps(msg, self._ran())
 
     def on_heading(self, msg: Heading):
         if self._feed("heading", msg):
@@ -155,14 +157,20 @@ class PilotOperator(Operator):
         self._flush_events()
 
     def _feed(self, name: str, msg) -> bool:
-        getattr(self.pilot, f"on_{name}")(msg, self.now())
+        getattr(self.pilot, f"on_{name}")(msg, self._ran())
         return True
+
+    def _ran(self) -> float:
+        """Now (mission s), noting how long no handler of this operator had run."""
+        t = self.now()
+        self._ran_gap_s, self._last_ran_t = t - self._last_ran_t, t
+        return t
 
     # ---------------------------------------------------------------- outputs
     @timer(period_s=CONTROL_PERIOD_S)
     def tick(self):
         # A heading message's recent step has already run the watchdogs.
-        if self.now() - self._last_step_t < FALLBACK_STEP_S - TIME_SLACK_S:
+        if self._ran() - self._last_step_t < FALLBACK_STEP_S - TIME_SLACK_S:
             return
         self._step(from_timer=True)
 
@@ -172,9 +180,10 @@ class PilotOperator(Operator):
         if any(kind == "failsafe" for kind, _ in out.events):
             # What it was judged on: with the simulator, whether a sensor, the
             # pilot's own process or the clock was late.
-            self.log.info("pilot: failsafe at t=%.2f s: %s; previous step %.2f s before; "
-                          "own gaps so far %d", t, self.pilot.describe_watchdogs(t),
-                          t - self._last_step_t, self.pilot.own_gaps)
+            self.log.info("pilot: failsafe at t=%.2f s: %s; previous step %.2f s before, "
+                          "a handler ran %.2f s before this one; own gaps so far %d", t,
+                          self.pilot.describe_watchdogs(t), t - self._last_step_t,
+                          self._ran_gap_s, self.pilot.own_gaps)
         self._last_step_t = t
         # Heading updates drive the commands; the timer sends one only when none
         # did for a while (watchdogs, lost sensors), so the motor link and the

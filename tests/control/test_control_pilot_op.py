@@ -230,6 +230,8 @@ def test_stale_headings_keep_no_watchdog_alive_and_feed_no_failure_detector(capl
     silent, age, stale, gps = float(said[1]), float(said[2]), int(said[3]), float(said[4])
     assert h.op.params.pilot.heading_stop_after_s <= silent < 1.2
     assert 2.9 <= age <= 3.3 and stale >= 4 and gps < 1.0
+    ran = re.search(r"a handler ran ([\d.]+) s before this one", caplog.text)
+    assert ran and float(ran[1]) <= 0.1 + 1e-6, caplog.text  # the pilot itself kept running
     assert motion._rate == rate_before  # no rate sample reached the motion test
     assert h.published["nav"][-1].reason == "heading lost: thrusters stopped"
     assert h.published["thrust"][-1].thrust_n == [0.0, 0.0, 0.0]

@@ -34,23 +34,34 @@ def _ping(pub, seq):
     pub.put(codec.encode(Ping(boat="b1", t=0.0, seq=seq, sent_ns=0)))
 
 
-def test_a_long_job_holds_the_clock_and_releases_it_a_short_one_does_not(router):
+def _run_jobs(router, clock, durations_ms, holds_at_least):
+    """Run Fitter on ``clock``, one job per duration; the ClockHolds it sent."""
     watch = router.client()
     holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
     done = Collector(watch, "oboat/b1/test/done", Ping)
     pub = watch.declare_publisher("oboat/b1/test/ping")
-    clock = SimClock()
-    clock.tick(0.0, 60.0)
     with running(router, Fitter, clock=clock) as node:
         wait_until(lambda: node.role == "active", 5.0, what="active")
         wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
-        _ping(pub, 5)  # 5 ms: shorter than HOLD_AFTER_S
-        _ping(pub, 400)
-        # Each job's hold and release are sent before its "done": once both
-        # are done, every hold there was to be has been sent.
-        wait_until(lambda: len(done.messages) == 2 and len(holds.messages) >= 2, 5.0,
-                   what="both jobs done, a hold and its release")
-    assert [(h.held, h.holder) for h in holds.messages] == [
+        for ms in durations_ms:
+            _ping(pub, ms)
+        # Each job's hold and release are sent before its "done": once all are
+        # done, every hold there was to be has been sent.
+        wait_until(lambda: len(done.messages) == len(durations_ms)
+                   and len(holds.messages) >= holds_at_least, 5.0, what="the jobs done")
+    return holds.messages
+
+
+def _sim_clock() -> SimClock:
+    clock = SimClock()
+    clock.tick(0.0, 60.0)
+    return clock
+
+
+def test_a_long_job_holds_the_clock_and_releases_it_a_short_one_does_not(router):
+    # 5 ms: shorter than HOLD_AFTER_S; 400 ms: held.
+    holds = _run_jobs(router, _sim_clock(), [5, 400], holds_at_least=2)
+    assert [(h.held, h.holder) for h in holds] == [
         (True, "fitter@test:habitat-fit"), (False, "fitter@test:habitat-fit")]
 
 
@@ -66,32 +77,13 @@ def test_a_hold_sent_late_is_still_released_after_it(router, monkeypatch):
         send(self, holder, held)
 
     monkeypatch.setattr(NodeOutputs, "_send_hold", slow_hold)
-    watch = router.client()
-    holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
-    done = Collector(watch, "oboat/b1/test/done", Ping)
-    pub = watch.declare_publisher("oboat/b1/test/ping")
-    clock = SimClock()
-    clock.tick(0.0, 60.0)
-    with running(router, Fitter, clock=clock) as node:
-        wait_until(lambda: node.role == "active", 5.0, what="active")
-        wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
-        _ping(pub, 80)  # ends while its hold is on the way
-        wait_until(lambda: done.messages and len(holds.messages) >= 2, 5.0,
-                   what="the job done, a hold and its release")
-    assert [h.held for h in holds.messages] == [True, False]
+    holds = _run_jobs(router, _sim_clock(), [80], holds_at_least=2)  # ends while its hold is on the way
+    assert [h.held for h in holds] == [True, False]
 
 
 def test_without_the_simulators_clock_a_job_holds_nothing(router):
-    watch = router.client()
-    holds = Collector(watch, "oboat/*/sim/hold", ClockHold)
-    done = Collector(watch, "oboat/b1/test/done", Ping)
-    pub = watch.declare_publisher("oboat/b1/test/ping")
-    with running(router, Fitter, clock=UtcClock()) as node:
-        wait_until(lambda: node.role == "active", 5.0, what="active")
-        wait_until(lambda: pub.matching_status.matching, 5.0, what="subscriber matched")
-        _ping(pub, 200)  # a hold would be sent 150 ms before the job ends
-        wait_until(lambda: done.messages, 5.0, what="job done")
-    assert holds.messages == []
+    # 200 ms: a hold would be sent 150 ms before the job ends.
+    assert _run_jobs(router, UtcClock(), [200], holds_at_least=0) == []
 
 
 def test_the_world_runs_at_1x_while_held_and_a_forgotten_hold_lapses():

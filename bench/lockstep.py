@@ -163,6 +163,8 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, default=None,
                     help="keep each run's files and output (run.log) under this directory")
     args = ap.parse_args()
+    if args.keep is not None and args.keep.exists() and any(args.keep.iterdir()):
+        ap.error(f"--keep: {args.keep} is not empty; give a new or empty directory")
     lock = ["lockstep", "lockstep --no-viz"]
     if args.one_process_too:
         lock = ["lockstep", "lockstep --one-process", "lockstep --no-viz",

@@ -278,6 +278,7 @@ def lockstep_inputs(cls: type[Operator], params: Any, boat: str):
         if not inp.pacing:
             yield iname, inp, keys.resolve(boat, inp.key)
 
+
 class LockstepNode(Binding):
     """One operator instance in a lockstep run (see the module docstring)."""
 

@@ -135,7 +135,7 @@ class PilotOperator(Operator):
     def on_gps(self, msg: GpsFix):
         # Position updates the guidance; the heading update that follows
         # drives the next command (one command per control cycle, not two).
-        self.pilot.on_gps(msg, self._ran())
+        self._feed("gps", msg)
 
     def on_heading(self, msg: Heading):
         if self._feed("heading", msg):

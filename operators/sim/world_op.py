@@ -595,7 +595,8 @@ class WorldOp(Operator):
 
     def on_hold(self, msg: m.ClockHold) -> None:
         if msg.held:
-            self.holds_n += msg.holder not in self._holds
+            if msg.holder not in self._holds:
+                self.holds_n += 1
             self._holds[msg.holder] = time.monotonic() + msg.max_wall_s
         else:
             self._holds.pop(msg.holder, None)
